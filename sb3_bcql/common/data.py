@@ -1,0 +1,247 @@
+"""Minari datasets → flat float32 transition arrays, with validation.
+
+An episode of ``T`` steps has ``T + 1`` observations and ``T`` actions, rewards,
+terminations and truncations (Minari 0.5). We keep every observation once, in episode
+order, and remember for each step ``i`` the row of its observation: the next observation
+is the row after it. This halves the memory of storing ``next_observations`` separately
+and makes episode boundaries impossible to get wrong (the last step of an episode points
+to its own final observation, never to the first observation of the next episode).
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+from dataclasses import dataclass
+from typing import Union
+
+import gymnasium as gym
+import minari
+import numpy as np
+from gymnasium import spaces
+from minari import MinariDataset
+
+DatasetLike = Union[str, os.PathLike, MinariDataset]
+
+BUILD_HINT = (
+    "Build it locally with `python -m sb3_bcql.datasets build --env <EnvId> --levels <level>` "
+    "(see the README), or pass `download=True` to fetch it from the Minari hub where a network exists."
+)
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be used for offline training, with the reason and the fix."""
+
+
+@dataclass
+class TransitionArrays:
+    """Flat transitions of a dataset, all episodes concatenated.
+
+    :param observations: every observation of every episode, ``(n_steps + n_episodes, *obs_shape)``, float32
+    :param obs_index: row in ``observations`` of the observation of each step, ``(n_steps,)``, int64;
+        the next observation of step ``i`` is ``observations[obs_index[i] + 1]``
+    :param actions: ``(n_steps, *action_shape)``, float32, in the dataset's (unscaled) action units
+    :param rewards: ``(n_steps,)``, float32
+    :param terminations: ``(n_steps,)``, float32 (1.0 where the episode ended in a terminal state)
+    :param truncations: ``(n_steps,)``, float32 (1.0 where the episode was cut by a time limit)
+    :param episode_starts: index of the first step of each episode, ``(n_episodes,)``
+    """
+
+    observations: np.ndarray
+    obs_index: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminations: np.ndarray
+    truncations: np.ndarray
+    episode_starts: np.ndarray
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.actions)
+
+    @property
+    def next_observations(self) -> np.ndarray:
+        """The next observation of every step (a copy: use only on small data)."""
+        return self.observations[self.obs_index + 1]
+
+    @property
+    def step_observations(self) -> np.ndarray:
+        """The observation of every step (a copy: use only on small data)."""
+        return self.observations[self.obs_index]
+
+
+def dataset_root() -> pathlib.Path:
+    """The folder Minari reads local datasets from (``MINARI_DATASETS_PATH`` or ``~/.minari/datasets``)."""
+    return pathlib.Path(minari.storage.get_dataset_path())
+
+
+def resolve_dataset(dataset: DatasetLike, download: bool = False) -> MinariDataset:
+    """Open a dataset given as a Minari id, a path to a dataset folder, or a ``MinariDataset``.
+
+    :param dataset: ``"namespace/env/level-v0"`` looked up under ``MINARI_DATASETS_PATH``,
+        a folder holding a Minari dataset (the dataset folder or its ``data/`` folder),
+        or an opened ``MinariDataset``
+    :param download: fetch a missing id from the Minari hub (needs a network)
+    """
+    if isinstance(dataset, MinariDataset):
+        return dataset
+    if not isinstance(dataset, (str, os.PathLike)):
+        raise DatasetError(
+            f"`dataset` must be a Minari dataset id, a path to a dataset folder or a MinariDataset, "
+            f"not {type(dataset).__name__}."
+        )
+    path = pathlib.Path(dataset)
+    if path.is_dir():
+        data_path = path / "data" if (path / "data").is_dir() else path
+        if not (data_path / "metadata.json").exists():
+            raise DatasetError(
+                f"{path} is a folder but holds no Minari dataset (no metadata.json in {data_path})."
+            )
+        return MinariDataset(data_path)
+    dataset_id = str(dataset)
+    local = dataset_root() / dataset_id / "data"
+    if local.is_dir():
+        return MinariDataset(local)
+    if download:
+        return minari.load_dataset(dataset_id, download=True)
+    raise DatasetError(
+        f"Dataset '{dataset_id}' was not found under the Minari dataset root {dataset_root()}. {BUILD_HINT}"
+    )
+
+
+def dataset_env_id(dataset: MinariDataset) -> str | None:
+    """The id of the dataset's evaluation env (or collection env), if it recorded one."""
+    spec = dataset._eval_env_spec or dataset.env_spec
+    return None if spec is None else spec.id
+
+
+def check_spaces(
+    dataset: MinariDataset, observation_space: gym.Space, action_space: gym.Space
+) -> None:
+    """Refuse a dataset whose spaces the model cannot use, or that differ from the env's."""
+    for name, space in (
+        ("observation", dataset.observation_space),
+        ("action", dataset.action_space),
+    ):
+        if not isinstance(space, spaces.Box):
+            raise DatasetError(
+                f"Dataset '{dataset.id}' has a {type(space).__name__} {name} space; only Box {name} spaces "
+                "are supported (flatten Dict observations and use continuous actions)."
+            )
+    for name, mine, theirs in (
+        ("observation", dataset.observation_space, observation_space),
+        ("action", dataset.action_space, action_space),
+    ):
+        if not isinstance(theirs, spaces.Box) or mine.shape != theirs.shape:
+            raise DatasetError(
+                f"The {name} space of dataset '{dataset.id}' is {mine}, but the env's is {theirs}: "
+                f"their shapes differ. Use the env the dataset was recorded on "
+                f"({dataset_env_id(dataset) or 'unknown'}) or pass env=None to take it from the dataset."
+            )
+        if not (
+            np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)
+        ):
+            raise DatasetError(
+                f"The {name} space bounds of dataset '{dataset.id}' ({mine}) differ from the env's ({theirs}). "
+                f"Use the env the dataset was recorded on ({dataset_env_id(dataset) or 'unknown'})."
+            )
+
+
+def _check_finite(
+    name: str, values: np.ndarray, episode_id: int, dataset_id: str
+) -> None:
+    if not np.all(np.isfinite(values)):
+        bad = int(np.argwhere(~np.isfinite(values.reshape(len(values), -1)))[0, 0])
+        raise DatasetError(
+            f"Dataset '{dataset_id}' has a non-finite value (NaN or inf) in `{name}` of episode {episode_id} "
+            f"at step {bad}. Clean or drop that episode (e.g. MinariDataset.filter_episodes) before training."
+        )
+
+
+def load_transitions(dataset: MinariDataset) -> TransitionArrays:
+    """Read every episode once into preallocated float32 arrays, validating as it goes.
+
+    Raises :class:`DatasetError` for an empty dataset, an episode whose number of
+    observations is not its number of steps plus one, or a non-finite value.
+    """
+    n_episodes = dataset.total_episodes
+    n_steps = dataset.total_steps
+    if n_episodes == 0 or n_steps == 0:
+        raise DatasetError(
+            f"Dataset '{dataset.id}' is empty (no episodes or no steps): nothing to train on."
+        )
+    check_spaces(dataset, dataset.observation_space, dataset.action_space)
+    obs_shape = dataset.observation_space.shape
+    act_shape = dataset.action_space.shape
+
+    observations = np.empty((n_steps + n_episodes, *obs_shape), dtype=np.float32)
+    obs_index = np.empty(n_steps, dtype=np.int64)
+    actions = np.empty((n_steps, *act_shape), dtype=np.float32)
+    rewards = np.empty(n_steps, dtype=np.float32)
+    terminations = np.empty(n_steps, dtype=np.float32)
+    truncations = np.empty(n_steps, dtype=np.float32)
+    episode_starts = np.empty(n_episodes, dtype=np.int64)
+
+    step, row, kept = 0, 0, 0
+    for k, episode in enumerate(dataset.storage.get_episodes(dataset.episode_indices)):
+        ep_id = int(episode["id"])
+        ep_obs, ep_act = episode["observations"], episode["actions"]
+        length = len(episode["rewards"])
+        if len(ep_obs) != length + 1 or len(ep_act) != length:
+            raise DatasetError(
+                f"Episode {ep_id} of dataset '{dataset.id}' has {len(ep_obs)} observations, {len(ep_act)} actions "
+                f"and {length} rewards; Minari episodes need T+1 observations for T steps (the last one is the "
+                "final next observation). The dataset is broken (see Farama-Foundation/Minari#199): rebuild it."
+            )
+        if length == 0:
+            continue
+        for name, values in (
+            ("observations", ep_obs),
+            ("actions", ep_act),
+            ("rewards", episode["rewards"]),
+        ):
+            _check_finite(name, np.asarray(values), ep_id, dataset.id)
+        if step + length > n_steps or k >= n_episodes:
+            raise DatasetError(
+                f"Dataset '{dataset.id}' holds more steps than its metadata says ({n_steps})."
+            )
+        observations[row : row + length + 1] = ep_obs
+        obs_index[step : step + length] = np.arange(row, row + length)
+        actions[step : step + length] = ep_act
+        rewards[step : step + length] = episode["rewards"]
+        terminations[step : step + length] = episode["terminations"]
+        truncations[step : step + length] = episode["truncations"]
+        episode_starts[kept] = step
+        kept += 1
+        step += length
+        row += length + 1
+    if step != n_steps:
+        raise DatasetError(
+            f"Dataset '{dataset.id}' holds {step} steps but its metadata says {n_steps}."
+        )
+    return TransitionArrays(
+        observations=observations[:row],
+        obs_index=obs_index,
+        actions=actions,
+        rewards=rewards,
+        terminations=terminations,
+        truncations=truncations,
+        episode_starts=episode_starts[:kept],
+    )
+
+
+def reference_scores(dataset: MinariDataset) -> tuple[float, float] | None:
+    """``(ref_min_score, ref_max_score)`` of the dataset, or None when it has none."""
+    meta = dataset.storage.metadata
+    low, high = meta.get("ref_min_score"), meta.get("ref_max_score")
+    if low is None or high is None:
+        return None
+    return float(low), float(high)
+
+
+def normalized_score(
+    returns: np.ndarray | float, ref_scores: tuple[float, float]
+) -> np.ndarray:
+    """D4RL's normalised score, ``100 * (R - R_random) / (R_expert - R_random)``."""
+    low, high = ref_scores
+    return 100.0 * (np.asarray(returns, dtype=np.float64) - low) / (high - low)

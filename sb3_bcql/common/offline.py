@@ -1,0 +1,406 @@
+"""SB3's off-policy loop without env steps: the base class of the offline algorithms."""
+
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+import tempfile
+import time
+from collections import deque
+from collections.abc import Iterable
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    ConvertCallback,
+    ProgressBarCallback,
+)
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import configure_logger
+
+from sb3_bcql.common.buffers import OfflineReplayBuffer
+from sb3_bcql.common.data import (
+    DatasetError,
+    DatasetLike,
+    check_spaces,
+    dataset_env_id,
+    load_transitions,
+    reference_scores,
+    resolve_dataset,
+)
+
+SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
+
+#: added to the per-dimension std of the observations when normalising (as CORL does)
+OBS_STD_EPS = 1e-3
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A loss became NaN or inf; training stopped before the weights were updated with it."""
+
+
+class OfflineProgressBarCallback(ProgressBarCallback):
+    """SB3's progress bar, counting gradient steps (there is no training env to count envs of)."""
+
+    def _on_step(self) -> bool:
+        self.pbar.update(1)
+        return True
+
+
+class OfflineAlgorithm(OffPolicyAlgorithm):
+    """Base of the offline algorithms: ``learn()`` runs gradient steps on a fixed dataset.
+
+    One timestep is one gradient step, so ``learn(total_timesteps)``, ``EvalCallback.eval_freq``,
+    ``CheckpointCallback.save_freq`` and the progress bar all count gradient steps. Callbacks
+    are called after each gradient step. The dataset is read once into an
+    :class:`~sb3_bcql.common.buffers.OfflineReplayBuffer`; it is never saved with the model
+    (its id is), and a loaded model predicts without it.
+
+    :param policy: the policy model to use
+    :param env: the env (Gym env, env id, VecEnv) used for evaluation and to check the
+        dataset's spaces; ``None`` takes the spaces from the dataset
+    :param dataset: a Minari dataset id (looked up under ``MINARI_DATASETS_PATH``), a path to a
+        dataset folder, or a ``MinariDataset``. May be ``None`` only when the model is loaded.
+    :param download: fetch a dataset id that is not on disk from the Minari hub (needs a network)
+    :param normalize_observations: normalise observations with the dataset's per-dimension mean
+        and std (+1e-3); the statistics are saved with the policy and applied in ``predict()``
+    :param reward_scale: rewards are trained on as ``reward * reward_scale + reward_bias``
+    :param reward_bias: see ``reward_scale``
+    :param learning_rate: learning rate (a constant or a schedule of the remaining progress)
+    :param batch_size: minibatch size of each gradient step
+    :param tau: soft update coefficient of the target networks
+    :param gamma: discount factor
+    :param finite_check_freq: check every ``finite_check_freq`` gradient steps that the losses are
+        finite, and stop with :class:`NonFiniteLossError` before the optimiser step if not. ``1``
+        (default) guarantees that NaN never reaches the weights; it costs one host sync per step,
+        which is free on a CPU. ``0`` disables the check.
+    :param policy_kwargs: additional arguments passed to the policy on creation
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param verbose: 0 no output, 1 info messages, 2 debug messages
+    :param seed: seed of the pseudo random generators (networks, sampled actions, batches)
+    :param device: device on which the code should run (``"auto"``: CUDA if available)
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {}
+
+    def __init__(
+        self,
+        policy: str | type[BasePolicy],
+        env: GymEnv | str | None,
+        dataset: DatasetLike | None = None,
+        *,
+        download: bool = False,
+        normalize_observations: bool = False,
+        reward_scale: float = 1.0,
+        reward_bias: float = 0.0,
+        learning_rate: float | Schedule = 3e-4,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        finite_check_freq: int = 1,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if _init_setup_model and dataset is None:
+            raise DatasetError(
+                f"{type(self).__name__} learns offline and needs `dataset=` (a Minari dataset id, a dataset "
+                "folder or a MinariDataset). Only `load()` builds a model without one."
+            )
+        if batch_size <= 0:
+            raise ValueError(f"`batch_size` must be positive, got {batch_size}.")
+        if not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"`gamma` must be in [0, 1], got {gamma}.")
+        if not 0.0 < tau <= 1.0:
+            raise ValueError(f"`tau` must be in (0, 1], got {tau}.")
+        if finite_check_freq < 0:
+            raise ValueError(
+                f"`finite_check_freq` must be >= 0, got {finite_check_freq}."
+            )
+        self.dataset = (
+            None if dataset is None else resolve_dataset(dataset, download=download)
+        )
+        self.dataset_id = None if self.dataset is None else self.dataset.id
+        self.download = download
+        self.normalize_observations = normalize_observations
+        self.reward_scale = reward_scale
+        self.reward_bias = reward_bias
+        self.finite_check_freq = finite_check_freq
+        self.ref_scores = (
+            None if self.dataset is None else reference_scores(self.dataset)
+        )
+        self.eval_env_id = (
+            None if self.dataset is None else dataset_env_id(self.dataset)
+        )
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size=0 if self.dataset is None else self.dataset.total_steps,
+            learning_starts=0,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=1,
+            gradient_steps=1,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=(spaces.Box,),
+        )
+        if self.dataset is not None:
+            if self.env is None:
+                self.observation_space = self.dataset.observation_space
+                self.action_space = self.dataset.action_space
+            check_spaces(self.dataset, self.observation_space, self.action_space)
+        self._metric_sums: dict[str, th.Tensor] = {}
+        self._metric_counts: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ model and data
+    def _setup_model(self) -> None:
+        """Build the policy and, when a dataset is attached, the buffer (no SB3 replay buffer)."""
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(
+            self.observation_space,
+            self.action_space,
+            self.lr_schedule,
+            **self.policy_kwargs,
+        )
+        self.policy = self.policy.to(self.device)
+        self._convert_train_freq()
+        self._metric_sums, self._metric_counts = {}, {}
+        if self.dataset is not None:
+            self._fill_buffer()
+
+    def _fill_buffer(self) -> None:
+        """Read the dataset once into the buffer; set the normalisation statistics on the policy."""
+        assert self.dataset is not None
+        transitions = load_transitions(self.dataset)
+        obs_mean = obs_std = None
+        if self.normalize_observations:
+            obs_mean = transitions.observations.mean(axis=0, dtype=np.float64)
+            obs_std = (
+                transitions.observations.std(axis=0, dtype=np.float64) + OBS_STD_EPS
+            )
+            self.policy.obs_normalizer.set_statistics(obs_mean, obs_std)
+        self.replay_buffer = OfflineReplayBuffer(
+            transitions,
+            self.observation_space,  # type: ignore[arg-type]
+            self.action_space,  # type: ignore[arg-type]
+            device=self.device,
+            obs_mean=obs_mean,
+            obs_std=obs_std,
+            reward_scale=self.reward_scale,
+            reward_bias=self.reward_bias,
+            seed=self.seed,
+        )
+
+    def set_dataset(self, dataset: DatasetLike, download: bool = False) -> None:
+        """Attach a dataset to a (loaded) model so that ``learn()`` can continue.
+
+        The normalisation statistics of a model that normalises stay the ones it was trained with.
+        """
+        resolved = resolve_dataset(dataset, download=download)
+        check_spaces(resolved, self.observation_space, self.action_space)
+        self.dataset, self.dataset_id = resolved, resolved.id
+        self.ref_scores = reference_scores(resolved)
+        self.eval_env_id = dataset_env_id(resolved)
+        stats = None
+        if self.normalize_observations:
+            stats = (
+                self.policy.obs_normalizer.mean.clone(),
+                self.policy.obs_normalizer.std.clone(),
+            )
+        self._fill_buffer()
+        if stats is not None:
+            # keep the trained statistics: renormalise the buffer from the fresh ones to the saved ones
+            buffer = self.replay_buffer
+            assert isinstance(buffer, OfflineReplayBuffer)
+            fresh = self.policy.obs_normalizer
+            buffer.observations.mul_(fresh.std).add_(fresh.mean).sub_(stats[0]).div_(
+                stats[1]
+            )
+            fresh.mean.copy_(stats[0])
+            fresh.std.copy_(stats[1])
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "dataset",
+            "_metric_sums",
+            "_metric_counts",
+        ]
+
+    # ------------------------------------------------------------------ the offline loop
+    def _init_callback(
+        self, callback: MaybeCallback, progress_bar: bool = False
+    ) -> BaseCallback:
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        if progress_bar:
+            callback = CallbackList([callback, OfflineProgressBarCallback()])
+        callback.init_callback(self)
+        return callback
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if self.replay_buffer is None:
+            raise DatasetError(
+                f"This {type(self).__name__} has no dataset to learn from (a loaded model keeps only the "
+                f"id, {self.dataset_id!r}). Attach one with `model.set_dataset(...)` or "
+                f"`{type(self).__name__}.load(path, dataset=...)`."
+            )
+        if total_timesteps < 0:
+            raise ValueError(f"`total_timesteps` must be >= 0, got {total_timesteps}.")
+        # BaseAlgorithm._setup_learn, less the env reset: offline learning steps no env.
+        self.start_time = time.time_ns()
+        if self.ep_info_buffer is None or reset_num_timesteps:
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+            self._episode_num = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        self._metric_sums, self._metric_counts = {}, {}
+        if not self._custom_logger:
+            self._logger = configure_logger(
+                self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps
+            )
+        return total_timesteps, self._init_callback(callback, progress_bar)
+
+    def learn(
+        self: SelfOfflineAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfOfflineAlgorithm:
+        """Run ``total_timesteps`` gradient steps on the dataset.
+
+        :param total_timesteps: number of gradient steps
+        :param callback: callback(s) called after every gradient step
+        :param log_interval: write the logs every ``log_interval`` gradient steps (``None``: never)
+        :param tb_log_name: the name of the run for TensorBoard logging
+        :param reset_num_timesteps: whether to reset the step counter (``False`` continues a run)
+        :param progress_bar: show a progress bar of the gradient steps (tqdm and rich)
+        :return: the trained model
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        callback.on_rollout_start()
+        while self.num_timesteps < total_timesteps:
+            self.train(gradient_steps=1, batch_size=self.batch_size)
+            self.num_timesteps += 1
+            num_envs = 1  # read by callbacks that count env steps  # noqa: F841
+            callback.update_locals(locals())
+            if not callback.on_step():
+                break
+            self._update_current_progress_remaining(
+                self.num_timesteps, self._total_timesteps
+            )
+            self._on_step()
+            if log_interval is not None and self.num_timesteps % log_interval == 0:
+                self.dump_logs()
+        callback.on_rollout_end()
+        callback.on_training_end()
+        return self
+
+    # ------------------------------------------------------------------ logging and checks
+    def _accumulate(self, metrics: dict[str, th.Tensor]) -> None:
+        """Add this step's metrics (detached tensors, no host sync) to the running sums."""
+        for name, value in metrics.items():
+            value = value.detach().float().mean()
+            if name in self._metric_sums:
+                self._metric_sums[name] += value
+                self._metric_counts[name] += 1
+            else:
+                self._metric_sums[name] = value.clone()
+                self._metric_counts[name] = 1
+
+    def _check_finite(self, **losses: th.Tensor) -> None:
+        """Raise :class:`NonFiniteLossError` naming the step and the loss, if one is not finite."""
+        if self.finite_check_freq == 0 or self._n_updates % self.finite_check_freq != 0:
+            return
+        values = th.stack([loss.detach().float() for loss in losses.values()])
+        if not bool(th.isfinite(values).all()):
+            bad = [
+                name for name, v in zip(losses, values.tolist()) if not np.isfinite(v)
+            ]
+            raise NonFiniteLossError(
+                f"{type(self).__name__}: non-finite {', '.join(bad)} at gradient step {self._n_updates + 1} "
+                f"(timestep {self.num_timesteps + 1}); training stopped before the weights were updated. "
+                "Lower the learning rates, normalise observations, or scale the rewards."
+            )
+
+    def dump_logs(self) -> None:
+        """Record the means of the metrics since the last dump (one host sync), then write the logs."""
+        if self._metric_sums:
+            names = list(self._metric_sums)
+            means = (
+                th.stack([self._metric_sums[n] / self._metric_counts[n] for n in names])
+                .cpu()
+                .tolist()
+            )
+            for name, value in zip(names, means):
+                self.logger.record(name, value)
+            self._metric_sums, self._metric_counts = {}, {}
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        super().dump_logs()
+
+    # ------------------------------------------------------------------ saving
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save the model as SB3 does, atomically: an interrupted save leaves an existing file intact."""
+        if not isinstance(path, (str, os.PathLike)):
+            super().save(path, exclude=exclude, include=include)
+            return
+        final = pathlib.Path(path)
+        if final.suffix == "":
+            final = final.with_suffix(".zip")
+        final.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(
+            prefix=f".{final.name}.", suffix=".tmp", dir=final.parent
+        )
+        os.close(fd)
+        try:
+            with open(tmp_name, "wb") as file:
+                super().save(file, exclude=exclude, include=include)  # type: ignore[arg-type]
+            os.replace(tmp_name, final)
+        except BaseException:
+            if os.path.exists(tmp_name):
+                os.remove(tmp_name)
+            raise

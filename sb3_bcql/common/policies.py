@@ -1,0 +1,51 @@
+"""Pieces shared by the offline policies."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+
+class ObservationNormalizer(nn.Module):
+    """``(obs - mean) / std`` with the statistics kept as buffers, so they are saved with the policy.
+
+    Identity (mean 0, std 1) until :meth:`set_statistics` is called.
+    """
+
+    def __init__(self, observation_space: spaces.Box):
+        super().__init__()
+        shape = observation_space.shape
+        self.register_buffer("mean", th.zeros(shape, dtype=th.float32))
+        self.register_buffer("std", th.ones(shape, dtype=th.float32))
+
+    def set_statistics(self, mean: np.ndarray, std: np.ndarray) -> None:
+        self.mean.copy_(th.as_tensor(mean, dtype=th.float32))
+        self.std.copy_(th.as_tensor(std, dtype=th.float32))
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        return (obs.float() - self.mean) / self.std
+
+
+class NormalizedObservationMixin:
+    """Mixin for SB3 policies: raw env observations given to ``predict()`` are normalised.
+
+    The offline buffer stores observations already normalised, so training never pays for it;
+    only the observations that come from an env (``predict``, evaluation) go through the
+    normaliser. Call :meth:`_build_normalizer` at the end of the policy's ``__init__``.
+    """
+
+    obs_normalizer: ObservationNormalizer
+
+    def _build_normalizer(self, observation_space: spaces.Box) -> None:
+        self.obs_normalizer = ObservationNormalizer(observation_space)
+
+    def obs_to_tensor(self, observation):  # type: ignore[no-untyped-def]
+        obs_tensor, vectorized_env = super().obs_to_tensor(observation)  # type: ignore[misc]
+        return self.obs_normalizer(obs_tensor), vectorized_env
+
+    def normalize_observations(self, observation: np.ndarray | th.Tensor) -> th.Tensor:
+        """Raw observations → what the networks see, as a float32 tensor on the policy's device."""
+        obs = th.as_tensor(observation, device=self.obs_normalizer.mean.device)
+        return self.obs_normalizer(obs)

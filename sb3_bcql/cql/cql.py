@@ -1,0 +1,500 @@
+"""Conservative Q-Learning, CQL(H) with a SAC backbone (Kumar et al., 2020)."""
+
+from __future__ import annotations
+
+import math
+from contextlib import nullcontext
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import (
+    GymEnv,
+    MaybeCallback,
+    ReplayBufferSamples,
+    Schedule,
+)
+from stable_baselines3.common.utils import (
+    FloatSchedule,
+    get_parameters_by_name,
+    polyak_update,
+    update_learning_rate,
+)
+from torch.nn import functional as F
+
+from sb3_bcql.common.data import DatasetLike
+from sb3_bcql.common.offline import OfflineAlgorithm
+from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian
+
+SelfCQL = TypeVar("SelfCQL", bound="CQL")
+
+
+class CQL(OfflineAlgorithm):
+    """Conservative Q-Learning (CQL(H)), offline, on SB3's SAC actor and critics.
+
+    Paper: https://arxiv.org/abs/2006.04779 (Eq. 2 and the CQL(H) variant, Eq. 4 / Appendix F).
+    For each critic ``Q_i`` the critic loss is
+
+    ``L_Q = sum_i E[(Q_i(s, a) - y)^2]
+    + alpha * sum_i E_s[logsumexp_j Q_i(s, a_j) - Q_i(s, a_data)]``
+
+    where the ``a_j`` are ``cql_n_actions`` uniform actions (minus their log-density ``log 0.5^A``),
+    ``cql_n_actions`` actions of ``pi(.|s)`` and ``cql_n_actions`` of ``pi(.|s')``, all evaluated at
+    ``s`` (minus their detached log-probabilities), and
+    ``y = r + gamma * (1 - done) * min_i Q'_i(s', a')``, ``a' ~ pi(.|s')``. ``done`` is the
+    termination flag only: a truncated step bootstraps from its true next observation.
+    The Bellman term is the un-halved squared error summed over critics, as in CQL's reference
+    code, CORL and d3rlpy, so published ``cql_alpha`` values carry over. The actor and the entropy
+    coefficient are updated as in SAC.
+
+    :param policy: the policy model to use (``"MlpPolicy"`` or a ``CQLPolicy`` subclass)
+    :param env: the env to evaluate on / check the dataset against (Gym env, id, VecEnv), or ``None``
+        to take the spaces from the dataset
+    :param dataset: the offline dataset: a Minari id, a dataset folder or a ``MinariDataset``
+    :param download: fetch a dataset id that is not on disk from the Minari hub (needs a network)
+    :param learning_rate: learning rate of the critics (and of the Lagrange multiplier and the
+        entropy coefficient); a constant or a schedule of the remaining progress
+    :param actor_learning_rate: learning rate of the actor (CORL: 3e-5, d3rlpy: 1e-4);
+        ``None`` uses ``learning_rate``
+    :param batch_size: minibatch size of each gradient step
+    :param tau: soft update coefficient of the target critics ("Polyak update", between 0 and 1)
+    :param gamma: discount factor
+    :param ent_coef: entropy regularisation coefficient of SAC (temperature). ``"auto"`` learns it
+        against ``target_entropy`` (``"auto_0.1"`` starts it at 0.1); a float fixes it
+    :param target_update_interval: update the target critics every ``target_update_interval`` steps
+    :param target_entropy: target entropy when learning ``ent_coef`` (``"auto"``: ``-dim(A)``)
+    :param cql_alpha: weight ``alpha`` of the conservative term (Eq. 2). With ``cql_lagrange=True`` it
+        multiplies the tuned multiplier (CORL's convention). CQL paper / d3rlpy: 5, CORL: 10
+    :param cql_n_actions: number ``N`` of actions of each kind (uniform, ``pi(.|s)``, ``pi(.|s')``)
+        in the logsumexp
+    :param cql_temperature: temperature ``T`` of the logsumexp, ``T * logsumexp(Q / T)``
+    :param cql_lagrange: tune the conservative weight by dual gradient descent so that the action
+        gap ``E[logsumexp Q - Q(s, a_data)]`` approaches ``cql_target_action_gap`` (CQL paper, Eq. 30)
+    :param cql_target_action_gap: the action gap ``tau`` targeted by the Lagrange version
+    :param cql_max_target_backup: target ``max_j min_i Q'_i(s', a'_j)`` over ``cql_n_actions`` sampled
+        next actions instead of a single sample (the "max-backup" of the CQL code)
+    :param backup_entropy: subtract ``ent_coef * log pi(a'|s')`` in the target (SAC's soft backup;
+        off in CORL and the CQL code for MuJoCo)
+    :param normalize_observations: normalise observations with the dataset's mean and std;
+        saved with the policy and applied in ``predict()``
+    :param reward_scale: rewards are trained on as ``reward * reward_scale + reward_bias``
+    :param reward_bias: see ``reward_scale``
+    :param use_bf16: run the network forwards under bf16 autocast (fast on CPUs with AMX and on
+        GPUs; losses and optimiser states stay fp32). Off by default
+    :param compile: ``torch.compile`` the actor and critic forwards (opt-in; the first steps compile)
+    :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
+        stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never)
+    :param policy_kwargs: additional arguments passed to the policy on creation
+        (``net_arch``, ``n_critics``, ``activation_fn``, ...)
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param verbose: 0 no output, 1 info messages, 2 debug messages
+    :param seed: seed of the pseudo random generators
+    :param device: device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
+    policy: CQLPolicy
+
+    def __init__(
+        self,
+        policy: str | type[CQLPolicy],
+        env: GymEnv | str | None,
+        dataset: DatasetLike | None = None,
+        *,
+        download: bool = False,
+        learning_rate: float | Schedule = 3e-4,
+        actor_learning_rate: float | Schedule | None = 1e-4,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        cql_alpha: float = 5.0,
+        cql_n_actions: int = 10,
+        cql_temperature: float = 1.0,
+        cql_lagrange: bool = False,
+        cql_target_action_gap: float = 5.0,
+        cql_max_target_backup: bool = False,
+        backup_entropy: bool = False,
+        normalize_observations: bool = True,
+        reward_scale: float = 1.0,
+        reward_bias: float = 0.0,
+        use_bf16: bool = False,
+        compile: bool = False,
+        finite_check_freq: int = 1,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if cql_alpha < 0:
+            raise ValueError(f"`cql_alpha` must be >= 0, got {cql_alpha}.")
+        if cql_n_actions < 1:
+            raise ValueError(f"`cql_n_actions` must be >= 1, got {cql_n_actions}.")
+        if cql_temperature <= 0:
+            raise ValueError(f"`cql_temperature` must be > 0, got {cql_temperature}.")
+        if target_update_interval < 1:
+            raise ValueError(
+                f"`target_update_interval` must be >= 1, got {target_update_interval}."
+            )
+        if isinstance(ent_coef, (int, float)) and ent_coef < 0:
+            raise ValueError(f"`ent_coef` must be >= 0 or 'auto', got {ent_coef}.")
+        super().__init__(
+            policy,
+            env,
+            dataset,
+            download=download,
+            normalize_observations=normalize_observations,
+            reward_scale=reward_scale,
+            reward_bias=reward_bias,
+            learning_rate=learning_rate,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            finite_check_freq=finite_check_freq,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.actor_learning_rate = actor_learning_rate
+        self.ent_coef = ent_coef
+        self.target_update_interval = target_update_interval
+        self.target_entropy = target_entropy
+        self.cql_alpha = cql_alpha
+        self.cql_n_actions = cql_n_actions
+        self.cql_temperature = cql_temperature
+        self.cql_lagrange = cql_lagrange
+        self.cql_target_action_gap = cql_target_action_gap
+        self.cql_max_target_backup = cql_max_target_backup
+        self.backup_entropy = backup_entropy
+        self.use_bf16 = use_bf16
+        self.compile = compile
+        self.log_ent_coef: th.Tensor | None = None
+        self.ent_coef_optimizer: th.optim.Adam | None = None
+        self.log_cql_alpha: th.Tensor | None = None
+        self.cql_alpha_optimizer: th.optim.Adam | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._create_aliases()
+        self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
+        self.batch_norm_stats_target = get_parameters_by_name(
+            self.critic_target, ["running_"]
+        )
+        self.actor_lr_schedule = FloatSchedule(
+            self.learning_rate
+            if self.actor_learning_rate is None
+            else self.actor_learning_rate
+        )
+        update_learning_rate(self.actor.optimizer, self.actor_lr_schedule(1.0))
+
+        if self.target_entropy == "auto":
+            self.target_entropy = float(
+                -np.prod(self.action_space.shape).astype(np.float32)
+            )  # type: ignore[union-attr]
+        else:
+            self.target_entropy = float(self.target_entropy)
+
+        if isinstance(self.ent_coef, str) and self.ent_coef.startswith("auto"):
+            init_value = (
+                float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0
+            )
+            if init_value <= 0.0:
+                raise ValueError(
+                    f"The initial value of `ent_coef` must be > 0, got {init_value}."
+                )
+            self.log_ent_coef = th.log(
+                th.ones(1, device=self.device) * init_value
+            ).requires_grad_(True)
+            self.ent_coef_optimizer = th.optim.Adam(
+                [self.log_ent_coef], lr=self.lr_schedule(1)
+            )
+        else:
+            self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
+
+        if self.cql_lagrange:
+            self.log_cql_alpha = th.zeros(1, device=self.device, requires_grad=True)
+            self.cql_alpha_optimizer = th.optim.Adam(
+                [self.log_cql_alpha], lr=self.lr_schedule(1)
+            )
+
+        self._critic_forward = self.critic.forward
+        self._critic_target_forward = self.critic_target.forward
+        self._actor_params = self.actor.get_action_dist_params
+        if self.compile:
+            self._critic_forward = th.compile(self.critic.forward)
+            self._critic_target_forward = th.compile(self.critic_target.forward)
+            self._actor_params = th.compile(self.actor.get_action_dist_params)
+
+    def _create_aliases(self) -> None:
+        self.actor = self.policy.actor
+        self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+
+    def _autocast(self):  # type: ignore[no-untyped-def]
+        if not self.use_bf16:
+            return nullcontext()
+        return th.autocast(device_type=self.device.type, dtype=th.bfloat16)
+
+    # ------------------------------------------------------------------ the update
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        self.policy.set_training_mode(True)
+        progress = self._current_progress_remaining
+        update_learning_rate(self.critic.optimizer, self.lr_schedule(progress))
+        update_learning_rate(self.actor.optimizer, self.actor_lr_schedule(progress))
+        for _ in range(gradient_steps):
+            batch = self.replay_buffer.sample(batch_size)  # type: ignore[union-attr]
+            self._update(batch)
+
+    def _update(self, batch: ReplayBufferSamples) -> None:
+        """One gradient step of CQL on ``batch``; every loss sits next to the equation it implements."""
+        obs, actions, next_obs = (
+            batch.observations,
+            batch.actions,
+            batch.next_observations,
+        )
+        n_obs = obs.shape[0]
+        metrics: dict[str, th.Tensor] = {}
+
+        # --- the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
+        with self._autocast():
+            mean, log_std, _ = self._actor_params(th.cat([obs, next_obs]))
+        mean, log_std = mean.float(), log_std.float()
+        actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(
+            mean[:n_obs], log_std[:n_obs]
+        )
+        log_prob = log_prob.reshape(-1, 1)
+
+        # --- entropy coefficient (SAC): L(alpha_ent) = -log(alpha_ent) * E[log pi(a|s) + H_target]
+        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+            ent_coef = th.exp(self.log_ent_coef.detach())
+            ent_coef_loss = -(
+                self.log_ent_coef * (log_prob + self.target_entropy).detach()
+            ).mean()
+            self.ent_coef_optimizer.zero_grad()
+            ent_coef_loss.backward()
+            self.ent_coef_optimizer.step()
+            metrics["train/ent_coef_loss"] = ent_coef_loss
+        else:
+            ent_coef = self.ent_coef_tensor
+        metrics["train/ent_coef"] = ent_coef
+
+        # --- Bellman target: y = r + gamma * (1 - done) * min_i Q'_i(s', a'), a' ~ pi(.|s')
+        with th.no_grad():
+            next_mean, next_log_std = mean[n_obs:].detach(), log_std[n_obs:].detach()
+            next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(
+                next_mean, next_log_std
+            )
+            with self._autocast():
+                if self.cql_max_target_backup:
+                    # max-backup: max_j min_i Q'_i(s', a'_j) over N sampled a'_j
+                    many, many_log_prob = sample_squashed_gaussian(
+                        next_mean, next_log_std, self.cql_n_actions
+                    )
+                    q_next = (
+                        self._q_values(self._critic_target_forward, next_obs, many)
+                        .min(dim=0)
+                        .values
+                    )
+                    q_next, best = q_next.max(dim=0)
+                    next_log_prob = many_log_prob.gather(0, best.unsqueeze(0)).squeeze(
+                        0
+                    )
+                    q_next = q_next.float().unsqueeze(1)
+                else:
+                    q_next = th.cat(
+                        self._critic_target_forward(next_obs, next_actions), dim=1
+                    )
+                    q_next = q_next.float().min(dim=1, keepdim=True).values
+            if self.backup_entropy:
+                q_next = q_next - ent_coef * next_log_prob.reshape(-1, 1)
+            target_q = batch.rewards + (1 - batch.dones) * self.gamma * q_next
+
+        # --- critics on the data actions and on the 3N sampled actions, in one forward
+        conservative = self.cql_alpha > 0 or self.cql_lagrange
+        with self._autocast():
+            if conservative:
+                q_data, q_sampled = self._q_data_and_sampled(
+                    obs, actions, mean.detach(), log_std.detach()
+                )
+            else:
+                q_data = (
+                    th.stack(self._critic_forward(obs, actions)).squeeze(-1).float()
+                )  # (n_critics, B)
+
+        # Bellman error, un-halved and summed over critics: sum_i E[(Q_i(s, a) - y)^2]
+        bellman_loss = sum(F.mse_loss(q_i, target_q.squeeze(1)) for q_i in q_data)
+        critic_loss = bellman_loss
+        metrics["train/bellman_loss"] = bellman_loss
+        metrics["train/q_data"] = q_data.mean()
+
+        if conservative:
+            # CQL(H): E_s[T * logsumexp_j (Q_i(s, a_j) / T) - Q_i(s, a_data)], per critic
+            logsumexp_q = self.cql_temperature * th.logsumexp(
+                q_sampled / self.cql_temperature, dim=1
+            )
+            action_gap = (logsumexp_q - q_data).mean(dim=1)  # (n_critics,)
+            if self.cql_lagrange:
+                assert (
+                    self.log_cql_alpha is not None
+                    and self.cql_alpha_optimizer is not None
+                )
+                # dual ascent: alpha' >= 0 grows while the gap exceeds the target gap tau
+                multiplier = self.log_cql_alpha.exp().clamp(0.0, 1e6)
+                multiplier_loss = -(
+                    multiplier * (action_gap.detach() - self.cql_target_action_gap)
+                ).mean()
+                self.cql_alpha_optimizer.zero_grad()
+                multiplier_loss.backward()
+                self.cql_alpha_optimizer.step()
+                alpha = self.cql_alpha * multiplier.detach()
+                conservative_loss = (
+                    alpha * (action_gap - self.cql_target_action_gap)
+                ).sum()
+                metrics["train/cql_alpha_loss"] = multiplier_loss
+            else:
+                alpha = th.tensor(self.cql_alpha, device=self.device)
+                conservative_loss = alpha * action_gap.sum()
+            critic_loss = critic_loss + conservative_loss
+            metrics["train/cql_loss"] = conservative_loss
+            metrics["train/cql_alpha"] = alpha.reshape(())
+            metrics["train/cql_action_gap"] = action_gap.mean()
+            metrics["train/q_sampled_logsumexp"] = logsumexp_q.mean()
+        metrics["train/critic_loss"] = critic_loss
+
+        self._check_finite(critic_loss=critic_loss)
+        self.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic.optimizer.step()
+
+        # --- actor (SAC, Eq. 6 without the boundary term): E[alpha_ent * log pi(a|s) - min_i Q_i(s, a)]
+        with self._autocast():
+            q_pi = th.cat(self._critic_forward(obs, actions_pi), dim=1).float()
+        min_q_pi = q_pi.min(dim=1, keepdim=True).values
+        actor_loss = (ent_coef * log_prob - min_q_pi).mean()
+        extra = self._actor_regularizer(batch, metrics)
+        if extra is not None:
+            actor_loss = actor_loss + extra
+        metrics["train/actor_loss"] = actor_loss
+        metrics["train/entropy"] = -log_prob.mean()
+
+        self._check_finite(actor_loss=actor_loss)
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+
+        self._n_updates += 1
+        if self._n_updates % self.target_update_interval == 0:
+            polyak_update(
+                self.critic.parameters(), self.critic_target.parameters(), self.tau
+            )
+            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        self._accumulate(metrics)
+
+    def _q_values(
+        self, critic_forward, obs: th.Tensor, actions: th.Tensor
+    ) -> th.Tensor:  # type: ignore[no-untyped-def]
+        """``Q_i(s, a_k)`` for ``actions`` of shape ``(K, B, A)`` → ``(n_critics, K, B)``, one forward."""
+        n_samples, n_obs = actions.shape[0], actions.shape[1]
+        obs_rep = (
+            obs.unsqueeze(0)
+            .expand(n_samples, *obs.shape)
+            .reshape(n_samples * n_obs, *obs.shape[1:])
+        )
+        q = critic_forward(obs_rep, actions.reshape(n_samples * n_obs, -1))
+        return th.stack(q).reshape(len(q), n_samples, n_obs)
+
+    def _q_data_and_sampled(
+        self, obs: th.Tensor, actions: th.Tensor, mean: th.Tensor, log_std: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """Q on the data actions ``(n_critics, B)`` and the density-corrected Q of the 3N sampled
+        actions ``(n_critics, 3N, B)``: uniform, ``pi(.|s)`` and ``pi(.|s')``, all at ``s``."""
+        n_obs, n = obs.shape[0], self.cql_n_actions
+        action_dim = actions.shape[-1]
+        uniform = th.empty((n, n_obs, action_dim), device=obs.device).uniform_(
+            -1.0, 1.0
+        )
+        policy_actions, policy_log_prob = sample_squashed_gaussian(
+            mean, log_std, n
+        )  # (N, 2B, A): s then s'
+        policy_actions = (
+            policy_actions.reshape(n, 2, n_obs, action_dim)
+            .transpose(0, 1)
+            .reshape(2 * n, n_obs, -1)
+        )
+        policy_log_prob = (
+            policy_log_prob.reshape(n, 2, n_obs).transpose(0, 1).reshape(2 * n, n_obs)
+        )
+        all_actions = th.cat(
+            [actions.unsqueeze(0), uniform, policy_actions]
+        )  # (1 + 3N, B, A)
+        q = self._q_values(self._critic_forward, obs, all_actions).float()
+        uniform_log_density = action_dim * math.log(0.5)
+        q_sampled = th.cat(
+            [
+                q[:, 1 : n + 1] - uniform_log_density,
+                q[:, n + 1 :] - policy_log_prob.detach(),
+            ],
+            dim=1,
+        )
+        return q[:, 0], q_sampled
+
+    def _actor_regularizer(
+        self, batch: ReplayBufferSamples, metrics: dict[str, th.Tensor]
+    ) -> th.Tensor | None:
+        """Extra term of the actor loss (none in CQL; BCQL adds the boundary entropy here)."""
+        return None
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def learn(
+        self: SelfCQL,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "CQL",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfCQL:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "actor",
+            "critic",
+            "critic_target",
+            "_critic_forward",
+            "_critic_target_forward",
+            "_actor_params",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
+        saved_pytorch_variables = []
+        if self.ent_coef_optimizer is not None:
+            state_dicts.append("ent_coef_optimizer")
+            saved_pytorch_variables.append("log_ent_coef")
+        else:
+            saved_pytorch_variables.append("ent_coef_tensor")
+        if self.cql_alpha_optimizer is not None:
+            state_dicts.append("cql_alpha_optimizer")
+            saved_pytorch_variables.append("log_cql_alpha")
+        return state_dicts, saved_pytorch_variables

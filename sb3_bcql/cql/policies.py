@@ -1,0 +1,58 @@
+"""Policies of CQL: SB3's SAC policy, with observation normalisation and batched action sampling."""
+
+from __future__ import annotations
+
+import math
+
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.sac.policies import SACPolicy
+
+from sb3_bcql.common.policies import NormalizedObservationMixin
+
+#: SB3's ``SquashedDiagGaussianDistribution`` epsilon in ``log(1 - tanh(u)^2 + eps)``
+TANH_EPS = 1e-6
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+class CQLPolicy(NormalizedObservationMixin, SACPolicy):
+    """SB3's ``SACPolicy`` (actor, ``n_critics`` Q-networks and their targets) for offline data.
+
+    Takes every argument of :class:`stable_baselines3.sac.policies.SACPolicy`
+    (``net_arch=dict(pi=[...], qf=[...])`` gives the actor and the critics their own
+    architectures, ``n_critics`` the number of Q-networks). Adds an
+    :class:`~sb3_bcql.common.policies.ObservationNormalizer` applied to the raw observations
+    given to ``predict()``; the networks themselves see normalised observations.
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._build_normalizer(self.observation_space)  # type: ignore[arg-type]
+
+
+def sample_squashed_gaussian(
+    mean: th.Tensor, log_std: th.Tensor, n_samples: int
+) -> tuple[th.Tensor, th.Tensor]:
+    """Draw ``n_samples`` tanh-squashed Gaussian actions per row from one set of parameters.
+
+    The same density as SB3's ``SquashedDiagGaussianDistribution``, but one actor forward
+    serves all samples.
+
+    :param mean: ``(batch, action_dim)`` pre-tanh means
+    :param log_std: ``(batch, action_dim)`` pre-tanh log standard deviations
+    :param n_samples: samples per row
+    :return: actions ``(n_samples, batch, action_dim)`` in ``[-1, 1]`` and their log-densities
+        ``(n_samples, batch)``
+    """
+    std = log_std.exp()
+    noise = th.randn((n_samples, *mean.shape), device=mean.device, dtype=mean.dtype)
+    gaussian = mean + std * noise
+    actions = th.tanh(gaussian)
+    log_prob = (-0.5 * noise.pow(2) - log_std - 0.5 * LOG_2PI).sum(-1)
+    log_prob = log_prob - th.log(1.0 - actions.pow(2) + TANH_EPS).sum(-1)
+    return actions, log_prob
+
+
+MlpPolicy = CQLPolicy
+
+__all__ = ["BasePolicy", "CQLPolicy", "MlpPolicy", "sample_squashed_gaussian"]

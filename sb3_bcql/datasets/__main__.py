@@ -1,0 +1,115 @@
+"""``python -m sb3_bcql.datasets build|import-d4rl|list``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from sb3_bcql.datasets.builder import LEVELS, build_datasets
+from sb3_bcql.datasets.d4rl_import import import_d4rl
+
+
+def _ref(args: argparse.Namespace) -> tuple[float, float] | None:
+    if (args.ref_min is None) != (args.ref_max is None):
+        sys.exit("error: give both --ref-min and --ref-max, or neither")
+    return None if args.ref_min is None else (args.ref_min, args.ref_max)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_bcql.datasets", description=__doc__
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    build = sub.add_parser(
+        "build", help="build D4RL-style datasets for a Gymnasium env"
+    )
+    build.add_argument("--env", required=True, help="Gymnasium env id, e.g. Hopper-v5")
+    build.add_argument("--levels", nargs="+", default=["medium"], choices=LEVELS)
+    build.add_argument("--steps", type=int, default=1_000_000, help="steps per dataset")
+    build.add_argument(
+        "--sac-steps",
+        type=int,
+        default=1_000_000,
+        help="online SAC steps of the behaviour learner",
+    )
+    build.add_argument("--seed", type=int, default=0)
+    build.add_argument("--namespace", default="local")
+    build.add_argument("--version", type=int, default=0)
+    build.add_argument(
+        "--behavior-policy", default=None, help="a saved SB3 agent to use as the expert"
+    )
+    build.add_argument(
+        "--ref-min",
+        type=float,
+        default=None,
+        help="random return for the normalised score",
+    )
+    build.add_argument(
+        "--ref-max",
+        type=float,
+        default=None,
+        help="expert return for the normalised score",
+    )
+    build.add_argument(
+        "--overwrite", action="store_true", help="replace datasets that exist"
+    )
+    build.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    imp = sub.add_parser(
+        "import-d4rl", help="convert a D4RL-format hdf5 file into a Minari dataset"
+    )
+    imp.add_argument("file")
+    imp.add_argument("--env", required=True)
+    imp.add_argument(
+        "--id", required=True, help="new dataset id, e.g. local/hopper/medium-v2"
+    )
+    imp.add_argument("--ref-min", type=float, default=None)
+    imp.add_argument("--ref-max", type=float, default=None)
+    imp.add_argument("--overwrite", action="store_true")
+
+    sub.add_parser("list", help="list the local Minari datasets")
+
+    args = parser.parse_args(argv)
+    if args.command == "build":
+        built = build_datasets(
+            args.env,
+            levels=args.levels,
+            n_steps=args.steps,
+            sac_timesteps=args.sac_steps,
+            seed=args.seed,
+            namespace=args.namespace,
+            version=args.version,
+            behavior_policy=args.behavior_policy,
+            ref_scores=_ref(args),
+            overwrite=args.overwrite,
+            progress=not args.quiet,
+        )
+        for dataset in built.values():
+            meta = dataset.storage.metadata
+            print(
+                f"built {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps, "
+                f"ref scores {meta['ref_min_score']:.1f} / {meta['ref_max_score']:.1f}"
+            )
+    elif args.command == "import-d4rl":
+        dataset = import_d4rl(
+            args.file,
+            args.env,
+            args.id,
+            ref_scores=_ref(args),
+            overwrite=args.overwrite,
+        )
+        print(
+            f"imported {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps"
+        )
+    else:
+        import minari
+
+        for dataset_id, meta in minari.list_local_datasets().items():
+            print(
+                f"{dataset_id}\t{meta.get('total_steps')} steps\t{meta.get('total_episodes')} episodes"
+            )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,474 @@
+"""Build D4RL-style Minari datasets locally (random, medium, medium-replay, expert, medium-expert).
+
+The recipes follow D4RL's MuJoCo datasets, with SB3's SAC as the behaviour learner:
+
+- ``random``: uniform random actions;
+- ``expert``: the fully trained SAC agent (or a saved SB3 agent you give), stochastic actions;
+- ``medium``: a SAC checkpoint whose return is about one third of the way from random to expert;
+- ``medium-replay``: every transition SAC collected while training up to that checkpoint;
+- ``medium-expert``: medium and expert episodes, half of the steps each.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import re
+import shutil
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import minari
+import numpy as np
+from minari import MinariDataset
+from minari.data_collector import EpisodeBuffer
+from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from tqdm.auto import tqdm
+
+LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+
+#: D4RL's reference returns (random, expert) of the locomotion tasks
+D4RL_REF_SCORES = {
+    "halfcheetah": (-280.178953, 12135.0),
+    "hopper": (-20.272305, 3234.3),
+    "walker2d": (1.629008, 4592.3),
+    "ant": (-325.6, 3879.7),
+}
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+
+def env_short_name(env_id: str) -> str:
+    """``"Hopper-v5"`` → ``"hopper"``, ``"ns/InvertedPendulum-v5"`` → ``"invertedpendulum"``."""
+    name = env_id.split("/")[-1]
+    name = re.sub(r"-v\d+$", "", name)
+    return name.lower()
+
+
+def default_dataset_id(
+    env_id: str, level: str, namespace: str = "local", version: int = 0
+) -> str:
+    """The id the builder gives a dataset: ``local/hopper/medium-v0``."""
+    return f"{namespace}/{env_short_name(env_id)}/{level}-v{version}"
+
+
+def build_command(env_id: str, level: str) -> str:
+    """The shell command that builds a dataset (for error messages and docs)."""
+    return f"python -m sb3_bcql.datasets build --env {env_id} --levels {level}"
+
+
+def collect_episodes(
+    env: gym.Env,
+    policy: PolicyFn,
+    n_steps: int,
+    seed: int | None = None,
+    desc: str = "collecting",
+    progress: bool = True,
+) -> list[EpisodeBuffer]:
+    """Roll ``policy`` out for ``n_steps`` steps (the last episode is truncated at the budget).
+
+    Each episode holds T+1 observations and T actions/rewards/terminations/truncations.
+    """
+    episodes: list[EpisodeBuffer] = []
+    obs, _ = env.reset(seed=seed)
+    ep_obs, ep_act, ep_rew, ep_term, ep_trunc = [obs], [], [], [], []
+    for step in tqdm(range(n_steps), desc=desc, disable=not progress, mininterval=1.0):
+        action = policy(obs)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        truncated = truncated or step == n_steps - 1
+        ep_obs.append(obs)
+        ep_act.append(action)
+        ep_rew.append(float(reward))
+        ep_term.append(bool(terminated))
+        ep_trunc.append(bool(truncated) and not terminated)
+        if terminated or truncated:
+            episodes.append(
+                _episode(len(episodes), ep_obs, ep_act, ep_rew, ep_term, ep_trunc)
+            )
+            if step < n_steps - 1:
+                obs, _ = env.reset()
+                ep_obs, ep_act, ep_rew, ep_term, ep_trunc = [obs], [], [], [], []
+    return episodes
+
+
+def _episode(index: int, obs, act, rew, term, trunc) -> EpisodeBuffer:  # type: ignore[no-untyped-def]
+    return EpisodeBuffer(
+        id=index,
+        observations=np.asarray(obs),
+        actions=np.asarray(act),
+        rewards=np.asarray(rew, dtype=np.float64),
+        terminations=np.asarray(term, dtype=bool),
+        truncations=np.asarray(trunc, dtype=bool),
+    )
+
+
+def mean_return(
+    env: gym.Env, policy: PolicyFn, n_episodes: int, seed: int | None = None
+) -> float:
+    """Mean undiscounted return of ``policy`` over ``n_episodes`` full episodes."""
+    returns = []
+    obs, _ = env.reset(seed=seed)
+    for _ in range(n_episodes):
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+        obs, _ = env.reset()
+    return float(np.mean(returns))
+
+
+def random_policy(env: gym.Env) -> PolicyFn:
+    return lambda _obs: env.action_space.sample()
+
+
+def agent_policy(agent: BaseAlgorithm, deterministic: bool = False) -> PolicyFn:
+    return lambda obs: agent.predict(obs, deterministic=deterministic)[0]
+
+
+def replay_episodes(
+    buffer: ReplayBuffer, agent: BaseAlgorithm, n_steps: int
+) -> list[EpisodeBuffer]:
+    """The first ``n_steps`` transitions of a SAC replay buffer, split into Minari episodes.
+
+    SB3 stores actions scaled to [-1, 1] and the true final observation of each episode in
+    ``next_observations``; ``timeouts`` marks the truncated ends.
+    """
+    obs = buffer.observations[:n_steps, 0]
+    next_obs = buffer.next_observations[:n_steps, 0]
+    actions = agent.policy.unscale_action(buffer.actions[:n_steps, 0])
+    rewards = buffer.rewards[:n_steps, 0]
+    dones = buffer.dones[:n_steps, 0].astype(bool)
+    timeouts = buffer.timeouts[:n_steps, 0].astype(bool)
+    ends = list(np.flatnonzero(dones))
+    if not ends or ends[-1] != n_steps - 1:
+        ends.append(n_steps - 1)
+    episodes, start = [], 0
+    for end in ends:
+        terminations = dones[start : end + 1] & ~timeouts[start : end + 1]
+        truncations = ~terminations & (
+            dones[start : end + 1] | (np.arange(start, end + 1) == n_steps - 1)
+        )
+        truncations[:-1] = False
+        episodes.append(
+            _episode(
+                len(episodes),
+                np.concatenate([obs[start : end + 1], next_obs[end : end + 1]]),
+                actions[start : end + 1],
+                rewards[start : end + 1],
+                terminations,
+                truncations,
+            )
+        )
+        start = end + 1
+    return episodes
+
+
+class _CheckpointReturns(BaseCallback):
+    """Evaluates SAC every ``eval_freq`` steps and keeps a copy of the actor's weights."""
+
+    def __init__(self, env: gym.Env, eval_freq: int, n_episodes: int, seed: int):
+        super().__init__()
+        self.eval_env, self.eval_freq, self.n_episodes, self.seed = (
+            env,
+            eval_freq,
+            n_episodes,
+            seed,
+        )
+        self.checkpoints: list[tuple[int, float, dict]] = []
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.eval_freq == 0:
+            ret = mean_return(
+                self.eval_env,
+                agent_policy(self.model),
+                self.n_episodes,
+                seed=self.seed + self.n_calls,
+            )
+            state = {
+                k: v.detach().clone()
+                for k, v in self.model.policy.actor.state_dict().items()
+            }
+            self.checkpoints.append((self.num_timesteps, ret, state))
+        return True
+
+
+@dataclass
+class BehaviorAgents:
+    """What training the SAC behaviour learner gives the recipes."""
+
+    expert: BaseAlgorithm
+    random_return: float
+    expert_return: float
+    medium: BaseAlgorithm | None = None
+    medium_return: float | None = None
+    medium_step: int | None = None
+    replay: ReplayBuffer | None = None
+    log: list[tuple[int, float]] = field(default_factory=list)
+
+
+def train_behavior(
+    env_id: str,
+    sac_timesteps: int,
+    seed: int = 0,
+    eval_freq: int | None = None,
+    eval_episodes: int = 5,
+    sac_kwargs: dict | None = None,
+    progress: bool = True,
+) -> BehaviorAgents:
+    """Train SB3 SAC online; the final agent is the expert, the checkpoint nearest one third of the
+    way from random to expert return is the medium agent, its replay buffer up to then medium-replay."""
+    env = gym.make(env_id)
+    eval_env = gym.make(env_id)
+    random_ret = mean_return(
+        eval_env, random_policy(eval_env), max(eval_episodes, 10), seed=seed + 10_000
+    )
+    eval_freq = eval_freq or max(sac_timesteps // 20, 1)
+    kwargs = dict(
+        buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10)
+    )
+    kwargs.update(sac_kwargs or {})
+    agent = SAC("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
+    checkpoints = _CheckpointReturns(eval_env, eval_freq, eval_episodes, seed + 20_000)
+    agent.learn(sac_timesteps, callback=checkpoints, progress_bar=progress)
+    expert_ret = mean_return(
+        eval_env, agent_policy(agent), eval_episodes, seed=seed + 30_000
+    )
+    target = random_ret + (expert_ret - random_ret) / 3.0
+    step, medium_ret, state = min(
+        checkpoints.checkpoints, key=lambda c: abs(c[1] - target)
+    )
+    medium = SAC(
+        "MlpPolicy", env, seed=seed, verbose=0, buffer_size=1, learning_starts=0
+    )
+    medium.policy.actor.load_state_dict(state)
+    return BehaviorAgents(
+        expert=agent,
+        random_return=random_ret,
+        expert_return=expert_ret,
+        medium=medium,
+        medium_return=medium_ret,
+        medium_step=step,
+        replay=agent.replay_buffer,
+        log=[(s, r) for s, r, _ in checkpoints.checkpoints],
+    )
+
+
+def load_agent(path: str | pathlib.Path) -> BaseAlgorithm:
+    """Load a saved SB3 agent of any of SB3's algorithms (or of this package's)."""
+    import stable_baselines3 as sb3
+
+    from sb3_bcql import CQL
+
+    path = pathlib.Path(path)
+    if not path.exists() and not path.with_suffix(".zip").exists():
+        raise FileNotFoundError(f"No saved agent at {path}.")
+    errors = []
+    for cls in (SAC, sb3.TD3, sb3.DDPG, sb3.PPO, sb3.A2C, CQL):
+        try:
+            return cls.load(path, device="cpu")
+        except Exception as error:  # noqa: BLE001 - try the next algorithm
+            errors.append(f"{cls.__name__}: {error}")
+    raise ValueError(
+        f"{path} is not a saved SB3 agent this package can load:\n" + "\n".join(errors)
+    )
+
+
+def build_datasets(
+    env_id: str,
+    levels: Sequence[str] = ("medium",),
+    n_steps: int = 1_000_000,
+    sac_timesteps: int = 1_000_000,
+    seed: int = 0,
+    namespace: str = "local",
+    version: int = 0,
+    behavior_policy: str | pathlib.Path | BaseAlgorithm | None = None,
+    ref_scores: tuple[float, float] | None = None,
+    sac_kwargs: dict | None = None,
+    eval_episodes: int = 5,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict[str, MinariDataset]:
+    """Build D4RL-style Minari datasets for a Box-action Gymnasium env, under ``MINARI_DATASETS_PATH``.
+
+    :param env_id: a registered Gymnasium env id with Box observation and action spaces
+    :param levels: any of ``random``, ``medium``, ``medium-replay``, ``expert``, ``medium-expert``
+    :param n_steps: steps per dataset (``medium-replay`` holds what SAC collected up to the
+        medium checkpoint instead; ``medium-expert`` holds ``n_steps`` of each half)
+    :param sac_timesteps: online SAC steps to train the behaviour learner (the expert)
+    :param seed: seed of SAC and of the rollouts
+    :param namespace: dataset ids are ``{namespace}/{env}/{level}-v{version}``
+    :param version: see ``namespace``
+    :param behavior_policy: a saved SB3 agent (path or model) to use as the expert instead of
+        training SAC (``medium``/``medium-replay`` still train SAC)
+    :param ref_scores: ``(random return, expert return)`` for the normalised score; default:
+        D4RL's for halfcheetah/hopper/walker2d/ant, measured returns otherwise
+    :param sac_kwargs: extra arguments for SB3's ``SAC``
+    :param eval_episodes: episodes per return measurement
+    :param overwrite: replace datasets that already exist (otherwise they are an error)
+    :param progress: show progress bars
+    :return: the built datasets by level
+    """
+    unknown = [level for level in levels if level not in LEVELS]
+    if unknown:
+        raise ValueError(
+            f"Unknown dataset level(s) {unknown}; choose from {list(LEVELS)}."
+        )
+    if n_steps < 1 or sac_timesteps < 1:
+        raise ValueError("`n_steps` and `sac_timesteps` must be positive.")
+    env = gym.make(env_id)
+    for name, space in (
+        ("action", env.action_space),
+        ("observation", env.observation_space),
+    ):
+        if not isinstance(space, gym.spaces.Box):
+            raise ValueError(
+                f"{env_id} has a {type(space).__name__} {name} space; the builder needs Box spaces."
+            )
+    ids = {
+        level: default_dataset_id(env_id, level, namespace, version) for level in levels
+    }
+    root = pathlib.Path(minari.storage.get_dataset_path())
+    existing = [i for i in ids.values() if (root / i).exists()]
+    if existing and not overwrite:
+        raise FileExistsError(
+            f"Dataset(s) {existing} already exist under {root}; pass overwrite=True to rebuild."
+        )
+
+    short = env_short_name(env_id)
+    wanted = set(levels)
+    needs_sac = bool({"medium", "medium-replay", "medium-expert"} & wanted) or (
+        behavior_policy is None
+        and (
+            "expert" in wanted or (ref_scores is None and short not in D4RL_REF_SCORES)
+        )
+    )
+    behavior = None
+    if needs_sac:
+        behavior = train_behavior(
+            env_id,
+            sac_timesteps,
+            seed,
+            eval_episodes=eval_episodes,
+            sac_kwargs=sac_kwargs,
+            progress=progress,
+        )
+    expert = behavior.expert if behavior is not None else None
+    if behavior_policy is not None:
+        expert = (
+            behavior_policy
+            if isinstance(behavior_policy, BaseAlgorithm)
+            else load_agent(behavior_policy)
+        )
+
+    if ref_scores is None:
+        if short in D4RL_REF_SCORES:
+            ref_scores = D4RL_REF_SCORES[short]
+        else:
+            assert expert is not None
+            if behavior is not None and expert is behavior.expert:
+                low, high = behavior.random_return, behavior.expert_return
+            else:
+                low = mean_return(
+                    env, random_policy(env), max(eval_episodes, 10), seed=seed + 10_000
+                )
+                high = mean_return(
+                    env, agent_policy(expert), eval_episodes, seed=seed + 30_000
+                )
+            ref_scores = (low, high)
+
+    def rollout(
+        policy: PolicyFn, steps: int, offset: int, desc: str
+    ) -> list[EpisodeBuffer]:
+        return collect_episodes(
+            env, policy, steps, seed=seed + offset, desc=desc, progress=progress
+        )
+
+    cache: dict[str, list[EpisodeBuffer]] = {}
+
+    def episodes_of(level: str) -> list[EpisodeBuffer]:
+        if level in cache:
+            return cache[level]
+        if level == "random":
+            eps = rollout(random_policy(env), n_steps, 1, "random")
+        elif level == "expert":
+            assert expert is not None
+            eps = rollout(agent_policy(expert), n_steps, 2, "expert")
+        elif level == "medium":
+            assert behavior is not None and behavior.medium is not None
+            eps = rollout(agent_policy(behavior.medium), n_steps, 3, "medium")
+        elif level == "medium-replay":
+            assert (
+                behavior is not None
+                and behavior.replay is not None
+                and behavior.medium_step is not None
+            )
+            eps = replay_episodes(
+                behavior.replay, behavior.expert, behavior.medium_step
+            )
+        else:  # medium-expert
+            eps = [*episodes_of("medium"), *episodes_of("expert")]
+            eps = [_renumber(e, i) for i, e in enumerate(eps)]
+        cache[level] = eps
+        return eps
+
+    built = {}
+    for level in levels:
+        episodes = episodes_of(level)
+        dataset_id = ids[level]
+        if overwrite and (root / dataset_id).exists():
+            shutil.rmtree(root / dataset_id)
+        with warnings.catch_warnings():
+            warnings.filterwarnings(
+                "ignore",
+                message=r"`(code_permalink|author|author_email)` is set to None",
+            )
+            built[level] = _create(
+                dataset_id=dataset_id,
+                buffer=episodes,
+                env=env_id,
+                eval_env=env_id,
+                algorithm_name=f"sb3_bcql D4RL-style {level} (SB3 SAC behaviour learner)",
+                ref_min_score=float(ref_scores[0]),
+                ref_max_score=float(ref_scores[1]),
+                description=_description(
+                    env_id, level, n_steps, sac_timesteps, seed, behavior
+                ),
+                data_format="hdf5",
+            )
+    return built
+
+
+def _create(**kwargs) -> MinariDataset:  # type: ignore[no-untyped-def]
+    return minari.create_dataset_from_buffers(
+        author="sb3_bcql dataset builder", **kwargs
+    )
+
+
+def _renumber(episode: EpisodeBuffer, index: int) -> EpisodeBuffer:
+    return EpisodeBuffer(
+        id=index,
+        observations=episode.observations,
+        actions=episode.actions,
+        rewards=episode.rewards,
+        terminations=episode.terminations,
+        truncations=episode.truncations,
+    )
+
+
+def _description(
+    env_id: str, level: str, n_steps: int, sac_timesteps: int, seed: int, behavior
+) -> str:  # type: ignore[no-untyped-def]
+    text = f"D4RL-style '{level}' data on {env_id}, {n_steps} steps, seed {seed}, built by sb3_bcql."
+    if behavior is not None:
+        text += (
+            f" Behaviour learner: SB3 SAC, {sac_timesteps} steps; random return {behavior.random_return:.1f}, "
+            f"expert return {behavior.expert_return:.1f}, medium checkpoint at step {behavior.medium_step} "
+            f"with return {behavior.medium_return:.1f}."
+        )
+    return text
