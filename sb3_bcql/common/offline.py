@@ -11,6 +11,7 @@ from collections import deque
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
@@ -54,6 +55,20 @@ class OfflineProgressBarCallback(ProgressBarCallback):
         return True
 
 
+class SpacesOnlyEnv(gym.Env):
+    """Stands in for the env of a dataset that records none: it has the spaces, and cannot be stepped."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space):
+        self.observation_space = observation_space
+        self.action_space = action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
+        raise RuntimeError("The dataset records no env: pass `env=` to the model to evaluate it.")
+
+    def step(self, action):  # type: ignore[no-untyped-def]
+        raise RuntimeError("The dataset records no env: pass `env=` to the model to evaluate it.")
+
+
 class OfflineAlgorithm(OffPolicyAlgorithm):
     """Base of the offline algorithms: ``learn()`` runs gradient steps on a fixed dataset.
 
@@ -90,6 +105,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {}
+    #: RNG states saved with the model, so that a loaded model continues a run exactly
+    _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state")
 
     def __init__(
         self,
@@ -184,7 +201,11 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self.policy = self.policy.to(self.device)
         self._convert_train_freq()
         self._metric_sums, self._metric_counts = {}, {}
+        self.rng_state = th.get_rng_state()
+        self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
+        self._restore_rng_on_learn = False
         if self.dataset is not None:
+            self.dataset = resolve_dataset(self.dataset, download=self.download)
             self._fill_buffer()
 
     def _fill_buffer(self) -> None:
@@ -275,6 +296,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             )
         if total_timesteps < 0:
             raise ValueError(f"`total_timesteps` must be >= 0, got {total_timesteps}.")
+        if self.env is None:
+            # callbacks read `training_env`: give them the dataset's env (it is never stepped here)
+            self.env = self._wrap_env(self._dataset_env(), self.verbose)
         # BaseAlgorithm._setup_learn, less the env reset: offline learning steps no env.
         self.start_time = time.time_ns()
         if self.ep_info_buffer is None or reset_num_timesteps:
@@ -288,11 +312,24 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self._total_timesteps = total_timesteps
         self._num_timesteps_at_start = self.num_timesteps
         self._metric_sums, self._metric_counts = {}, {}
+        if self._restore_rng_on_learn:
+            # continue exactly where the saved model stopped (global torch RNG and batch sampler)
+            th.set_rng_state(self.rng_state.cpu())
+            assert isinstance(self.replay_buffer, OfflineReplayBuffer)
+            if self.sampler_rng_state.numel() > 0 and self.replay_buffer.generator.device.type == "cpu":
+                self.replay_buffer.generator.set_state(self.sampler_rng_state.cpu())
+            self._restore_rng_on_learn = False
         if not self._custom_logger:
             self._logger = configure_logger(
                 self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps
             )
         return total_timesteps, self._init_callback(callback, progress_bar)
+
+    def _dataset_env(self) -> gym.Env:
+        """The dataset's evaluation env, or an env with only its spaces when it records none."""
+        if self.dataset is not None and dataset_env_id(self.dataset) is not None:
+            return self.dataset.recover_environment(eval_env=True)
+        return SpacesOnlyEnv(self.observation_space, self.action_space)
 
     def learn(
         self: SelfOfflineAlgorithm,
@@ -388,6 +425,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         if not isinstance(path, (str, os.PathLike)):
             super().save(path, exclude=exclude, include=include)
             return
+        self.rng_state = th.get_rng_state()
+        if isinstance(self.replay_buffer, OfflineReplayBuffer) and self.replay_buffer.generator.device.type == "cpu":
+            self.sampler_rng_state = self.replay_buffer.generator.get_state()
         final = pathlib.Path(path)
         if final.suffix == "":
             final = final.with_suffix(".zip")
@@ -404,3 +444,28 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             if os.path.exists(tmp_name):
                 os.remove(tmp_name)
             raise
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfOfflineAlgorithm],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        dataset: DatasetLike | None = None,
+        download: bool = False,
+        **kwargs: Any,
+    ) -> SelfOfflineAlgorithm:
+        """Load a saved model (SB3's ``load``); no dataset is needed to ``predict()``.
+
+        :param dataset: attach this dataset, to continue training with ``learn()``
+        :param download: fetch a missing ``dataset`` id from the Minari hub
+        Other parameters: see :meth:`stable_baselines3.common.base_class.BaseAlgorithm.load`.
+        """
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        model._restore_rng_on_learn = True
+        if dataset is not None:
+            model.set_dataset(dataset, download=download)
+        return model

@@ -162,7 +162,7 @@ class CQL(OfflineAlgorithm):
             verbose=verbose,
             seed=seed,
             device=device,
-            _init_setup_model=False,
+            _init_setup_model=_init_setup_model,
         )
         self.actor_learning_rate = actor_learning_rate
         self.ent_coef = ent_coef
@@ -488,7 +488,7 @@ class CQL(OfflineAlgorithm):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
-        saved_pytorch_variables = []
+        saved_pytorch_variables = list(self._rng_variables)
         if self.ent_coef_optimizer is not None:
             state_dicts.append("ent_coef_optimizer")
             saved_pytorch_variables.append("log_ent_coef")
