@@ -208,16 +208,20 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             self.dataset = resolve_dataset(self.dataset, download=self.download)
             self._fill_buffer()
 
-    def _fill_buffer(self) -> None:
-        """Read the dataset once into the buffer; set the normalisation statistics on the policy."""
+    def _fill_buffer(self, obs_stats: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Read the dataset once into the buffer; set the normalisation statistics on the policy.
+
+        :param obs_stats: normalise with these ``(mean, std)`` instead of the dataset's own
+        """
         assert self.dataset is not None
         transitions = load_transitions(self.dataset)
         obs_mean = obs_std = None
         if self.normalize_observations:
-            obs_mean = transitions.observations.mean(axis=0, dtype=np.float64)
-            obs_std = (
-                transitions.observations.std(axis=0, dtype=np.float64) + OBS_STD_EPS
-            )
+            if obs_stats is None:
+                obs_mean = transitions.observations.mean(axis=0, dtype=np.float64)
+                obs_std = transitions.observations.std(axis=0, dtype=np.float64) + OBS_STD_EPS
+            else:
+                obs_mean, obs_std = obs_stats
             self.policy.obs_normalizer.set_statistics(obs_mean, obs_std)
         self.replay_buffer = OfflineReplayBuffer(
             transitions,
@@ -234,30 +238,16 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     def set_dataset(self, dataset: DatasetLike, download: bool = False) -> None:
         """Attach a dataset to a (loaded) model so that ``learn()`` can continue.
 
-        The normalisation statistics of a model that normalises stay the ones it was trained with.
+        A model that normalises keeps the statistics it was trained with.
         """
         resolved = resolve_dataset(dataset, download=download)
         check_spaces(resolved, self.observation_space, self.action_space)
         self.dataset, self.dataset_id = resolved, resolved.id
         self.ref_scores = reference_scores(resolved)
         self.eval_env_id = dataset_env_id(resolved)
-        stats = None
-        if self.normalize_observations:
-            stats = (
-                self.policy.obs_normalizer.mean.clone(),
-                self.policy.obs_normalizer.std.clone(),
-            )
-        self._fill_buffer()
-        if stats is not None:
-            # keep the trained statistics: renormalise the buffer from the fresh ones to the saved ones
-            buffer = self.replay_buffer
-            assert isinstance(buffer, OfflineReplayBuffer)
-            fresh = self.policy.obs_normalizer
-            buffer.observations.mul_(fresh.std).add_(fresh.mean).sub_(stats[0]).div_(
-                stats[1]
-            )
-            fresh.mean.copy_(stats[0])
-            fresh.std.copy_(stats[1])
+        normalizer = self.policy.obs_normalizer
+        stats = (normalizer.mean.cpu().numpy().copy(), normalizer.std.cpu().numpy().copy())
+        self._fill_buffer(stats if self.normalize_observations else None)
 
     def _excluded_save_params(self) -> list[str]:
         return [

@@ -251,8 +251,11 @@ class CQL(OfflineAlgorithm):
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         progress = self._current_progress_remaining
-        update_learning_rate(self.critic.optimizer, self.lr_schedule(progress))
-        update_learning_rate(self.actor.optimizer, self.actor_lr_schedule(progress))
+        critic_lr, actor_lr = self.lr_schedule(progress), self.actor_lr_schedule(progress)
+        update_learning_rate(self.critic.optimizer, critic_lr)
+        update_learning_rate(self.actor.optimizer, actor_lr)
+        self.logger.record("train/learning_rate", critic_lr)
+        self.logger.record("train/actor_learning_rate", actor_lr)
         for _ in range(gradient_steps):
             batch = self.replay_buffer.sample(batch_size)  # type: ignore[union-attr]
             self._update(batch)

@@ -1,0 +1,180 @@
+"""CQL: the loss against independent computations, SAC equivalence, determinism, save/load, learning."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.logger import Logger
+from torch.distributions import Normal
+
+from sb3_bcql import CQL, NonFiniteLossError
+
+TINY = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
+
+
+def flat(module):
+    return th.cat([p.detach().flatten() for p in module.parameters()])
+
+
+def test_conservative_term_matches_straightforward_computation(pendulum_random):
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
+    batch = model.replay_buffer.sample(6)
+    obs, actions, next_obs = batch.observations, batch.actions, batch.next_observations
+    n, b, a_dim = model.cql_n_actions, len(obs), actions.shape[1]
+    with th.no_grad():
+        mean, log_std, _ = model.actor.get_action_dist_params(th.cat([obs, next_obs]))
+        th.manual_seed(5)
+        q_data, q_sampled = model._q_data_and_sampled(obs, actions, mean, log_std)
+        gap = (th.logsumexp(q_sampled, dim=1) - q_data).mean(dim=1)
+
+        th.manual_seed(5)  # the same draws, in the same order: uniform, then Gaussian noise
+        uniform = th.empty((n, b, a_dim)).uniform_(-1.0, 1.0)
+        noise = th.randn((n, 2 * b, a_dim))
+        expected = []
+        for i, q_net in enumerate(model.critic.q_networks):
+
+            def q(state, action, q_net=q_net):
+                return q_net(th.cat([state, action]).unsqueeze(0)).item()
+
+            gaps = []
+            for k in range(b):
+                values = [q(obs[k], uniform[j, k]) - a_dim * math.log(0.5) for j in range(n)]
+                for offset in (0, b):  # pi(.|s), then pi(.|s') -- both evaluated at s
+                    dist = Normal(mean[offset + k], log_std[offset + k].exp())
+                    for j in range(n):
+                        pre_tanh = mean[offset + k] + log_std[offset + k].exp() * noise[j, offset + k]
+                        action = th.tanh(pre_tanh)
+                        log_p = dist.log_prob(pre_tanh).sum() - th.log(1 - action**2 + 1e-6).sum()
+                        values.append(q(obs[k], action) - log_p.item())
+                m = max(values)
+                logsumexp = m + math.log(sum(math.exp(v - m) for v in values))
+                gaps.append(logsumexp - q(obs[k], actions[k]))
+            expected.append(np.mean(gaps))
+    np.testing.assert_allclose(gap.numpy(), expected, rtol=1e-4, atol=1e-4)
+
+
+def test_alpha_zero_with_entropy_backup_matches_sac(pendulum_random):
+    kwargs = dict(policy_kwargs=dict(net_arch=[32, 32]), batch_size=32, learning_rate=3e-4, seed=0)
+    cql = CQL(
+        "MlpPolicy",
+        "Pendulum-v1",
+        dataset=pendulum_random,
+        cql_alpha=0.0,
+        backup_entropy=True,
+        normalize_observations=False,
+        actor_learning_rate=None,
+        **kwargs,
+    )
+    sac = SAC("MlpPolicy", "Pendulum-v1", learning_starts=0, **kwargs)
+    sac.set_logger(Logger(folder=None, output_formats=[]))
+    cql.set_logger(Logger(folder=None, output_formats=[]))
+    missing, unexpected = sac.policy.load_state_dict(cql.policy.state_dict(), strict=False)
+    assert not missing and all(k.startswith("obs_normalizer") for k in unexpected)
+    batch = cql.replay_buffer.sample(32)
+    cql.replay_buffer.sample = lambda *_args, **_kw: batch
+    sac.replay_buffer.sample = lambda *_args, **_kw: batch
+    before = flat(cql.critic)
+    th.manual_seed(123)
+    sac.train(gradient_steps=1, batch_size=32)
+    th.manual_seed(123)
+    cql.train(gradient_steps=1, batch_size=32)
+    step = (flat(sac.critic) - before).abs().max().item()
+    assert step > 1e-4  # the update did move the critic (Adam's first step is ~lr = 3e-4)
+    # SAC halves its critic loss. Adam's first step is scale-free except where |grad| ~ eps = 1e-8:
+    # measured over 5 seeds, at most 0.16% of critic weights differ by more than 1e-6, the worst by
+    # 3.4e-5 (a tenth of a step). The actor, which sees the updated critic in both, matches to 1e-8.
+    for ours, theirs in ((cql.critic, sac.critic), (cql.critic_target, sac.critic_target)):
+        diff = (flat(ours) - flat(theirs)).abs()
+        assert (diff > 1e-6).float().mean().item() < 0.005
+        assert diff.max().item() < 1e-4
+    np.testing.assert_allclose(flat(cql.actor).numpy(), flat(sac.actor).numpy(), atol=1e-6, rtol=0)
+    assert cql.log_ent_coef.item() == pytest.approx(sac.log_ent_coef.item(), abs=1e-6)
+
+
+def test_fixed_seed_is_deterministic(pendulum_random):
+    def run():
+        return flat(CQL("MlpPolicy", None, dataset=pendulum_random, **TINY).learn(25).policy)
+
+    first, second = run(), run()
+    assert th.equal(first, second)
+    other = flat(CQL("MlpPolicy", None, dataset=pendulum_random, **{**TINY, "seed": 1}).learn(25).policy)
+    assert not th.equal(first, other)
+
+
+@pytest.mark.parametrize("options", [{}, {"cql_lagrange": True, "ent_coef": 0.1}])
+def test_save_load_continues_identically(pendulum_random, tmp_path, options):
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY, **options).learn(20)
+    model.save(tmp_path / "m")
+    # continue the original first: building a model reseeds torch's global RNG, as in SB3
+    optimizer_steps = float(model.actor.optimizer.state_dict()["state"][0]["step"])
+    model.learn(15, reset_num_timesteps=False)
+    loaded = CQL.load(tmp_path / "m", dataset=pendulum_random)
+    assert loaded.actor.optimizer.state_dict()["state"][0]["step"] == optimizer_steps == 20
+    for name in ("log_cql_alpha", "log_ent_coef", "ent_coef_tensor"):
+        if getattr(model, name, None) is not None:
+            assert getattr(loaded, name) is not None, name
+    loaded.learn(15, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 35
+    assert th.equal(flat(model.policy), flat(loaded.policy))
+
+
+def test_non_finite_loss_stops_before_the_update(pendulum_random):
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
+    model.learn(3)
+    model.replay_buffer.rewards[:] = float("nan")
+    critic_before = flat(model.critic)
+    with pytest.raises(NonFiniteLossError, match=r"critic_loss at gradient step 4"):
+        model.learn(5, reset_num_timesteps=False)
+    assert th.equal(flat(model.critic), critic_before)
+
+
+def test_lagrange_and_max_backup_log_their_terms(pendulum_random, tmp_path):
+    from stable_baselines3.common.logger import configure
+
+    model = CQL(
+        "MlpPolicy", None, dataset=pendulum_random, cql_lagrange=True, cql_max_target_backup=True, **TINY
+    )
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(10, log_interval=10)
+    text = (tmp_path / "progress.csv").read_text()
+    for key in ("train/cql_alpha_loss", "train/cql_alpha", "train/cql_action_gap", "train/q_sampled_logsumexp"):
+        assert key in text
+    assert model.log_cql_alpha.item() != 0.0  # the multiplier moved
+
+
+def test_bf16_matches_fp32_up_to_rounding(pendulum_random):
+    fp32 = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
+    bf16 = CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **TINY)
+    batch = fp32.replay_buffer.sample(64)
+    losses = {}
+    for name, model in (("fp32", fp32), ("bf16", bf16)):
+        model.replay_buffer.sample = lambda *_a, **_k: batch
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        th.manual_seed(0)
+        model.train(1, 64)
+        losses[name] = model._metric_sums["train/critic_loss"].item()
+    assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.03)
+
+
+def test_net_arch_and_critics_from_policy_kwargs(pendulum_random):
+    model = CQL(
+        "MlpPolicy",
+        None,
+        dataset=pendulum_random,
+        policy_kwargs=dict(net_arch=dict(pi=[8], qf=[12, 12]), n_critics=3),
+        batch_size=8,
+    ).learn(2)
+    assert len(model.critic.q_networks) == 3
+    assert model.actor.latent_pi[0].out_features == 8
+    assert model.critic.q_networks[0][0].out_features == 12
+
+
+def test_env_spaces_dtype_kept(pendulum_random):
+    model = CQL("MlpPolicy", gym.make("Pendulum-v1"), dataset=pendulum_random, **TINY)
+    assert model.observation_space.dtype == gym.make("Pendulum-v1").observation_space.dtype
+    assert model.replay_buffer.observations.dtype == th.float32
