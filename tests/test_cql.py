@@ -36,7 +36,7 @@ def test_conservative_term_matches_straightforward_computation(pendulum_random):
         uniform = th.empty((n, b, a_dim)).uniform_(-1.0, 1.0)
         noise = th.randn((n, 2 * b, a_dim))
         expected = []
-        for i, q_net in enumerate(model.critic.q_networks):
+        for q_net in model.critic.q_networks:
 
             def q(state, action, q_net=q_net):
                 return q_net(th.cat([state, action]).unsqueeze(0)).item()
@@ -136,9 +136,7 @@ def test_non_finite_loss_stops_before_the_update(pendulum_random):
 def test_lagrange_and_max_backup_log_their_terms(pendulum_random, tmp_path):
     from stable_baselines3.common.logger import configure
 
-    model = CQL(
-        "MlpPolicy", None, dataset=pendulum_random, cql_lagrange=True, cql_max_target_backup=True, **TINY
-    )
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, cql_lagrange=True, cql_max_target_backup=True, **TINY)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(10, log_interval=10)
     text = (tmp_path / "progress.csv").read_text()

@@ -166,7 +166,9 @@ def test_normalisation_statistics_applied_and_saved(handmade, tmp_path):
     obs = raw[:5]
     with th.no_grad():
         by_hand = model.actor(th.as_tensor((obs - mean) / std), deterministic=True)
-    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], model.policy.unscale_action(by_hand.numpy()), rtol=1e-5)
+    np.testing.assert_allclose(
+        model.predict(obs, deterministic=True)[0], model.policy.unscale_action(by_hand.numpy()), rtol=1e-5
+    )
     model.save(tmp_path / "m")
     loaded = CQL.load(tmp_path / "m")
     np.testing.assert_allclose(loaded.policy.obs_normalizer.std.numpy(), std, rtol=1e-5)

@@ -188,4 +188,6 @@ def test_normalized_score_info_wrapper():
         done = terminated or truncated
         if not done:
             assert "normalized_score" not in info
-    assert info["normalized_score"] == pytest.approx(100 * (total - PENDULUM_REF[0]) / (PENDULUM_REF[1] - PENDULUM_REF[0]))
+    assert info["normalized_score"] == pytest.approx(
+        100 * (total - PENDULUM_REF[0]) / (PENDULUM_REF[1] - PENDULUM_REF[0])
+    )

@@ -93,18 +93,12 @@ class OfflineReplayBuffer(BaseBuffer):
         return self.buffer_size
 
     def add(self, *args, **kwargs) -> None:
-        raise NotImplementedError(
-            "An offline buffer is read-only: it is filled once from a dataset."
-        )
+        raise NotImplementedError("An offline buffer is read-only: it is filled once from a dataset.")
 
-    def sample(
-        self, batch_size: int, env: VecNormalize | None = None
-    ) -> ReplayBufferSamples:
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """Draw ``batch_size`` transitions uniformly, with replacement."""
         if env is not None:
-            raise ValueError(
-                "Offline buffers normalise observations themselves; VecNormalize is not supported."
-            )
+            raise ValueError("Offline buffers normalise observations themselves; VecNormalize is not supported.")
         indices = th.randint(
             self.buffer_size,
             (batch_size,),
@@ -113,9 +107,7 @@ class OfflineReplayBuffer(BaseBuffer):
         )
         return self._get_samples(indices)
 
-    def _get_samples(
-        self, batch_inds: th.Tensor, env: VecNormalize | None = None
-    ) -> ReplayBufferSamples:
+    def _get_samples(self, batch_inds: th.Tensor, env: VecNormalize | None = None) -> ReplayBufferSamples:
         rows = self.obs_index[batch_inds]
         return ReplayBufferSamples(
             observations=self.observations[rows],

@@ -21,7 +21,7 @@ import numpy as np
 from gymnasium import spaces
 from minari import MinariDataset
 
-DatasetLike = Union[str, os.PathLike, MinariDataset]
+DatasetLike = Union[str, os.PathLike, MinariDataset]  # noqa: UP007 - a runtime alias
 
 BUILD_HINT = (
     "Build it locally with `python -m sb3_bcql.datasets build --env <EnvId> --levels <level>` "
@@ -94,9 +94,7 @@ def resolve_dataset(dataset: DatasetLike, download: bool = False) -> MinariDatas
     if path.is_dir():
         data_path = path / "data" if (path / "data").is_dir() else path
         if not (data_path / "metadata.json").exists():
-            raise DatasetError(
-                f"{path} is a folder but holds no Minari dataset (no metadata.json in {data_path})."
-            )
+            raise DatasetError(f"{path} is a folder but holds no Minari dataset (no metadata.json in {data_path}).")
         return MinariDataset(data_path)
     dataset_id = str(dataset)
     local = dataset_root() / dataset_id / "data"
@@ -115,9 +113,7 @@ def dataset_env_id(dataset: MinariDataset) -> str | None:
     return None if spec is None else spec.id
 
 
-def check_spaces(
-    dataset: MinariDataset, observation_space: gym.Space, action_space: gym.Space
-) -> None:
+def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_space: gym.Space) -> None:
     """Refuse a dataset whose spaces the model cannot use, or that differ from the env's."""
     for name, space in (
         ("observation", dataset.observation_space),
@@ -138,18 +134,14 @@ def check_spaces(
                 f"their shapes differ. Use the env the dataset was recorded on "
                 f"({dataset_env_id(dataset) or 'unknown'}) or pass env=None to take it from the dataset."
             )
-        if not (
-            np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)
-        ):
+        if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):
             raise DatasetError(
                 f"The {name} space bounds of dataset '{dataset.id}' ({mine}) differ from the env's ({theirs}). "
                 f"Use the env the dataset was recorded on ({dataset_env_id(dataset) or 'unknown'})."
             )
 
 
-def _check_finite(
-    name: str, values: np.ndarray, episode_id: int, dataset_id: str
-) -> None:
+def _check_finite(name: str, values: np.ndarray, episode_id: int, dataset_id: str) -> None:
     if not np.all(np.isfinite(values)):
         bad = int(np.argwhere(~np.isfinite(values.reshape(len(values), -1)))[0, 0])
         raise DatasetError(
@@ -167,9 +159,7 @@ def load_transitions(dataset: MinariDataset) -> TransitionArrays:
     n_episodes = dataset.total_episodes
     n_steps = dataset.total_steps
     if n_episodes == 0 or n_steps == 0:
-        raise DatasetError(
-            f"Dataset '{dataset.id}' is empty (no episodes or no steps): nothing to train on."
-        )
+        raise DatasetError(f"Dataset '{dataset.id}' is empty (no episodes or no steps): nothing to train on.")
     check_spaces(dataset, dataset.observation_space, dataset.action_space)
     obs_shape = dataset.observation_space.shape
     act_shape = dataset.action_space.shape
@@ -202,9 +192,7 @@ def load_transitions(dataset: MinariDataset) -> TransitionArrays:
         ):
             _check_finite(name, np.asarray(values), ep_id, dataset.id)
         if step + length > n_steps or k >= n_episodes:
-            raise DatasetError(
-                f"Dataset '{dataset.id}' holds more steps than its metadata says ({n_steps})."
-            )
+            raise DatasetError(f"Dataset '{dataset.id}' holds more steps than its metadata says ({n_steps}).")
         observations[row : row + length + 1] = ep_obs
         obs_index[step : step + length] = np.arange(row, row + length)
         actions[step : step + length] = ep_act
@@ -216,9 +204,7 @@ def load_transitions(dataset: MinariDataset) -> TransitionArrays:
         step += length
         row += length + 1
     if step != n_steps:
-        raise DatasetError(
-            f"Dataset '{dataset.id}' holds {step} steps but its metadata says {n_steps}."
-        )
+        raise DatasetError(f"Dataset '{dataset.id}' holds {step} steps but its metadata says {n_steps}.")
     return TransitionArrays(
         observations=observations[:row],
         obs_index=obs_index,
@@ -239,9 +225,7 @@ def reference_scores(dataset: MinariDataset) -> tuple[float, float] | None:
     return float(low), float(high)
 
 
-def normalized_score(
-    returns: np.ndarray | float, ref_scores: tuple[float, float]
-) -> np.ndarray:
+def normalized_score(returns: np.ndarray | float, ref_scores: tuple[float, float]) -> np.ndarray:
     """D4RL's normalised score, ``100 * (R - R_random) / (R_expert - R_random)``."""
     low, high = ref_scores
     return 100.0 * (np.asarray(returns, dtype=np.float64) - low) / (high - low)

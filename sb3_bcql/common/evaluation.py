@@ -43,10 +43,7 @@ class EvaluationResult:
     def __str__(self) -> str:
         text = f"return {self.mean_return:.1f} +/- {self.std_return:.1f}"
         if self.normalized is not None:
-            text = (
-                f"normalized score {self.mean_normalized:.1f} +/- {self.std_normalized:.1f}, "
-                + text
-            )
+            text = f"normalized score {self.mean_normalized:.1f} +/- {self.std_normalized:.1f}, " + text
         return f"{text} ({len(self.returns)} episodes)"
 
 
@@ -115,9 +112,7 @@ class NormalizedEvalCallback(EvalCallback):
     best model by mean return as SB3 does (the normalised score is monotone in it).
     """
 
-    def __init__(
-        self, *args: Any, ref_scores: tuple[float, float] | None = None, **kwargs: Any
-    ):
+    def __init__(self, *args: Any, ref_scores: tuple[float, float] | None = None, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.ref_scores = ref_scores
         self.evaluations_normalized: list[list[float]] = []
@@ -125,11 +120,7 @@ class NormalizedEvalCallback(EvalCallback):
     def _on_step(self) -> bool:
         if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
             return True
-        ref = (
-            self.ref_scores
-            if self.ref_scores is not None
-            else getattr(self.model, "ref_scores", None)
-        )
+        ref = self.ref_scores if self.ref_scores is not None else getattr(self.model, "ref_scores", None)
         episode_rewards, episode_lengths = evaluate_policy(
             self.model,
             self.eval_env,
@@ -167,9 +158,7 @@ class NormalizedEvalCallback(EvalCallback):
             message += f", normalized score={np.mean(normalized):.1f} +/- {np.std(normalized):.1f}"
         if self.verbose >= 1:
             print(message)
-        self.logger.record(
-            "time/total_timesteps", self.num_timesteps, exclude="tensorboard"
-        )
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(self.num_timesteps)
 
         continue_training = True

@@ -142,24 +142,16 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"`tau` must be in (0, 1], got {tau}.")
         if finite_check_freq < 0:
-            raise ValueError(
-                f"`finite_check_freq` must be >= 0, got {finite_check_freq}."
-            )
-        self.dataset = (
-            None if dataset is None else resolve_dataset(dataset, download=download)
-        )
+            raise ValueError(f"`finite_check_freq` must be >= 0, got {finite_check_freq}.")
+        self.dataset = None if dataset is None else resolve_dataset(dataset, download=download)
         self.dataset_id = None if self.dataset is None else self.dataset.id
         self.download = download
         self.normalize_observations = normalize_observations
         self.reward_scale = reward_scale
         self.reward_bias = reward_bias
         self.finite_check_freq = finite_check_freq
-        self.ref_scores = (
-            None if self.dataset is None else reference_scores(self.dataset)
-        )
-        self.eval_env_id = (
-            None if self.dataset is None else dataset_env_id(self.dataset)
-        )
+        self.ref_scores = None if self.dataset is None else reference_scores(self.dataset)
+        self.eval_env_id = None if self.dataset is None else dataset_env_id(self.dataset)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -258,9 +250,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         ]
 
     # ------------------------------------------------------------------ the offline loop
-    def _init_callback(
-        self, callback: MaybeCallback, progress_bar: bool = False
-    ) -> BaseCallback:
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         if isinstance(callback, list):
             callback = CallbackList(callback)
         if not isinstance(callback, BaseCallback):
@@ -310,9 +300,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 self.replay_buffer.generator.set_state(self.sampler_rng_state.cpu())
             self._restore_rng_on_learn = False
         if not self._custom_logger:
-            self._logger = configure_logger(
-                self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps
-            )
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
         return total_timesteps, self._init_callback(callback, progress_bar)
 
     def _dataset_env(self) -> gym.Env:
@@ -352,9 +340,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             callback.update_locals(locals())
             if not callback.on_step():
                 break
-            self._update_current_progress_remaining(
-                self.num_timesteps, self._total_timesteps
-            )
+            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
             self._on_step()
             if log_interval is not None and self.num_timesteps % log_interval == 0:
                 self.dump_logs()
@@ -380,9 +366,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             return
         values = th.stack([loss.detach().float() for loss in losses.values()])
         if not bool(th.isfinite(values).all()):
-            bad = [
-                name for name, v in zip(losses, values.tolist()) if not np.isfinite(v)
-            ]
+            bad = [name for name, v in zip(losses, values.tolist()) if not np.isfinite(v)]
             raise NonFiniteLossError(
                 f"{type(self).__name__}: non-finite {', '.join(bad)} at gradient step {self._n_updates + 1} "
                 f"(timestep {self.num_timesteps + 1}); training stopped before the weights were updated. "
@@ -393,11 +377,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         """Record the means of the metrics since the last dump (one host sync), then write the logs."""
         if self._metric_sums:
             names = list(self._metric_sums)
-            means = (
-                th.stack([self._metric_sums[n] / self._metric_counts[n] for n in names])
-                .cpu()
-                .tolist()
-            )
+            means = th.stack([self._metric_sums[n] / self._metric_counts[n] for n in names]).cpu().tolist()
             for name, value in zip(names, means):
                 self.logger.record(name, value)
             self._metric_sums, self._metric_counts = {}, {}
@@ -422,9 +402,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         if final.suffix == "":
             final = final.with_suffix(".zip")
         final.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(
-            prefix=f".{final.name}.", suffix=".tmp", dir=final.parent
-        )
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
         os.close(fd)
         try:
             with open(tmp_name, "wb") as file:

@@ -139,9 +139,7 @@ class CQL(OfflineAlgorithm):
         if cql_temperature <= 0:
             raise ValueError(f"`cql_temperature` must be > 0, got {cql_temperature}.")
         if target_update_interval < 1:
-            raise ValueError(
-                f"`target_update_interval` must be >= 1, got {target_update_interval}."
-            )
+            raise ValueError(f"`target_update_interval` must be >= 1, got {target_update_interval}.")
         if isinstance(ent_coef, (int, float)) and ent_coef < 0:
             raise ValueError(f"`ent_coef` must be >= 0 or 'auto', got {ent_coef}.")
         super().__init__(
@@ -189,45 +187,29 @@ class CQL(OfflineAlgorithm):
         super()._setup_model()
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
-        self.batch_norm_stats_target = get_parameters_by_name(
-            self.critic_target, ["running_"]
-        )
+        self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
         self.actor_lr_schedule = FloatSchedule(
-            self.learning_rate
-            if self.actor_learning_rate is None
-            else self.actor_learning_rate
+            self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         )
         update_learning_rate(self.actor.optimizer, self.actor_lr_schedule(1.0))
 
         if self.target_entropy == "auto":
-            self.target_entropy = float(
-                -np.prod(self.action_space.shape).astype(np.float32)
-            )  # type: ignore[union-attr]
+            self.target_entropy = float(-np.prod(self.action_space.shape).astype(np.float32))  # type: ignore[union-attr]
         else:
             self.target_entropy = float(self.target_entropy)
 
         if isinstance(self.ent_coef, str) and self.ent_coef.startswith("auto"):
-            init_value = (
-                float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0
-            )
+            init_value = float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0
             if init_value <= 0.0:
-                raise ValueError(
-                    f"The initial value of `ent_coef` must be > 0, got {init_value}."
-                )
-            self.log_ent_coef = th.log(
-                th.ones(1, device=self.device) * init_value
-            ).requires_grad_(True)
-            self.ent_coef_optimizer = th.optim.Adam(
-                [self.log_ent_coef], lr=self.lr_schedule(1)
-            )
+                raise ValueError(f"The initial value of `ent_coef` must be > 0, got {init_value}.")
+            self.log_ent_coef = th.log(th.ones(1, device=self.device) * init_value).requires_grad_(True)
+            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
         else:
             self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
 
         if self.cql_lagrange:
             self.log_cql_alpha = th.zeros(1, device=self.device, requires_grad=True)
-            self.cql_alpha_optimizer = th.optim.Adam(
-                [self.log_cql_alpha], lr=self.lr_schedule(1)
-            )
+            self.cql_alpha_optimizer = th.optim.Adam([self.log_cql_alpha], lr=self.lr_schedule(1))
 
         self._critic_forward = self.critic.forward
         self._critic_target_forward = self.critic_target.forward
@@ -274,17 +256,13 @@ class CQL(OfflineAlgorithm):
         with self._autocast():
             mean, log_std, _ = self._actor_params(th.cat([obs, next_obs]))
         mean, log_std = mean.float(), log_std.float()
-        actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(
-            mean[:n_obs], log_std[:n_obs]
-        )
+        actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])
         log_prob = log_prob.reshape(-1, 1)
 
         # --- entropy coefficient (SAC): L(alpha_ent) = -log(alpha_ent) * E[log pi(a|s) + H_target]
         if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
             ent_coef = th.exp(self.log_ent_coef.detach())
-            ent_coef_loss = -(
-                self.log_ent_coef * (log_prob + self.target_entropy).detach()
-            ).mean()
+            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
             self.ent_coef_optimizer.zero_grad()
             ent_coef_loss.backward()
             self.ent_coef_optimizer.step()
@@ -296,29 +274,17 @@ class CQL(OfflineAlgorithm):
         # --- Bellman target: y = r + gamma * (1 - done) * min_i Q'_i(s', a'), a' ~ pi(.|s')
         with th.no_grad():
             next_mean, next_log_std = mean[n_obs:].detach(), log_std[n_obs:].detach()
-            next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(
-                next_mean, next_log_std
-            )
+            next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)
             with self._autocast():
                 if self.cql_max_target_backup:
                     # max-backup: max_j min_i Q'_i(s', a'_j) over N sampled a'_j
-                    many, many_log_prob = sample_squashed_gaussian(
-                        next_mean, next_log_std, self.cql_n_actions
-                    )
-                    q_next = (
-                        self._q_values(self._critic_target_forward, next_obs, many)
-                        .min(dim=0)
-                        .values
-                    )
+                    many, many_log_prob = sample_squashed_gaussian(next_mean, next_log_std, self.cql_n_actions)
+                    q_next = self._q_values(self._critic_target_forward, next_obs, many).min(dim=0).values
                     q_next, best = q_next.max(dim=0)
-                    next_log_prob = many_log_prob.gather(0, best.unsqueeze(0)).squeeze(
-                        0
-                    )
+                    next_log_prob = many_log_prob.gather(0, best.unsqueeze(0)).squeeze(0)
                     q_next = q_next.float().unsqueeze(1)
                 else:
-                    q_next = th.cat(
-                        self._critic_target_forward(next_obs, next_actions), dim=1
-                    )
+                    q_next = th.cat(self._critic_target_forward(next_obs, next_actions), dim=1)
                     q_next = q_next.float().min(dim=1, keepdim=True).values
             if self.backup_entropy:
                 q_next = q_next - ent_coef * next_log_prob.reshape(-1, 1)
@@ -328,13 +294,9 @@ class CQL(OfflineAlgorithm):
         conservative = self.cql_alpha > 0 or self.cql_lagrange
         with self._autocast():
             if conservative:
-                q_data, q_sampled = self._q_data_and_sampled(
-                    obs, actions, mean.detach(), log_std.detach()
-                )
+                q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean.detach(), log_std.detach())
             else:
-                q_data = (
-                    th.stack(self._critic_forward(obs, actions)).squeeze(-1).float()
-                )  # (n_critics, B)
+                q_data = th.stack(self._critic_forward(obs, actions)).squeeze(-1).float()  # (n_critics, B)
 
         # Bellman error, un-halved and summed over critics: sum_i E[(Q_i(s, a) - y)^2]
         bellman_loss = sum(F.mse_loss(q_i, target_q.squeeze(1)) for q_i in q_data)
@@ -344,27 +306,18 @@ class CQL(OfflineAlgorithm):
 
         if conservative:
             # CQL(H): E_s[T * logsumexp_j (Q_i(s, a_j) / T) - Q_i(s, a_data)], per critic
-            logsumexp_q = self.cql_temperature * th.logsumexp(
-                q_sampled / self.cql_temperature, dim=1
-            )
+            logsumexp_q = self.cql_temperature * th.logsumexp(q_sampled / self.cql_temperature, dim=1)
             action_gap = (logsumexp_q - q_data).mean(dim=1)  # (n_critics,)
             if self.cql_lagrange:
-                assert (
-                    self.log_cql_alpha is not None
-                    and self.cql_alpha_optimizer is not None
-                )
+                assert self.log_cql_alpha is not None and self.cql_alpha_optimizer is not None
                 # dual ascent: alpha' >= 0 grows while the gap exceeds the target gap tau
                 multiplier = self.log_cql_alpha.exp().clamp(0.0, 1e6)
-                multiplier_loss = -(
-                    multiplier * (action_gap.detach() - self.cql_target_action_gap)
-                ).mean()
+                multiplier_loss = -(multiplier * (action_gap.detach() - self.cql_target_action_gap)).mean()
                 self.cql_alpha_optimizer.zero_grad()
                 multiplier_loss.backward()
                 self.cql_alpha_optimizer.step()
                 alpha = self.cql_alpha * multiplier.detach()
-                conservative_loss = (
-                    alpha * (action_gap - self.cql_target_action_gap)
-                ).sum()
+                conservative_loss = (alpha * (action_gap - self.cql_target_action_gap)).sum()
                 metrics["train/cql_alpha_loss"] = multiplier_loss
             else:
                 alpha = th.tensor(self.cql_alpha, device=self.device)
@@ -399,22 +352,14 @@ class CQL(OfflineAlgorithm):
 
         self._n_updates += 1
         if self._n_updates % self.target_update_interval == 0:
-            polyak_update(
-                self.critic.parameters(), self.critic_target.parameters(), self.tau
-            )
+            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
         self._accumulate(metrics)
 
-    def _q_values(
-        self, critic_forward, obs: th.Tensor, actions: th.Tensor
-    ) -> th.Tensor:  # type: ignore[no-untyped-def]
+    def _q_values(self, critic_forward, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:  # type: ignore[no-untyped-def]
         """``Q_i(s, a_k)`` for ``actions`` of shape ``(K, B, A)`` → ``(n_critics, K, B)``, one forward."""
         n_samples, n_obs = actions.shape[0], actions.shape[1]
-        obs_rep = (
-            obs.unsqueeze(0)
-            .expand(n_samples, *obs.shape)
-            .reshape(n_samples * n_obs, *obs.shape[1:])
-        )
+        obs_rep = obs.unsqueeze(0).expand(n_samples, *obs.shape).reshape(n_samples * n_obs, *obs.shape[1:])
         q = critic_forward(obs_rep, actions.reshape(n_samples * n_obs, -1))
         return th.stack(q).reshape(len(q), n_samples, n_obs)
 
@@ -425,23 +370,11 @@ class CQL(OfflineAlgorithm):
         actions ``(n_critics, 3N, B)``: uniform, ``pi(.|s)`` and ``pi(.|s')``, all at ``s``."""
         n_obs, n = obs.shape[0], self.cql_n_actions
         action_dim = actions.shape[-1]
-        uniform = th.empty((n, n_obs, action_dim), device=obs.device).uniform_(
-            -1.0, 1.0
-        )
-        policy_actions, policy_log_prob = sample_squashed_gaussian(
-            mean, log_std, n
-        )  # (N, 2B, A): s then s'
-        policy_actions = (
-            policy_actions.reshape(n, 2, n_obs, action_dim)
-            .transpose(0, 1)
-            .reshape(2 * n, n_obs, -1)
-        )
-        policy_log_prob = (
-            policy_log_prob.reshape(n, 2, n_obs).transpose(0, 1).reshape(2 * n, n_obs)
-        )
-        all_actions = th.cat(
-            [actions.unsqueeze(0), uniform, policy_actions]
-        )  # (1 + 3N, B, A)
+        uniform = th.empty((n, n_obs, action_dim), device=obs.device).uniform_(-1.0, 1.0)
+        policy_actions, policy_log_prob = sample_squashed_gaussian(mean, log_std, n)  # (N, 2B, A): s then s'
+        policy_actions = policy_actions.reshape(n, 2, n_obs, action_dim).transpose(0, 1).reshape(2 * n, n_obs, -1)
+        policy_log_prob = policy_log_prob.reshape(n, 2, n_obs).transpose(0, 1).reshape(2 * n, n_obs)
+        all_actions = th.cat([actions.unsqueeze(0), uniform, policy_actions])  # (1 + 3N, B, A)
         q = self._q_values(self._critic_forward, obs, all_actions).float()
         uniform_log_density = action_dim * math.log(0.5)
         q_sampled = th.cat(
@@ -453,9 +386,7 @@ class CQL(OfflineAlgorithm):
         )
         return q[:, 0], q_sampled
 
-    def _actor_regularizer(
-        self, batch: ReplayBufferSamples, metrics: dict[str, th.Tensor]
-    ) -> th.Tensor | None:
+    def _actor_regularizer(self, batch: ReplayBufferSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
         """Extra term of the actor loss (none in CQL; BCQL adds the boundary entropy here)."""
         return None
 

@@ -30,9 +30,7 @@ class CQLPolicy(NormalizedObservationMixin, SACPolicy):
         self._build_normalizer(self.observation_space)  # type: ignore[arg-type]
 
 
-def sample_squashed_gaussian(
-    mean: th.Tensor, log_std: th.Tensor, n_samples: int
-) -> tuple[th.Tensor, th.Tensor]:
+def sample_squashed_gaussian(mean: th.Tensor, log_std: th.Tensor, n_samples: int) -> tuple[th.Tensor, th.Tensor]:
     """Draw ``n_samples`` tanh-squashed Gaussian actions per row from one set of parameters.
 
     The same density as SB3's ``SquashedDiagGaussianDistribution``, but one actor forward

@@ -16,14 +16,10 @@ def _ref(args: argparse.Namespace) -> tuple[float, float] | None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m sb3_bcql.datasets", description=__doc__
-    )
+    parser = argparse.ArgumentParser(prog="python -m sb3_bcql.datasets", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    build = sub.add_parser(
-        "build", help="build D4RL-style datasets for a Gymnasium env"
-    )
+    build = sub.add_parser("build", help="build D4RL-style datasets for a Gymnasium env")
     build.add_argument("--env", required=True, help="Gymnasium env id, e.g. Hopper-v5")
     build.add_argument("--levels", nargs="+", default=["medium"], choices=LEVELS)
     build.add_argument("--steps", type=int, default=1_000_000, help="steps per dataset")
@@ -36,9 +32,7 @@ def main(argv: list[str] | None = None) -> None:
     build.add_argument("--seed", type=int, default=0)
     build.add_argument("--namespace", default="local")
     build.add_argument("--version", type=int, default=0)
-    build.add_argument(
-        "--behavior-policy", default=None, help="a saved SB3 agent to use as the expert"
-    )
+    build.add_argument("--behavior-policy", default=None, help="a saved SB3 agent to use as the expert")
     build.add_argument(
         "--ref-min",
         type=float,
@@ -51,19 +45,13 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="expert return for the normalised score",
     )
-    build.add_argument(
-        "--overwrite", action="store_true", help="replace datasets that exist"
-    )
+    build.add_argument("--overwrite", action="store_true", help="replace datasets that exist")
     build.add_argument("--quiet", action="store_true", help="no progress bars")
 
-    imp = sub.add_parser(
-        "import-d4rl", help="convert a D4RL-format hdf5 file into a Minari dataset"
-    )
+    imp = sub.add_parser("import-d4rl", help="convert a D4RL-format hdf5 file into a Minari dataset")
     imp.add_argument("file")
     imp.add_argument("--env", required=True)
-    imp.add_argument(
-        "--id", required=True, help="new dataset id, e.g. local/hopper/medium-v2"
-    )
+    imp.add_argument("--id", required=True, help="new dataset id, e.g. local/hopper/medium-v2")
     imp.add_argument("--ref-min", type=float, default=None)
     imp.add_argument("--ref-max", type=float, default=None)
     imp.add_argument("--overwrite", action="store_true")
@@ -99,16 +87,12 @@ def main(argv: list[str] | None = None) -> None:
             ref_scores=_ref(args),
             overwrite=args.overwrite,
         )
-        print(
-            f"imported {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps"
-        )
+        print(f"imported {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps")
     else:
         import minari
 
         for dataset_id, meta in minari.list_local_datasets().items():
-            print(
-                f"{dataset_id}\t{meta.get('total_steps')} steps\t{meta.get('total_episodes')} episodes"
-            )
+            print(f"{dataset_id}\t{meta.get('total_steps')} steps\t{meta.get('total_episodes')} episodes")
 
 
 if __name__ == "__main__":

@@ -39,6 +39,10 @@ D4RL_REF_SCORES = {
     "ant": (-325.6, 3879.7),
 }
 
+#: returns known exactly without training an expert: the maximum return of the env
+#: (InvertedPendulum pays 1 per step for at most 1000 steps)
+KNOWN_MAX_RETURNS = {"invertedpendulum": 1000.0}
+
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 
@@ -49,9 +53,7 @@ def env_short_name(env_id: str) -> str:
     return name.lower()
 
 
-def default_dataset_id(
-    env_id: str, level: str, namespace: str = "local", version: int = 0
-) -> str:
+def default_dataset_id(env_id: str, level: str, namespace: str = "local", version: int = 0) -> str:
     """The id the builder gives a dataset: ``local/hopper/medium-v0``."""
     return f"{namespace}/{env_short_name(env_id)}/{level}-v{version}"
 
@@ -86,9 +88,7 @@ def collect_episodes(
         ep_term.append(bool(terminated))
         ep_trunc.append(bool(truncated) and not terminated)
         if terminated or truncated:
-            episodes.append(
-                _episode(len(episodes), ep_obs, ep_act, ep_rew, ep_term, ep_trunc)
-            )
+            episodes.append(_episode(len(episodes), ep_obs, ep_act, ep_rew, ep_term, ep_trunc))
             if step < n_steps - 1:
                 obs, _ = env.reset()
                 ep_obs, ep_act, ep_rew, ep_term, ep_trunc = [obs], [], [], [], []
@@ -106,9 +106,7 @@ def _episode(index: int, obs, act, rew, term, trunc) -> EpisodeBuffer:  # type: 
     )
 
 
-def mean_return(
-    env: gym.Env, policy: PolicyFn, n_episodes: int, seed: int | None = None
-) -> float:
+def mean_return(env: gym.Env, policy: PolicyFn, n_episodes: int, seed: int | None = None) -> float:
     """Mean undiscounted return of ``policy`` over ``n_episodes`` full episodes."""
     returns = []
     obs, _ = env.reset(seed=seed)
@@ -131,9 +129,7 @@ def agent_policy(agent: BaseAlgorithm, deterministic: bool = False) -> PolicyFn:
     return lambda obs: agent.predict(obs, deterministic=deterministic)[0]
 
 
-def replay_episodes(
-    buffer: ReplayBuffer, agent: BaseAlgorithm, n_steps: int
-) -> list[EpisodeBuffer]:
+def replay_episodes(buffer: ReplayBuffer, agent: BaseAlgorithm, n_steps: int) -> list[EpisodeBuffer]:
     """The first ``n_steps`` transitions of a SAC replay buffer, split into Minari episodes.
 
     SB3 stores actions scaled to [-1, 1] and the true final observation of each episode in
@@ -151,9 +147,7 @@ def replay_episodes(
     episodes, start = [], 0
     for end in ends:
         terminations = dones[start : end + 1] & ~timeouts[start : end + 1]
-        truncations = ~terminations & (
-            dones[start : end + 1] | (np.arange(start, end + 1) == n_steps - 1)
-        )
+        truncations = ~terminations & (dones[start : end + 1] | (np.arange(start, end + 1) == n_steps - 1))
         truncations[:-1] = False
         episodes.append(
             _episode(
@@ -190,10 +184,7 @@ class _CheckpointReturns(BaseCallback):
                 self.n_episodes,
                 seed=self.seed + self.n_calls,
             )
-            state = {
-                k: v.detach().clone()
-                for k, v in self.model.policy.actor.state_dict().items()
-            }
+            state = {k: v.detach().clone() for k, v in self.model.policy.actor.state_dict().items()}
             self.checkpoints.append((self.num_timesteps, ret, state))
         return True
 
@@ -225,27 +216,17 @@ def train_behavior(
     way from random to expert return is the medium agent, its replay buffer up to then medium-replay."""
     env = gym.make(env_id)
     eval_env = gym.make(env_id)
-    random_ret = mean_return(
-        eval_env, random_policy(eval_env), max(eval_episodes, 10), seed=seed + 10_000
-    )
+    random_ret = mean_return(eval_env, random_policy(eval_env), max(eval_episodes, 10), seed=seed + 10_000)
     eval_freq = eval_freq or max(sac_timesteps // 20, 1)
-    kwargs = dict(
-        buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10)
-    )
+    kwargs = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
     kwargs.update(sac_kwargs or {})
     agent = SAC("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
     checkpoints = _CheckpointReturns(eval_env, eval_freq, eval_episodes, seed + 20_000)
     agent.learn(sac_timesteps, callback=checkpoints, progress_bar=progress)
-    expert_ret = mean_return(
-        eval_env, agent_policy(agent), eval_episodes, seed=seed + 30_000
-    )
+    expert_ret = mean_return(eval_env, agent_policy(agent), eval_episodes, seed=seed + 30_000)
     target = random_ret + (expert_ret - random_ret) / 3.0
-    step, medium_ret, state = min(
-        checkpoints.checkpoints, key=lambda c: abs(c[1] - target)
-    )
-    medium = SAC(
-        "MlpPolicy", env, seed=seed, verbose=0, buffer_size=1, learning_starts=0
-    )
+    step, medium_ret, state = min(checkpoints.checkpoints, key=lambda c: abs(c[1] - target))
+    medium = SAC("MlpPolicy", env, seed=seed, verbose=0, buffer_size=1, learning_starts=0)
     medium.policy.actor.load_state_dict(state)
     return BehaviorAgents(
         expert=agent,
@@ -274,9 +255,7 @@ def load_agent(path: str | pathlib.Path) -> BaseAlgorithm:
             return cls.load(path, device="cpu")
         except Exception as error:  # noqa: BLE001 - try the next algorithm
             errors.append(f"{cls.__name__}: {error}")
-    raise ValueError(
-        f"{path} is not a saved SB3 agent this package can load:\n" + "\n".join(errors)
-    )
+    raise ValueError(f"{path} is not a saved SB3 agent this package can load:\n" + "\n".join(errors))
 
 
 def build_datasets(
@@ -307,7 +286,8 @@ def build_datasets(
     :param behavior_policy: a saved SB3 agent (path or model) to use as the expert instead of
         training SAC (``medium``/``medium-replay`` still train SAC)
     :param ref_scores: ``(random return, expert return)`` for the normalised score; default:
-        D4RL's for halfcheetah/hopper/walker2d/ant, measured returns otherwise
+        D4RL's for halfcheetah/hopper/walker2d/ant, the measured random return and the maximum
+        return for InvertedPendulum, measured random and expert (SAC) returns otherwise
     :param sac_kwargs: extra arguments for SB3's ``SAC``
     :param eval_episodes: episodes per return measurement
     :param overwrite: replace datasets that already exist (otherwise they are an error)
@@ -316,9 +296,7 @@ def build_datasets(
     """
     unknown = [level for level in levels if level not in LEVELS]
     if unknown:
-        raise ValueError(
-            f"Unknown dataset level(s) {unknown}; choose from {list(LEVELS)}."
-        )
+        raise ValueError(f"Unknown dataset level(s) {unknown}; choose from {list(LEVELS)}.")
     if n_steps < 1 or sac_timesteps < 1:
         raise ValueError("`n_steps` and `sac_timesteps` must be positive.")
     env = gym.make(env_id)
@@ -327,26 +305,18 @@ def build_datasets(
         ("observation", env.observation_space),
     ):
         if not isinstance(space, gym.spaces.Box):
-            raise ValueError(
-                f"{env_id} has a {type(space).__name__} {name} space; the builder needs Box spaces."
-            )
-    ids = {
-        level: default_dataset_id(env_id, level, namespace, version) for level in levels
-    }
+            raise ValueError(f"{env_id} has a {type(space).__name__} {name} space; the builder needs Box spaces.")
+    ids = {level: default_dataset_id(env_id, level, namespace, version) for level in levels}
     root = pathlib.Path(minari.storage.get_dataset_path())
     existing = [i for i in ids.values() if (root / i).exists()]
     if existing and not overwrite:
-        raise FileExistsError(
-            f"Dataset(s) {existing} already exist under {root}; pass overwrite=True to rebuild."
-        )
+        raise FileExistsError(f"Dataset(s) {existing} already exist under {root}; pass overwrite=True to rebuild.")
 
     short = env_short_name(env_id)
     wanted = set(levels)
     needs_sac = bool({"medium", "medium-replay", "medium-expert"} & wanted) or (
         behavior_policy is None
-        and (
-            "expert" in wanted or (ref_scores is None and short not in D4RL_REF_SCORES)
-        )
+        and ("expert" in wanted or (ref_scores is None and short not in D4RL_REF_SCORES | KNOWN_MAX_RETURNS))
     )
     behavior = None
     if needs_sac:
@@ -360,34 +330,25 @@ def build_datasets(
         )
     expert = behavior.expert if behavior is not None else None
     if behavior_policy is not None:
-        expert = (
-            behavior_policy
-            if isinstance(behavior_policy, BaseAlgorithm)
-            else load_agent(behavior_policy)
-        )
+        expert = behavior_policy if isinstance(behavior_policy, BaseAlgorithm) else load_agent(behavior_policy)
 
     if ref_scores is None:
         if short in D4RL_REF_SCORES:
             ref_scores = D4RL_REF_SCORES[short]
+        elif short in KNOWN_MAX_RETURNS and behavior is None:
+            random_ret = mean_return(env, random_policy(env), max(eval_episodes, 10), seed=seed + 10_000)
+            ref_scores = (random_ret, KNOWN_MAX_RETURNS[short])
         else:
             assert expert is not None
             if behavior is not None and expert is behavior.expert:
                 low, high = behavior.random_return, behavior.expert_return
             else:
-                low = mean_return(
-                    env, random_policy(env), max(eval_episodes, 10), seed=seed + 10_000
-                )
-                high = mean_return(
-                    env, agent_policy(expert), eval_episodes, seed=seed + 30_000
-                )
+                low = mean_return(env, random_policy(env), max(eval_episodes, 10), seed=seed + 10_000)
+                high = mean_return(env, agent_policy(expert), eval_episodes, seed=seed + 30_000)
             ref_scores = (low, high)
 
-    def rollout(
-        policy: PolicyFn, steps: int, offset: int, desc: str
-    ) -> list[EpisodeBuffer]:
-        return collect_episodes(
-            env, policy, steps, seed=seed + offset, desc=desc, progress=progress
-        )
+    def rollout(policy: PolicyFn, steps: int, offset: int, desc: str) -> list[EpisodeBuffer]:
+        return collect_episodes(env, policy, steps, seed=seed + offset, desc=desc, progress=progress)
 
     cache: dict[str, list[EpisodeBuffer]] = {}
 
@@ -403,14 +364,8 @@ def build_datasets(
             assert behavior is not None and behavior.medium is not None
             eps = rollout(agent_policy(behavior.medium), n_steps, 3, "medium")
         elif level == "medium-replay":
-            assert (
-                behavior is not None
-                and behavior.replay is not None
-                and behavior.medium_step is not None
-            )
-            eps = replay_episodes(
-                behavior.replay, behavior.expert, behavior.medium_step
-            )
+            assert behavior is not None and behavior.replay is not None and behavior.medium_step is not None
+            eps = replay_episodes(behavior.replay, behavior.expert, behavior.medium_step)
         else:  # medium-expert
             eps = [*episodes_of("medium"), *episodes_of("expert")]
             eps = [_renumber(e, i) for i, e in enumerate(eps)]
@@ -436,18 +391,14 @@ def build_datasets(
                 algorithm_name=f"sb3_bcql D4RL-style {level} (SB3 SAC behaviour learner)",
                 ref_min_score=float(ref_scores[0]),
                 ref_max_score=float(ref_scores[1]),
-                description=_description(
-                    env_id, level, n_steps, sac_timesteps, seed, behavior
-                ),
+                description=_description(env_id, level, n_steps, sac_timesteps, seed, behavior),
                 data_format="hdf5",
             )
     return built
 
 
 def _create(**kwargs) -> MinariDataset:  # type: ignore[no-untyped-def]
-    return minari.create_dataset_from_buffers(
-        author="sb3_bcql dataset builder", **kwargs
-    )
+    return minari.create_dataset_from_buffers(author="sb3_bcql dataset builder", **kwargs)
 
 
 def _renumber(episode: EpisodeBuffer, index: int) -> EpisodeBuffer:
@@ -461,9 +412,7 @@ def _renumber(episode: EpisodeBuffer, index: int) -> EpisodeBuffer:
     )
 
 
-def _description(
-    env_id: str, level: str, n_steps: int, sac_timesteps: int, seed: int, behavior
-) -> str:  # type: ignore[no-untyped-def]
+def _description(env_id: str, level: str, n_steps: int, sac_timesteps: int, seed: int, behavior) -> str:  # type: ignore[no-untyped-def]
     text = f"D4RL-style '{level}' data on {env_id}, {n_steps} steps, seed {seed}, built by sb3_bcql."
     if behavior is not None:
         text += (

@@ -87,14 +87,8 @@ def import_d4rl(
     with h5py.File(path, "r") as file:
         missing = [key for key in REQUIRED_KEYS if key not in file]
         if missing:
-            raise ValueError(
-                f"{path} is not a D4RL file: it lacks {missing} (needs {list(REQUIRED_KEYS)})."
-            )
-        data = {
-            key: file[key][()]
-            for key in (*REQUIRED_KEYS, "next_observations")
-            if key in file
-        }
+            raise ValueError(f"{path} is not a D4RL file: it lacks {missing} (needs {list(REQUIRED_KEYS)}).")
+        data = {key: file[key][()] for key in (*REQUIRED_KEYS, "next_observations") if key in file}
     env = gym.make(env_id)
     if data["observations"].shape[1:] != env.observation_space.shape:
         raise ValueError(
@@ -109,9 +103,7 @@ def import_d4rl(
     if ref_scores is None:
         short = env_short_name(env_id)
         if short not in D4RL_REF_SCORES:
-            raise ValueError(
-                f"No D4RL reference scores for {env_id}: pass ref_scores=(random, expert)."
-            )
+            raise ValueError(f"No D4RL reference scores for {env_id}: pass ref_scores=(random, expert).")
         ref_scores = D4RL_REF_SCORES[short]
     root = pathlib.Path(minari.storage.get_dataset_path())
     if (root / dataset_id).exists():
