@@ -176,3 +176,33 @@ def test_env_spaces_dtype_kept(pendulum_random):
     model = CQL("MlpPolicy", gym.make("Pendulum-v1"), dataset=pendulum_random, **TINY)
     assert model.observation_space.dtype == gym.make("Pendulum-v1").observation_space.dtype
     assert model.replay_buffer.observations.dtype == th.float32
+
+
+@pytest.fixture(scope="module")
+def inverted_pendulum_random(minari_root):
+    from sb3_bcql.datasets import build_datasets
+
+    return build_datasets("InvertedPendulum-v5", ["random"], n_steps=5000, namespace="learn", progress=False)["random"]
+
+
+def test_cql_beats_the_random_policy(inverted_pendulum_random):
+    """Measured (seeds 0-2, 2 threads): random-policy data returns 4.7 per episode; CQL with these
+    settings returns 24-47 after 1000 steps and 29-37 after 2000. The bar is 3x the data's return."""
+    from sb3_bcql import evaluate_normalized
+
+    model = CQL(
+        "MlpPolicy",
+        None,
+        dataset=inverted_pendulum_random,
+        learning_rate=1e-3,
+        actor_learning_rate=1e-3,
+        batch_size=128,
+        cql_n_actions=4,
+        policy_kwargs=dict(net_arch=[64, 64]),
+        seed=0,
+    ).learn(1500)
+    random_return = float(np.mean(inverted_pendulum_random.storage.metadata["ref_min_score"]))
+    result = evaluate_normalized(model, n_eval_episodes=10, seed=100)
+    assert 3.0 < random_return < 8.0
+    assert result.mean_return > 3 * random_return
+    assert result.mean_normalized > 1.0

@@ -226,7 +226,7 @@ def train_behavior(
     expert_ret = mean_return(eval_env, agent_policy(agent), eval_episodes, seed=seed + 30_000)
     target = random_ret + (expert_ret - random_ret) / 3.0
     step, medium_ret, state = min(checkpoints.checkpoints, key=lambda c: abs(c[1] - target))
-    medium = SAC("MlpPolicy", env, seed=seed, verbose=0, buffer_size=1, learning_starts=0)
+    medium = SAC("MlpPolicy", env, seed=seed, verbose=0, **{**kwargs, "buffer_size": 1, "learning_starts": 0})
     medium.policy.actor.load_state_dict(state)
     return BehaviorAgents(
         expert=agent,
