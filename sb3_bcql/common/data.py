@@ -38,7 +38,8 @@ class TransitionArrays:
     """Flat transitions of a dataset, all episodes concatenated.
 
     :param observations: every observation of every episode, ``(n_steps + n_episodes, *obs_shape)``, float32
-    :param obs_index: row in ``observations`` of the observation of each step, ``(n_steps,)``, int64;
+    :param obs_index: row in ``observations`` of the observation of each step, ``(n_steps,)``, int32
+        (int64 beyond 2**31 rows);
         the next observation of step ``i`` is ``observations[obs_index[i] + 1]``
     :param actions: ``(n_steps, *action_shape)``, float32, in the dataset's (unscaled) action units
     :param rewards: ``(n_steps,)``, float32
@@ -165,7 +166,8 @@ def load_transitions(dataset: MinariDataset) -> TransitionArrays:
     act_shape = dataset.action_space.shape
 
     observations = np.empty((n_steps + n_episodes, *obs_shape), dtype=np.float32)
-    obs_index = np.empty(n_steps, dtype=np.int64)
+    index_dtype = np.int32 if n_steps + n_episodes < 2**31 else np.int64
+    obs_index = np.empty(n_steps, dtype=index_dtype)
     actions = np.empty((n_steps, *act_shape), dtype=np.float32)
     rewards = np.empty(n_steps, dtype=np.float32)
     terminations = np.empty(n_steps, dtype=np.float32)

@@ -1,0 +1,182 @@
+"""Gradient steps per second of CQL against d3rlpy's CQL, on HalfCheetah shapes, in the same run.
+
+Shapes: observations 17, actions 6, batch 256, 10 sampled actions per kind, two critics, hidden
+layers 2x256 and 3x256. Our modes: fp32 eager (the default), fp32 + ``torch.compile``, bf16
+autocast, bf16 + compile. Every measurement includes sampling the batch from the buffer. The
+modes are measured in interleaved rounds (best round kept), so that noise on this shared machine
+hits them alike. Also reports the fraction of the fp32 matmul ceiling each reaches: the FLOPs of a
+CQL step (counted below) divided by the step time and by the fp32 GEMM rate measured in this run.
+
+Run: ``python benchmarks/bench_throughput.py [--steps 60] [--rounds 3] [--threads 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch as th
+
+OBS, ACT, BATCH, N = 17, 6, 256, 10
+
+
+def cql_step_flops(hidden: int, layers: int, n_critics: int = 2) -> float:
+    """Matmul FLOPs of one CQL step (forward = 2 * MACs; backward = 2 x forward).
+
+    Critic rows with gradient: B data + 3NB sampled actions (critic loss) and B for the actor loss
+    (which backpropagates through the critic to the actions); target critic: B rows forward only.
+    Actor: 2B rows forward (s and s'), B of them backward.
+    """
+    q_macs = (OBS + ACT) * hidden + hidden * hidden * (layers - 1) + hidden
+    pi_macs = OBS * hidden + hidden * hidden * (layers - 1) + hidden * 2 * ACT
+    critic = n_critics * 2 * q_macs * ((1 + 3 * N) * BATCH * 3 + BATCH * 3 + BATCH)
+    actor = 2 * pi_macs * (2 * BATCH + 2 * BATCH)
+    return float(critic + actor)
+
+
+def gemm_rate(hidden: int) -> float:
+    """fp32 GFLOP/s of the step's dominant GEMM shape, measured now."""
+    a = th.randn((1 + 3 * N) * BATCH, hidden)
+    b = th.randn(hidden, hidden)
+    for _ in range(5):
+        a @ b
+    reps, start = 50, time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    return 2 * a.shape[0] * hidden * hidden * reps / (time.perf_counter() - start) / 1e9
+
+
+def make_dataset(root: pathlib.Path, steps: int = 20_000):
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    rng = np.random.default_rng(0)
+    episodes = [
+        EpisodeBuffer(
+            id=i,
+            observations=rng.normal(size=(1001, OBS)),
+            actions=rng.uniform(-1, 1, size=(1000, ACT)).astype(np.float32),
+            rewards=rng.normal(size=1000),
+            terminations=np.zeros(1000, bool),
+            truncations=np.r_[np.zeros(999, bool), True],
+        )
+        for i in range(steps // 1000)
+    ]
+    return minari.create_dataset_from_buffers(
+        "bench/halfcheetah/throughput-v0", episodes, env=gym.make("HalfCheetah-v5"),
+        author="bench", author_email="bench@localhost", code_permalink="bench", algorithm_name="synthetic",
+        description="synthetic", data_format="hdf5",
+    )  # fmt: skip
+
+
+def ours(dataset, hidden: int, layers: int, bf16: bool, compiled: bool):
+    from stable_baselines3.common.logger import Logger
+
+    from sb3_bcql import CQL
+
+    model = CQL(
+        "MlpPolicy", None, dataset=dataset, batch_size=BATCH, cql_n_actions=N, seed=0, device="cpu",
+        policy_kwargs=dict(net_arch=[hidden] * layers), use_bf16=bf16, compile=compiled,
+    )  # fmt: skip
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return lambda: model.train(1, BATCH)
+
+
+def d3rlpy_step(dataset, hidden: int, layers: int):
+    import d3rlpy
+    from d3rlpy.models.encoders import VectorEncoderFactory
+
+    from sb3_bcql.common.data import load_transitions
+
+    data = load_transitions(dataset)
+    mdp = d3rlpy.dataset.MDPDataset(
+        data.step_observations, data.actions, data.rewards, data.terminations, timeouts=data.truncations
+    )
+    algo = d3rlpy.algos.CQLConfig(
+        batch_size=BATCH, n_action_samples=N, n_critics=2,
+        actor_encoder_factory=VectorEncoderFactory([hidden] * layers),
+        critic_encoder_factory=VectorEncoderFactory([hidden] * layers),
+    ).create(device="cpu:0")  # fmt: skip
+    algo.build_with_dataset(mdp)
+
+    def step() -> None:
+        algo.update(mdp.sample_transition_batch(BATCH))
+
+    return step
+
+
+def steps_per_second(step, n_steps: int) -> float:
+    start = time.perf_counter()
+    for _ in range(n_steps):
+        step()
+    return n_steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    sys.path.insert(0, str(pathlib.Path(__file__).parent))
+    from common import write_results
+
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=60, help="timed steps per round")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--warmup", type=int, default=15, help="untimed steps first (compilation)")
+    parser.add_argument("--hidden-layers", type=int, nargs="+", default=[2, 3])
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    import logging
+
+    logging.getLogger("d3rlpy").setLevel(logging.ERROR)
+    dataset = make_dataset(pathlib.Path(tempfile.mkdtemp()))
+    rows, data = [], {}
+    for layers in args.hidden_layers:
+        hidden = 256
+        steps = {
+            "d3rlpy CQL": d3rlpy_step(dataset, hidden, layers),
+            "fp32 eager (default)": ours(dataset, hidden, layers, bf16=False, compiled=False),
+            "fp32 compile": ours(dataset, hidden, layers, bf16=False, compiled=True),
+            "bf16 eager": ours(dataset, hidden, layers, bf16=True, compiled=False),
+            "bf16 compile": ours(dataset, hidden, layers, bf16=True, compiled=True),
+        }
+        for step in steps.values():
+            for _ in range(args.warmup):
+                step()
+        rates: dict[str, list[float]] = {name: [] for name in steps}
+        for _ in range(args.rounds):
+            for name, step in steps.items():
+                rates[name].append(steps_per_second(step, args.steps))
+        gemm = gemm_rate(hidden)
+        flops = cql_step_flops(hidden, layers)
+        peer = max(rates["d3rlpy CQL"])
+        for name, values in rates.items():
+            best = max(values)
+            fraction = best * flops / (gemm * 1e9)
+            rows.append(f"| {layers}x{hidden} | {name} | {best:.1f} | {best / peer:.2f}x | {100 * fraction:.0f}% |")
+        data[f"{layers}x{hidden}"] = {"rates": rates, "gemm_gflops": gemm, "step_gflop": flops / 1e9}
+        rows.append(f"| {layers}x{hidden} | (fp32 GEMM {gemm:.0f} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | |")
+    table = "\n".join(
+        [
+            f"HalfCheetah shapes (obs {OBS}, act {ACT}), batch {BATCH}, {N} sampled actions per kind, 2 critics, "
+            f"{args.threads} threads; best of {args.rounds} interleaved rounds of {args.steps} steps "
+            f"after {args.warmup} warm-up steps; batch sampling included.",
+            "",
+            "| hidden | implementation | steps/s | vs d3rlpy | of fp32 matmul ceiling |",
+            "|---|---|---|---|---|",
+            *rows,
+            "",
+            "Targets (issue 3, CPU): default >= 1.25x d3rlpy; fp32 + compile >= 1.5x; fastest mode >= 3x.",
+        ]
+    )
+    path = write_results("throughput", table, data)
+    print(path.read_text())
+
+
+if __name__ == "__main__":
+    main()
