@@ -1,5 +1,6 @@
 """Offline RL (CQL and BCQL) as Stable-Baselines3 algorithms, fed from Minari datasets."""
 
+from sb3_bcql.bcql import BCQL, BoundaryStateGenerator, GaussianNoiseGenerator
 from sb3_bcql.common.data import DatasetError, resolve_dataset
 from sb3_bcql.common.evaluation import NormalizedEvalCallback, evaluate_normalized
 from sb3_bcql.common.offline import NonFiniteLossError, OfflineAlgorithm
@@ -8,6 +9,9 @@ from sb3_bcql.cql import CQL
 __version__ = "0.1.0"
 
 __all__ = [
+    "BCQL",
+    "BoundaryStateGenerator",
+    "GaussianNoiseGenerator",
     "CQL",
     "DatasetError",
     "NonFiniteLossError",

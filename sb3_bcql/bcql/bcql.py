@@ -1,0 +1,294 @@
+"""Boundary Conservative Q-Learning (Shen, Jiang, Tan, 2023), on top of CQL."""
+
+from __future__ import annotations
+
+import contextlib
+import random
+from collections.abc import Iterator
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
+from stable_baselines3.common.utils import ConstantSchedule
+
+from sb3_bcql.bcql.generators import BaseBoundaryGenerator, BoundaryStateGenerator, gaussian_kl, policy_entropy
+from sb3_bcql.bcql.reference import check_reference_spec, obtain_reference
+from sb3_bcql.common.buffers import OfflineReplayBuffer
+from sb3_bcql.common.data import DatasetLike
+from sb3_bcql.cql.cql import CQL
+from sb3_bcql.cql.policies import CQLPolicy
+
+SelfBCQL = TypeVar("SelfBCQL", bound="BCQL")
+
+
+@contextlib.contextmanager
+def preserved_rng() -> Iterator[None]:
+    """Run a block without moving torch's, NumPy's or Python's global RNG streams."""
+    np_state, py_state = np.random.get_state(), random.getstate()
+    devices = list(range(th.cuda.device_count())) if th.cuda.is_available() else []
+    with th.random.fork_rng(devices=devices):
+        yield
+    np.random.set_state(np_state)
+    random.setstate(py_state)
+
+
+class BCQL(CQL):
+    """Boundary-CQL: CQL whose policy is trained to stay uncertain at generated boundary states.
+
+    Paper: Shen, Jiang, Tan, "Boundary Data Augmentation for Offline Reinforcement Learning",
+    ZTE Communications 21(3), 2023, Algorithm 1:
+
+    1. obtain a reference policy ``pi_pre`` (``reference_policy``);
+    2. train the boundary-state generator ``G`` for ``generator_steps`` steps with Eq. 4 (a conditional
+       GAN whose generator also raises ``pi_pre``'s entropy, weighted by ``beta_G``); then freeze it;
+    3. train CQL (the critic loss of Eq. 7 unchanged) with the actor loss of Eq. 6:
+       ``L_pi = E_{s ~ D}[alpha_ent * log pi(a|s) - min_i Q_i(s, a)] - lambda * H[pi(.|s_hat)]``,
+       ``s_hat = G(z, s)`` drawn afresh for each batch.
+
+    Steps 1 and 2 run at the start of the first ``learn()`` and use their own RNG streams, so that
+    ``boundary_weight=0`` reproduces CQL with the same seed exactly. Takes every parameter of
+    :class:`~sb3_bcql.cql.cql.CQL`, plus:
+
+    :param reference_policy: ``pi_pre``: ``"cql"`` (train a CQL on the dataset first for
+        ``reference_steps`` steps, the paper's choice), ``"bc"`` (the empirical behaviour policy,
+        fitted by maximum likelihood for ``reference_steps`` steps), a trained CQL/SAC model, or a path
+        to a saved one. Its spaces must be the dataset's
+    :param reference_steps: training steps of a ``"cql"`` or ``"bc"`` reference
+    :param reference_learning_rate: learning rate of the ``"bc"`` reference
+    :param reference_kwargs: overrides for the ``"cql"`` reference (default: this model's CQL settings)
+    :param boundary_weight: ``lambda`` of Eq. 6, the weight of the new policy's entropy at boundary
+        states (paper default 1.0; 0 is plain CQL, paper Table 3)
+    :param boundary_entropy_estimator: how ``H[pi(.|s_hat)]`` is estimated: ``"sampled"``
+        (``-mean_m log pi(a_m|s_hat)``, reparameterised) or ``"gaussian"`` (closed-form pre-tanh entropy)
+    :param boundary_entropy_samples: actions per boundary state of the sampled estimator
+    :param generator_class: the boundary-state generator (a
+        :class:`~sb3_bcql.bcql.generators.BaseBoundaryGenerator`); ``GaussianNoiseGenerator`` is the
+        "is the GAN needed?" ablation
+    :param generator_kwargs: arguments of ``generator_class`` (for ``BoundaryStateGenerator``:
+        ``entropy_weight`` = ``beta_G`` of Eq. 4, ``net_arch``, ``learning_rate``, ...)
+    :param generator_steps: ``K``, training steps of the generator before the RL loop (paper: 5000)
+    :param generator_batch_size: origin states per generator step
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
+
+    def __init__(
+        self,
+        policy: str | type[CQLPolicy],
+        env: GymEnv | str | None,
+        dataset: DatasetLike | None = None,
+        *,
+        reference_policy: str | BaseAlgorithm = "cql",
+        reference_steps: int = 100_000,
+        reference_learning_rate: float = 1e-4,
+        reference_kwargs: dict[str, Any] | None = None,
+        boundary_weight: float = 1.0,
+        boundary_entropy_estimator: str = "sampled",
+        boundary_entropy_samples: int = 1,
+        generator_class: type[BaseBoundaryGenerator] = BoundaryStateGenerator,
+        generator_kwargs: dict[str, Any] | None = None,
+        generator_steps: int = 5000,
+        generator_batch_size: int = 256,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ):
+        if boundary_weight < 0:
+            raise ValueError(f"`boundary_weight` (lambda) must be >= 0, got {boundary_weight}.")
+        if generator_steps < 0:
+            raise ValueError(f"`generator_steps` must be >= 0, got {generator_steps}.")
+        if reference_steps < 1:
+            raise ValueError(f"`reference_steps` must be >= 1, got {reference_steps}.")
+        if boundary_entropy_estimator not in ("sampled", "gaussian"):
+            raise ValueError(
+                f"`boundary_entropy_estimator` must be 'sampled' or 'gaussian', not {boundary_entropy_estimator!r}."
+            )
+        if not (isinstance(generator_class, type) and issubclass(generator_class, BaseBoundaryGenerator)):
+            raise TypeError(f"`generator_class` must subclass BaseBoundaryGenerator, got {generator_class!r}.")
+        if generator_kwargs and generator_kwargs.get("entropy_weight", 0) < 0:
+            raise ValueError(f"`entropy_weight` (beta_G) must be >= 0, got {generator_kwargs['entropy_weight']}.")
+        if _init_setup_model:
+            check_reference_spec(reference_policy)
+        self.reference_policy_spec = reference_policy
+        self.reference_policy_name = (
+            reference_policy if isinstance(reference_policy, str) else type(reference_policy).__name__
+        )
+        self.reference_steps = reference_steps
+        self.reference_learning_rate = reference_learning_rate
+        self.reference_kwargs = dict(reference_kwargs or {})
+        self.boundary_weight = boundary_weight
+        self.boundary_entropy_estimator = boundary_entropy_estimator
+        self.boundary_entropy_samples = boundary_entropy_samples
+        self.generator_class = generator_class
+        self.generator_kwargs = dict(generator_kwargs or {})
+        self.generator_steps = generator_steps
+        self.generator_batch_size = generator_batch_size
+        self.reference_policy: BasePolicy | None = None
+        self._reference_arch: tuple[type[BasePolicy], dict[str, Any]] | None = None
+        super().__init__(policy, env, dataset, _init_setup_model=_init_setup_model, **kwargs)
+        if _init_setup_model and isinstance(reference_policy, BaseAlgorithm):
+            self._set_reference(obtain_reference(self))  # a given model: check its spaces now
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        obs_dim = int(np.prod(self.observation_space.shape))  # type: ignore[union-attr]
+        seed = None if self.seed is None else self.seed + 2
+        kwargs = {"seed": seed, **self.generator_kwargs}
+        with preserved_rng():
+            self.generator = self.generator_class(obs_dim, **kwargs).to(self.device)
+            if self._reference_arch is not None:  # loading: rebuild the architecture, the weights follow
+                policy_class, policy_kwargs = self._reference_arch
+                reference = policy_class(
+                    self.observation_space, self.action_space, ConstantSchedule(0.0), **policy_kwargs
+                )
+                self._set_reference(reference.to(self.device))
+
+    def _set_reference(self, policy: BasePolicy) -> None:
+        policy.set_training_mode(False)
+        for parameter in policy.parameters():
+            parameter.requires_grad_(False)
+        self.reference_policy = policy
+        self._reference_arch = (type(policy), dict(getattr(policy, "_bcql_kwargs", None) or _policy_kwargs(policy)))
+
+    def _setup_learn(self, *args: Any, **kwargs: Any):  # type: ignore[no-untyped-def]
+        total_timesteps, callback = super()._setup_learn(*args, **kwargs)
+        if not bool(self.generator.fitted):
+            self.fit_boundary_generator()
+        return total_timesteps, callback
+
+    def fit_boundary_generator(self) -> dict[str, Any]:
+        """Algorithm 1 before the loop: obtain ``pi_pre`` (if needed), then train ``G`` for ``K`` steps.
+
+        Runs on its own RNG streams; called by the first ``learn()``.
+        """
+        buffer = self.replay_buffer
+        if not isinstance(buffer, OfflineReplayBuffer):
+            raise RuntimeError("Fitting the boundary generator needs the dataset: attach one with set_dataset().")
+        with preserved_rng():
+            # seeded here, so that the fit does not depend on what ran before it in the process
+            th.manual_seed(
+                np.random.SeedSequence(self.seed).generate_state(1)[0] if self.seed is not None else th.seed()
+            )
+            if self.reference_policy is None:
+                if self.verbose >= 1:
+                    print(f"BCQL: obtaining the reference policy ({self.reference_policy_name})")
+                self._set_reference(obtain_reference(self))
+            if self.verbose >= 1:
+                print(f"BCQL: training the boundary generator for {self.generator_steps} steps")
+            stats = self.generator.fit(
+                buffer.all_observations(),
+                self._reference_distribution,
+                self.generator_steps,
+                batch_size=self.generator_batch_size,
+                logger=self.logger,
+                progress=self.verbose >= 1,
+            )
+        self.generator.requires_grad_(False)
+        return stats
+
+    # ------------------------------------------------------------------ the reference policy
+    def _reference_distribution(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``pi_pre``'s pre-tanh (mean, log std) at states given as this model's policy sees them."""
+        assert self.reference_policy is not None
+        normalizer = self.policy.obs_normalizer
+        raw = states * normalizer.std + normalizer.mean
+        reference = self.reference_policy
+        inputs = reference.obs_normalizer(raw) if hasattr(reference, "obs_normalizer") else raw
+        mean, log_std, _ = reference.actor.get_action_dist_params(inputs)  # type: ignore[union-attr]
+        return mean, log_std
+
+    # ------------------------------------------------------------------ the boundary term of Eq. 6
+    def _actor_regularizer(self, batch: ReplayBufferSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
+        """``-lambda * H[pi(.|s_hat)]``, ``s_hat = G(z, s)`` for the batch's states (Eq. 5-6)."""
+        if self.boundary_weight == 0:
+            return None
+        boundary_states = self.generator.sample(batch.observations)
+        with self._autocast():
+            mean, log_std, _ = self._actor_params(boundary_states)
+        entropy = policy_entropy(
+            mean.float(), log_std.float(), self.boundary_entropy_samples, self.boundary_entropy_estimator
+        ).mean()
+        metrics["train/boundary_entropy"] = entropy
+        return -self.boundary_weight * entropy
+
+    # ------------------------------------------------------------------ diagnostics (paper Sec. 5.3-5.4)
+    @th.no_grad()
+    def boundary_diagnostics(self, n_states: int = 2048, entropy_samples: int = 16, seed: int = 0) -> dict[str, float]:
+        """What the generator does, on ``n_states`` data states and their boundary states.
+
+        :return: ``kl`` (Gaussian KL between generated and data states, paper Table 2),
+            ``ref_entropy_generated`` / ``ref_entropy_data`` (``pi_pre``'s entropy, paper Fig. 5),
+            ``policy_entropy_generated`` / ``policy_entropy_data`` (the new policy's), and
+            ``discriminator_accuracy`` when the generator has a discriminator
+        """
+        buffer = self.replay_buffer
+        if not isinstance(buffer, OfflineReplayBuffer):
+            raise RuntimeError("Diagnostics need the dataset: attach one with set_dataset().")
+        if self.reference_policy is None:
+            raise RuntimeError("The reference policy is not there yet: call learn() or fit_boundary_generator().")
+        with preserved_rng():
+            th.manual_seed(seed)
+            rows = buffer.obs_index[th.randint(buffer.size(), (n_states,), device=self.device)]
+            data = buffer.observations[rows]
+            generated = self.generator.sample(data)
+
+            def entropy(params: tuple[th.Tensor, th.Tensor]) -> float:
+                return float(policy_entropy(params[0], params[1], entropy_samples).mean())
+
+            def policy_params(states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+                mean, log_std, _ = self.actor.get_action_dist_params(states)
+                return mean, log_std
+
+            result = {
+                "kl": gaussian_kl(generated, data),
+                "ref_entropy_generated": entropy(self._reference_distribution(generated)),
+                "ref_entropy_data": entropy(self._reference_distribution(data)),
+                "policy_entropy_generated": entropy(policy_params(generated)),
+                "policy_entropy_data": entropy(policy_params(data)),
+                "mean_distance": float((generated - data).norm(dim=1).mean()),
+            }
+            if hasattr(self.generator, "discriminator_logits"):
+                real = (self.generator.discriminator_logits(data) > 0).float().mean()
+                fake = (self.generator.discriminator_logits(generated) < 0).float().mean()
+                result["discriminator_accuracy"] = float(0.5 * (real + fake))
+        return result
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def learn(
+        self: SelfBCQL,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "BCQL",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBCQL:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "reference_policy_spec"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        state_dicts = [*state_dicts, "generator"]
+        if self.reference_policy is not None:
+            state_dicts.append("reference_policy")
+        return state_dicts, variables
+
+
+def _policy_kwargs(policy: BasePolicy) -> dict[str, Any]:
+    """The constructor arguments of an SB3 policy, to rebuild its architecture at load time."""
+    data = policy._get_constructor_parameters()
+    for key in ("observation_space", "action_space", "lr_schedule"):
+        data.pop(key, None)
+    return data

@@ -1,0 +1,283 @@
+"""Boundary-state generators: the conditional GAN of the paper's Eq. 4, and a Gaussian-noise baseline.
+
+A generator is a pluggable component of :class:`~sb3_bcql.bcql.bcql.BCQL`, as a policy is of an
+SB3 algorithm. Its interface is small:
+
+- ``fit(observations, reference, n_steps, batch_size, logger=None, progress=False) -> dict``:
+  train on data states (as the policy sees them, i.e. normalised when the model normalises)
+  against the frozen reference policy; return the final diagnostics;
+- ``sample(origin_states) -> boundary_states``: one boundary state per origin state, on the
+  same device, without gradient;
+- it is an ``nn.Module``: its weights are saved and loaded with the model's ``state_dict``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import torch as th
+from stable_baselines3.common.logger import Logger
+from torch import nn
+from torch.nn import functional as F
+from tqdm.auto import tqdm
+
+from sb3_bcql.cql.policies import sample_squashed_gaussian
+
+#: a frozen reference policy as the generator sees it: states → (pre-tanh mean, log std)
+ReferenceFn = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
+
+
+def policy_entropy(mean: th.Tensor, log_std: th.Tensor, n_samples: int = 1, estimator: str = "sampled") -> th.Tensor:
+    """Entropy of a tanh-squashed diagonal Gaussian policy at each state, ``(batch,)``.
+
+    :param estimator: ``"sampled"``: ``-mean_m log pi(a_m|s)`` over ``n_samples`` reparameterised
+        actions (differentiable in the state and the policy parameters; the tanh entropy has no closed
+        form); ``"gaussian"``: the closed-form entropy of the pre-tanh Gaussian,
+        ``sum(log_std) + dim/2 * log(2 pi e)`` (cheaper, ignores the squashing)
+    """
+    if estimator == "gaussian":
+        return log_std.sum(-1) + 0.5 * log_std.shape[-1] * (1.0 + math.log(2.0 * math.pi))
+    if estimator != "sampled":
+        raise ValueError(f"Unknown entropy estimator {estimator!r}; use 'sampled' or 'gaussian'.")
+    _, log_prob = sample_squashed_gaussian(mean, log_std, n_samples)
+    return -log_prob.mean(0)
+
+
+def mlp(n_in: int, n_out: int, hidden: list[int], activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(n_in, width), activation()]
+        n_in = width
+    layers.append(nn.Linear(n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+def gaussian_kl(generated: th.Tensor, data: th.Tensor, ridge: float = 1e-4) -> float:
+    """KL(generated || data) between Gaussians fitted to the two sets of states (full covariance).
+
+    The paper reports a KL divergence between generated and data states (Table 2) without saying how
+    it was estimated; this is the moment-matched estimate, exact when both are Gaussian.
+    """
+    dim = data.shape[1]
+    mu_g, mu_d = generated.mean(0), data.mean(0)
+    eye = th.eye(dim, dtype=th.float64, device=data.device)
+    cov_g = th.cov(generated.T.double()).reshape(dim, dim) + ridge * eye
+    cov_d = th.cov(data.T.double()).reshape(dim, dim) + ridge * eye
+    inv_d = th.linalg.inv(cov_d)
+    diff = (mu_d - mu_g).double()
+    kl = 0.5 * (th.trace(inv_d @ cov_g) + diff @ inv_d @ diff - dim + th.logdet(cov_d) - th.logdet(cov_g))
+    return float(kl)
+
+
+class BaseBoundaryGenerator(nn.Module):
+    """Interface of the boundary-state generators (see the module docstring).
+
+    :param obs_dim: dimension of the (flat) states
+    :param seed: seed of the generator's own RNG stream (its noise never touches torch's global RNG,
+        so that ``boundary_weight=0`` reproduces CQL exactly)
+    """
+
+    def __init__(self, obs_dim: int, seed: int | None = None):
+        super().__init__()
+        self.obs_dim = obs_dim
+        self.seed = seed
+        self._rng: th.Generator | None = None
+        self.register_buffer("fitted", th.zeros((), dtype=th.bool))
+
+    def rng(self, device: th.device) -> th.Generator:
+        if self._rng is None or self._rng.device != device:
+            self._rng = th.Generator(device=device)
+            if self.seed is None:
+                self._rng.seed()
+            else:
+                self._rng.manual_seed(self.seed)
+        return self._rng
+
+    def get_extra_state(self) -> dict[str, Any]:
+        """The noise stream's position is saved with the weights, so a loaded model continues exactly."""
+        if self._rng is None or self._rng.device.type != "cpu":
+            return {}
+        return {"rng_state": self._rng.get_state()}
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        if state.get("rng_state") is not None:
+            self.rng(th.device("cpu")).set_state(state["rng_state"].cpu())
+
+    def noise(self, shape: tuple[int, ...], like: th.Tensor) -> th.Tensor:
+        return th.randn(shape, generator=self.rng(like.device), device=like.device, dtype=like.dtype)
+
+    def fit(
+        self,
+        observations: th.Tensor,
+        reference: ReferenceFn,
+        n_steps: int,
+        batch_size: int = 256,
+        logger: Logger | None = None,
+        progress: bool = False,
+    ) -> dict[str, float]:
+        raise NotImplementedError
+
+    def sample(self, origin_states: th.Tensor) -> th.Tensor:
+        raise NotImplementedError
+
+
+class GaussianNoiseGenerator(BaseBoundaryGenerator):
+    """Ablation baseline: ``s_hat = s + scale * eps``, ``eps ~ N(0, I)``, with nothing learned.
+
+    In normalised observation space ``scale`` is in units of the data's per-dimension std.
+
+    :param obs_dim: dimension of the states
+    :param scale: standard deviation of the perturbation
+    :param seed: seed of the generator's RNG stream
+    """
+
+    def __init__(self, obs_dim: int, scale: float = 0.3, seed: int | None = None):
+        super().__init__(obs_dim, seed)
+        if scale < 0:
+            raise ValueError(f"`scale` must be >= 0, got {scale}.")
+        self.scale = scale
+
+    def fit(self, observations, reference, n_steps, batch_size=256, logger=None, progress=False):  # type: ignore[no-untyped-def]
+        self.fitted.fill_(True)
+        return {}
+
+    @th.no_grad()
+    def sample(self, origin_states: th.Tensor) -> th.Tensor:
+        return origin_states + self.scale * self.noise(tuple(origin_states.shape), origin_states)
+
+
+class BoundaryStateGenerator(BaseBoundaryGenerator):
+    """The conditional GAN of the paper's Eq. 4: boundary states near the data where the reference
+    policy is uncertain.
+
+    ``s_hat = G(z, s) = s + g([z, s])`` (residual, so it starts at the data), ``z ~ N(0, I)``,
+    conditioned on an origin state ``s`` from the dataset; a discriminator ``D`` judges states.
+    Each of the ``n_steps`` training steps takes one step of each:
+
+    ``L_D = -E[log D(s)] - E[log(1 - D(s_hat))]``
+
+    ``L_G = -E[log D(s_hat)] - entropy_weight * E[H[pi_pre(.|s_hat)]]``
+
+    The paper prints ``H`` as ``sum pi log pi`` (a negative entropy) in Eq. 4; its text (Sec. 4.1) and
+    Eq. 5 mean the true entropy: the generator *raises* the reference policy's entropy. ``pi_pre``
+    is frozen; the gradient of its entropy flows into ``s_hat`` only.
+
+    :param obs_dim: dimension of the states
+    :param entropy_weight: ``beta_G`` of Eq. 4 (paper Table 2 sweeps 0.2 to 2.0; larger means further
+        from the data and less confident reference)
+    :param noise_dim: dimension of ``z``
+    :param net_arch: hidden layers of the generator and of the discriminator
+    :param learning_rate: Adam learning rate of both
+    :param entropy_estimator: ``"sampled"`` (reparameterised tanh-Gaussian estimate) or ``"gaussian"``
+        (closed-form pre-tanh entropy)
+    :param entropy_samples: actions per state of the sampled estimator
+    :param seed: seed of the generator's noise stream
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        entropy_weight: float = 1.0,
+        noise_dim: int | None = None,
+        net_arch: list[int] | None = None,
+        learning_rate: float = 1e-4,
+        entropy_estimator: str = "sampled",
+        entropy_samples: int = 4,
+        seed: int | None = None,
+    ):
+        super().__init__(obs_dim, seed)
+        if entropy_weight < 0:
+            raise ValueError(f"`entropy_weight` (beta_G) must be >= 0, got {entropy_weight}.")
+        if entropy_estimator not in ("sampled", "gaussian"):
+            raise ValueError(f"Unknown entropy estimator {entropy_estimator!r}; use 'sampled' or 'gaussian'.")
+        self.entropy_weight = entropy_weight
+        self.noise_dim = noise_dim or obs_dim
+        hidden = net_arch or [256, 256]
+        self.entropy_estimator = entropy_estimator
+        self.entropy_samples = entropy_samples
+        self.learning_rate = learning_rate
+        self.generator = mlp(self.noise_dim + obs_dim, obs_dim, hidden)
+        nn.init.zeros_(self.generator[-1].weight)  # G starts as the identity on s
+        nn.init.zeros_(self.generator[-1].bias)
+        self.discriminator = mlp(obs_dim, 1, hidden)
+        self.generator_optimizer = th.optim.Adam(self.generator.parameters(), lr=learning_rate)
+        self.discriminator_optimizer = th.optim.Adam(self.discriminator.parameters(), lr=learning_rate)
+
+    def _generate(self, origin_states: th.Tensor) -> th.Tensor:
+        z = self.noise((origin_states.shape[0], self.noise_dim), origin_states)
+        return origin_states + self.generator(th.cat([z, origin_states], dim=1))
+
+    @th.no_grad()
+    def sample(self, origin_states: th.Tensor) -> th.Tensor:
+        return self._generate(origin_states)
+
+    def discriminator_logits(self, states: th.Tensor) -> th.Tensor:
+        return self.discriminator(states).squeeze(-1)
+
+    def fit(
+        self,
+        observations: th.Tensor,
+        reference: ReferenceFn,
+        n_steps: int,
+        batch_size: int = 256,
+        logger: Logger | None = None,
+        progress: bool = False,
+        log_interval: int = 500,
+    ) -> dict[str, Any]:
+        """Algorithm 1, line 1: ``n_steps`` alternating steps of ``D`` and ``G`` on data states.
+
+        :param observations: data states ``(n, obs_dim)``, as the policy sees them
+        :param reference: the frozen reference policy, states → (pre-tanh mean, log std)
+        :param n_steps: training steps ``K`` (paper: 5000)
+        :param batch_size: origin states per step
+        :param logger: an SB3 logger for ``generator/*`` metrics (every ``log_interval`` steps)
+        :param progress: show a progress bar
+        """
+        rng = self.rng(observations.device)
+        n = observations.shape[0]
+        stats: dict[str, Any] = {}
+        for step in tqdm(range(1, n_steps + 1), desc="boundary generator", disable=not progress, mininterval=1.0):
+            idx = th.randint(n, (batch_size,), generator=rng, device=observations.device)
+            real = observations[idx]
+            origin = observations[th.randint(n, (batch_size,), generator=rng, device=observations.device)]
+            fake = self._generate(origin)
+
+            # discriminator: L_D = -E[log D(s)] - E[log(1 - D(s_hat))]
+            real_logits = self.discriminator_logits(real)
+            fake_logits = self.discriminator_logits(fake.detach())
+            d_loss = F.binary_cross_entropy_with_logits(
+                real_logits, th.ones_like(real_logits)
+            ) + F.binary_cross_entropy_with_logits(fake_logits, th.zeros_like(fake_logits))
+            self.discriminator_optimizer.zero_grad()
+            d_loss.backward()
+            self.discriminator_optimizer.step()
+
+            # generator: L_G = -E[log D(s_hat)] - beta_G * E[H[pi_pre(.|s_hat)]]
+            mean, log_std = reference(fake)
+            entropy = policy_entropy(mean, log_std, self.entropy_samples, self.entropy_estimator)
+            gen_logits = self.discriminator_logits(fake)
+            adversarial = F.binary_cross_entropy_with_logits(gen_logits, th.ones_like(gen_logits))
+            g_loss = adversarial - self.entropy_weight * entropy.mean()
+            self.generator_optimizer.zero_grad()
+            g_loss.backward()
+            self.generator_optimizer.step()
+
+            if step % log_interval == 0 or step == n_steps:
+                with th.no_grad():
+                    accuracy = 0.5 * ((real_logits > 0).float().mean() + (fake_logits < 0).float().mean())
+                stats = {
+                    "generator/discriminator_loss": d_loss.item(),
+                    "generator/generator_loss": g_loss.item(),
+                    "generator/adversarial_loss": adversarial.item(),
+                    "generator/ref_entropy_generated": entropy.mean().item(),
+                    "generator/discriminator_accuracy": accuracy.item(),
+                    "generator/step": step,
+                }
+                if logger is not None:
+                    for key, value in stats.items():
+                        logger.record(key, value)
+                    logger.dump(step=step)
+        self.fitted.fill_(True)
+        return stats

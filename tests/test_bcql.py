@@ -1,0 +1,146 @@
+"""BCQL: the generator of Eq. 4, the boundary term of Eq. 6, the reference policy forms, save/load."""
+
+from __future__ import annotations
+
+import matplotlib
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_bcql import BCQL, CQL, GaussianNoiseGenerator
+
+matplotlib.use("Agg")
+
+NETS = dict(policy_kwargs=dict(net_arch=[32, 32]), batch_size=64, cql_n_actions=2)
+QUICK = dict(reference_policy="bc", reference_steps=50, generator_steps=50, generator_kwargs=dict(net_arch=[32, 32]))
+
+
+def flat(module):
+    return th.cat([p.detach().flatten() for p in module.parameters()])
+
+
+@pytest.fixture(scope="module")
+def uncertain_reference(pendulum_random):
+    """A reference whose log-std grows with the (normalised) angular velocity obs[2]:
+    its entropy depends on the state, so there is something for the generator to find."""
+    ref = CQL("MlpPolicy", None, dataset=pendulum_random, seed=0, **NETS)
+    with th.no_grad():
+        first, second = ref.actor.latent_pi[0], ref.actor.latent_pi[2]
+        for layer in (first, second, ref.actor.log_std):
+            layer.weight.zero_()
+            layer.bias.zero_()
+        first.weight[0, 2] = 1.0
+        second.weight[0, 0] = 1.0
+        ref.actor.log_std.weight[0, 0] = 1.0
+        ref.actor.log_std.bias.fill_(-1.0)
+    return ref
+
+
+def fitted(dataset, reference, beta, seed=0):
+    model = BCQL(
+        "MlpPolicy", None, dataset=dataset, reference_policy=reference, generator_steps=300, seed=seed,
+        generator_kwargs=dict(entropy_weight=beta, learning_rate=1e-3, net_arch=[64, 64]), **NETS,
+    )  # fmt: skip
+    model.learn(0)  # Algorithm 1, line 1 only
+    return model
+
+
+def test_generator_raises_reference_entropy_and_beta_sets_the_distance(pendulum_random, uncertain_reference):
+    """Measured (seeds 0-2, 300 generator steps): the reference's entropy is 0.37-0.38 on data states and
+    0.63-0.67 on states generated with beta_G=5; KL to the data 2.2-2.6 at beta_G=5 against 0.006-0.13 at
+    beta_G=0.2 (paper Table 2's direction). At beta_G=1 the KL fell between the two for seeds 0-1 but not
+    for seed 2 (0.08 < 0.13): at this budget the GAN is noisy, so only the far ends are compared."""
+    diagnostics = {
+        beta: fitted(pendulum_random, uncertain_reference, beta).boundary_diagnostics(1024) for beta in (0.2, 5.0)
+    }
+    strong, weak = diagnostics[5.0], diagnostics[0.2]
+    assert strong["ref_entropy_generated"] > strong["ref_entropy_data"] + 0.15
+    assert strong["kl"] > 5 * weak["kl"]
+    assert strong["mean_distance"] > weak["mean_distance"]
+    assert set(strong) >= {"kl", "ref_entropy_generated", "ref_entropy_data", "policy_entropy_generated",
+                           "policy_entropy_data", "discriminator_accuracy"}  # fmt: skip
+
+
+def test_boundary_weight_zero_is_cql_exactly(pendulum_random):
+    cql = CQL("MlpPolicy", None, dataset=pendulum_random, seed=3, **NETS).learn(30)
+    bcql = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=3, boundary_weight=0.0, **QUICK, **NETS).learn(30)
+    assert bcql.generator.fitted and bcql.reference_policy is not None
+    assert th.equal(flat(cql.actor), flat(bcql.actor))
+    assert th.equal(flat(cql.critic), flat(bcql.critic))
+
+
+def test_boundary_term_changes_the_actor_only_through_its_loss(pendulum_random):
+    cql = CQL("MlpPolicy", None, dataset=pendulum_random, seed=3, **NETS).learn(10)
+    bcql = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=3, boundary_weight=1.0, **QUICK, **NETS).learn(10)
+    assert not th.equal(flat(cql.actor), flat(bcql.actor))
+    assert "train/boundary_entropy" in bcql._metric_sums
+
+
+def test_public_surface(pendulum_random):
+    model = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=0, **QUICK, **NETS).learn(5)
+    origin = model.replay_buffer.sample(10).observations
+    boundary = model.generator.sample(origin)
+    assert boundary.shape == origin.shape and boundary.device == origin.device and not boundary.requires_grad
+    assert not th.equal(boundary, origin)
+    actions, log_prob = model.reference_policy.actor.action_log_prob(origin)
+    assert actions.shape == (10, 1) and log_prob.shape == (10,)
+    from sb3_bcql.bcql import plot_boundary_states
+
+    ax = plot_boundary_states(model, n_states=200)
+    assert len(ax.collections) == 2
+
+
+def test_save_load_restores_generator_and_reference_and_continues(pendulum_random, tmp_path):
+    model = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=0, **QUICK, **NETS).learn(10)
+    model.save(tmp_path / "bcql")
+    model.learn(8, reset_num_timesteps=False)
+    loaded = BCQL.load(tmp_path / "bcql", dataset=pendulum_random)
+    assert bool(loaded.generator.fitted)
+    assert th.equal(flat(loaded.reference_policy), flat(BCQL.load(tmp_path / "bcql").reference_policy))
+    loaded.learn(8, reset_num_timesteps=False)
+    assert th.equal(flat(model.policy), flat(loaded.policy))
+    assert th.equal(flat(model.generator), flat(loaded.generator))
+    assert th.equal(flat(model.reference_policy), flat(loaded.reference_policy))
+
+
+@pytest.mark.parametrize("form", ["model", "path", "bc", "cql"])
+def test_every_reference_form(pendulum_random, tmp_path, form):
+    trained = CQL("MlpPolicy", None, dataset=pendulum_random, seed=1, **NETS).learn(5)
+    trained.save(tmp_path / "ref")
+    spec = {"model": trained, "path": str(tmp_path / "ref.zip"), "bc": "bc", "cql": "cql"}[form]
+    model = BCQL(
+        "MlpPolicy", None, dataset=pendulum_random, reference_policy=spec, reference_steps=20, generator_steps=5,
+        generator_kwargs=dict(net_arch=[16]), seed=0, **NETS,
+    ).learn(3)  # fmt: skip
+    obs = model.replay_buffer.sample(4).observations
+    if form in ("model", "path"):  # the given reference's weights, unchanged
+        with th.no_grad():
+            theirs = trained.actor(obs, deterministic=True)
+            ours = model.reference_policy.actor(obs, deterministic=True)
+        np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=1e-5, atol=1e-6)
+    assert all(not p.requires_grad for p in model.reference_policy.parameters())
+
+
+def test_gaussian_noise_generator_is_pluggable(pendulum_random):
+    model = BCQL(
+        "MlpPolicy", None, dataset=pendulum_random, generator_class=GaussianNoiseGenerator,
+        generator_kwargs=dict(scale=0.5), reference_policy="bc", reference_steps=10, seed=0, **NETS,
+    ).learn(5)  # fmt: skip
+    origin = model.replay_buffer.sample(2000).observations
+    noise = model.generator.sample(origin) - origin
+    assert noise.std().item() == pytest.approx(0.5, rel=0.1)
+
+
+def test_bad_values(pendulum_random, tmp_path, minari_root):
+    with pytest.raises(ValueError, match="boundary_weight"):
+        BCQL("MlpPolicy", None, dataset=pendulum_random, boundary_weight=-1.0)
+    with pytest.raises(ValueError, match="entropy_weight"):
+        BCQL("MlpPolicy", None, dataset=pendulum_random, generator_kwargs=dict(entropy_weight=-0.5))
+    with pytest.raises(FileNotFoundError, match="no file at"):
+        BCQL("MlpPolicy", None, dataset=pendulum_random, reference_policy=str(tmp_path / "missing.zip"))
+    from sb3_bcql.datasets import build_datasets
+
+    other = build_datasets("InvertedPendulum-v5", ["random"], n_steps=200, namespace="other", progress=False)["random"]
+    wrong = CQL("MlpPolicy", None, dataset=other, **NETS)
+    with pytest.raises(ValueError, match="observation space .* differs"):
+        BCQL("MlpPolicy", None, dataset=pendulum_random, reference_policy=wrong)
