@@ -91,10 +91,11 @@ def test_main_job_end_to_end(tmp_path):
     env = {**os.environ, "PYTHONWARNINGS": "ignore", "MINARI_DATASETS_PATH": str(tmp_path / "data")}
     result = subprocess.run(
         [sys.executable, "-m", "sb3_bcql.quickstart", "--steps", "100", "--data-steps", "500",
-         "--eval-episodes", "2", "--out", str(tmp_path / "run")],
+         "--eval-episodes", "2", "--generator-steps", "20", "--out", str(tmp_path / "run")],
         capture_output=True, text=True, env=env, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert "building local/invertedpendulum/random-v0" in result.stdout
-    assert "normalized score" in result.stdout
-    assert (tmp_path / "run" / "cql.zip").is_file()
+    assert "CQL: normalized score" in result.stdout and "BCQL: normalized score" in result.stdout
+    assert "BCQL boundary states: KL" in result.stdout
+    assert (tmp_path / "run" / "cql.zip").is_file() and (tmp_path / "run" / "bcql.zip").is_file()
