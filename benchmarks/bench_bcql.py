@@ -21,7 +21,7 @@ import torch as th
 
 def main() -> None:
     sys.path.insert(0, str(pathlib.Path(__file__).parent))
-    from bench_throughput import BATCH, N, make_dataset, steps_per_second
+    from bench_throughput import BATCH, N, interleaved_rates, make_dataset
     from common import write_results
     from stable_baselines3.common.logger import Logger
 
@@ -48,13 +48,7 @@ def main() -> None:
     generator_seconds = time.perf_counter() - start
 
     steps = {"CQL": lambda: cql.train(1, BATCH), "BCQL": lambda: bcql.train(1, BATCH)}
-    for step in steps.values():
-        for _ in range(args.warmup):
-            step()
-    rates: dict[str, list[float]] = {name: [] for name in steps}
-    for _ in range(args.rounds):
-        for name, step in steps.items():
-            rates[name].append(steps_per_second(step, args.steps))
+    rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup)
     best = {name: max(values) for name, values in rates.items()}
     ratio = best["CQL"] / best["BCQL"]
     table = "\n".join(

@@ -119,6 +119,18 @@ def steps_per_second(step, n_steps: int) -> float:
     return n_steps / (time.perf_counter() - start)
 
 
+def interleaved_rates(steps: dict, rounds: int, n_steps: int, warmup: int) -> dict[str, list[float]]:
+    """Steps/s of each callable, after ``warmup`` untimed steps, in ``rounds`` interleaved rounds."""
+    for step in steps.values():
+        for _ in range(warmup):
+            step()
+    rates: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(rounds):
+        for name, step in steps.items():
+            rates[name].append(steps_per_second(step, n_steps))
+    return rates
+
+
 def main() -> None:
     sys.path.insert(0, str(pathlib.Path(__file__).parent))
     from common import write_results
@@ -145,13 +157,7 @@ def main() -> None:
             "bf16 eager": ours(dataset, hidden, layers, bf16=True, compiled=False),
             "bf16 compile": ours(dataset, hidden, layers, bf16=True, compiled=True),
         }
-        for step in steps.values():
-            for _ in range(args.warmup):
-                step()
-        rates: dict[str, list[float]] = {name: [] for name in steps}
-        for _ in range(args.rounds):
-            for name, step in steps.items():
-                rates[name].append(steps_per_second(step, args.steps))
+        rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup)
         gemm = gemm_rate(hidden)
         flops = cql_step_flops(hidden, layers)
         peer = max(rates["d3rlpy CQL"])

@@ -11,7 +11,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 from stable_baselines3.common.utils import ConstantSchedule
 
 from sb3_bcql.bcql.generators import BaseBoundaryGenerator, BoundaryStateGenerator, gaussian_kl, policy_entropy
@@ -257,24 +257,6 @@ class BCQL(CQL):
         return result
 
     # ------------------------------------------------------------------ SB3 plumbing
-    def learn(
-        self: SelfBCQL,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1000,
-        tb_log_name: str = "BCQL",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfBCQL:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "reference_policy_spec"]
 

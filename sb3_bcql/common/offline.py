@@ -314,7 +314,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 1000,
-        tb_log_name: str = "run",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfOfflineAlgorithm:
@@ -323,11 +323,12 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         :param total_timesteps: number of gradient steps
         :param callback: callback(s) called after every gradient step
         :param log_interval: write the logs every ``log_interval`` gradient steps (``None``: never)
-        :param tb_log_name: the name of the run for TensorBoard logging
+        :param tb_log_name: the name of the run for TensorBoard logging (default: the class name)
         :param reset_num_timesteps: whether to reset the step counter (``False`` continues a run)
         :param progress_bar: show a progress bar of the gradient steps (tqdm and rich)
         :return: the trained model
         """
+        tb_log_name = type(self).__name__ if tb_log_name is None else tb_log_name
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )

@@ -11,7 +11,6 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import (
     GymEnv,
-    MaybeCallback,
     ReplayBufferSamples,
     Schedule,
 )
@@ -391,24 +390,6 @@ class CQL(OfflineAlgorithm):
         return None
 
     # ------------------------------------------------------------------ SB3 plumbing
-    def learn(
-        self: SelfCQL,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1000,
-        tb_log_name: str = "CQL",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfCQL:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(),
