@@ -16,6 +16,7 @@ import sys
 import tempfile
 import time
 
+import numpy as np
 import torch as th
 
 
@@ -29,7 +30,7 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=60)
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--generator-steps", type=int, default=5000)
     parser.add_argument("--threads", type=int, default=2)
@@ -49,17 +50,20 @@ def main() -> None:
 
     steps = {"CQL": lambda: cql.train(1, BATCH), "BCQL": lambda: bcql.train(1, BATCH)}
     rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup)
+    median = {name: float(np.median(values)) for name, values in rates.items()}
     best = {name: max(values) for name, values in rates.items()}
-    ratio = best["CQL"] / best["BCQL"]
+    ratio = median["CQL"] / median["BCQL"]
+    ratio_best = best["CQL"] / best["BCQL"]
     table = "\n".join(
         [
             "HalfCheetah shapes, 2x256, batch 256, 10 sampled actions, fp32 eager; "
-            f"best of {args.rounds} interleaved rounds of {args.steps} steps.",
+            f"{args.rounds} interleaved rounds of {args.steps} steps (this machine is shared and noisy: the rounds "
+            "of one implementation vary by up to 30%, so the median is the figure to read).",
             "",
-            "| | steps/s | step time vs CQL |",
-            "|---|---|---|",
-            f"| CQL | {best['CQL']:.1f} | 1.00x |",
-            f"| BCQL (lambda = 1) | {best['BCQL']:.1f} | {ratio:.2f}x |",
+            "| | steps/s (median) | steps/s (best) | step time vs CQL (median) | (best) |",
+            "|---|---|---|---|---|",
+            f"| CQL | {median['CQL']:.1f} | {best['CQL']:.1f} | 1.00x | 1.00x |",
+            f"| BCQL (lambda = 1) | {median['BCQL']:.1f} | {best['BCQL']:.1f} | {ratio:.2f}x | {ratio_best:.2f}x |",
             "",
             f"Generator training (Algorithm 1 line 1), K = {args.generator_steps} steps, batch 256: "
             f"{generator_seconds:.1f} s ({args.generator_steps / generator_seconds:.0f} steps/s).",

@@ -51,7 +51,8 @@ def run_ours(algo: str, dataset_id: str, args, seed: int, env_id: str, ref, refe
         model = CQL("MlpPolicy", None, dataset=dataset_id, **common)
     else:
         model = BCQL(
-            "MlpPolicy", None, dataset=dataset_id, reference_policy=reference, generator_steps=args.generator_steps,
+            "MlpPolicy", None, dataset=dataset_id, reference_policy=reference, reference_steps=args.steps,
+            generator_steps=args.generator_steps,
             boundary_weight=args.boundary_weight, generator_kwargs=dict(entropy_weight=args.beta, net_arch=args.hidden),
             **common,
         )  # fmt: skip
@@ -109,6 +110,7 @@ def main() -> None:
     parser.add_argument("--boundary-weight", type=float, default=1.0)
     parser.add_argument("--beta", type=float, default=1.0, help="beta_G of the generator")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--tag", default="", help="suffix of the results files (e.g. a lambda sweep point)")
     args = parser.parse_args()
     import torch as th
 
@@ -156,7 +158,7 @@ def main() -> None:
             f"| {algo} | {np.mean(finals):.1f} ± {np.std(finals):.1f} | {np.mean(best):.1f} ± {np.std(best):.1f} | "
             f"{', '.join(f'{v:.1f}' for v in finals)} | {np.mean(times[algo]):.0f} |"
         )
-    name = f"learning_{env_short_name(args.env)}_{args.level}"
+    name = f"learning_{env_short_name(args.env)}_{args.level}" + (f"_{args.tag}" if args.tag else "")
     plot = RESULTS / f"{name}.png"
     try:
         import matplotlib

@@ -3,7 +3,7 @@
 Shapes: observations 17, actions 6, batch 256, 10 sampled actions per kind, two critics, hidden
 layers 2x256 and 3x256. Our modes: fp32 eager (the default), fp32 + ``torch.compile``, bf16
 autocast, bf16 + compile. Every measurement includes sampling the batch from the buffer. The
-modes are measured in interleaved rounds (best round kept), so that noise on this shared machine
+modes are measured in interleaved rounds (the median reported), so that noise on this shared machine
 hits them alike. Also reports the fraction of the fp32 matmul ceiling each reaches: the FLOPs of a
 CQL step (counted below) divided by the step time and by the fp32 GEMM rate measured in this run.
 
@@ -137,7 +137,7 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=60, help="timed steps per round")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--warmup", type=int, default=15, help="untimed steps first (compilation)")
     parser.add_argument("--hidden-layers", type=int, nargs="+", default=[2, 3])
@@ -160,21 +160,24 @@ def main() -> None:
         rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup)
         gemm = gemm_rate(hidden)
         flops = cql_step_flops(hidden, layers)
-        peer = max(rates["d3rlpy CQL"])
+        peer = float(np.median(rates["d3rlpy CQL"]))
         for name, values in rates.items():
-            best = max(values)
-            fraction = best * flops / (gemm * 1e9)
-            rows.append(f"| {layers}x{hidden} | {name} | {best:.1f} | {best / peer:.2f}x | {100 * fraction:.0f}% |")
+            median = float(np.median(values))
+            fraction = median * flops / (gemm * 1e9)
+            rows.append(
+                f"| {layers}x{hidden} | {name} | {median:.1f} | {max(values):.1f} | {median / peer:.2f}x | "
+                f"{100 * fraction:.0f}% |"
+            )
         data[f"{layers}x{hidden}"] = {"rates": rates, "gemm_gflops": gemm, "step_gflop": flops / 1e9}
-        rows.append(f"| {layers}x{hidden} | (fp32 GEMM {gemm:.0f} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | |")
+        rows.append(f"| {layers}x{hidden} | (fp32 GEMM {gemm:.0f} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | | |")
     table = "\n".join(
         [
             f"HalfCheetah shapes (obs {OBS}, act {ACT}), batch {BATCH}, {N} sampled actions per kind, 2 critics, "
-            f"{args.threads} threads; best of {args.rounds} interleaved rounds of {args.steps} steps "
-            f"after {args.warmup} warm-up steps; batch sampling included.",
+            f"{args.threads} threads; {args.rounds} interleaved rounds of {args.steps} steps after {args.warmup} "
+            "warm-up steps; batch sampling included. Ratios and ceiling fractions use the medians.",
             "",
-            "| hidden | implementation | steps/s | vs d3rlpy | of fp32 matmul ceiling |",
-            "|---|---|---|---|---|",
+            "| hidden | implementation | steps/s (median) | (best) | vs d3rlpy | of fp32 matmul ceiling |",
+            "|---|---|---|---|---|---|",
             *rows,
             "",
             "Targets (issue 3, CPU): default >= 1.25x d3rlpy; fp32 + compile >= 1.5x; fastest mode >= 3x.",

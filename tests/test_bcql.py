@@ -76,6 +76,13 @@ def test_boundary_term_changes_the_actor_only_through_its_loss(pendulum_random):
     assert "train/boundary_entropy" in bcql._metric_sums
 
 
+def test_fit_before_learn(pendulum_random):
+    model = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=0, **QUICK, **NETS)
+    model.fit_boundary_generator()
+    assert bool(model.generator.fitted) and model.reference_policy is not None
+    assert model.boundary_diagnostics(64)["kl"] >= 0.0
+
+
 def test_public_surface(pendulum_random):
     model = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=0, **QUICK, **NETS).learn(5)
     origin = model.replay_buffer.sample(10).observations

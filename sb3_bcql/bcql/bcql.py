@@ -12,7 +12,7 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
-from stable_baselines3.common.utils import ConstantSchedule
+from stable_baselines3.common.utils import ConstantSchedule, configure_logger
 
 from sb3_bcql.bcql.generators import BaseBoundaryGenerator, BoundaryStateGenerator, gaussian_kl, policy_entropy
 from sb3_bcql.bcql.reference import check_reference_spec, obtain_reference
@@ -167,6 +167,8 @@ class BCQL(CQL):
         buffer = self.replay_buffer
         if not isinstance(buffer, OfflineReplayBuffer):
             raise RuntimeError("Fitting the boundary generator needs the dataset: attach one with set_dataset().")
+        if not hasattr(self, "_logger"):  # called before any learn(): SB3's default logger
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, type(self).__name__)
         with preserved_rng():
             # seeded here, so that the fit does not depend on what ran before it in the process
             th.manual_seed(

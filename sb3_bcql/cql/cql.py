@@ -206,6 +206,7 @@ class CQL(OfflineAlgorithm):
         else:
             self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
 
+        self._cql_alpha_tensor = th.tensor(float(self.cql_alpha), device=self.device)
         if self.cql_lagrange:
             self.log_cql_alpha = th.zeros(1, device=self.device, requires_grad=True)
             self.cql_alpha_optimizer = th.optim.Adam([self.log_cql_alpha], lr=self.lr_schedule(1))
@@ -319,7 +320,7 @@ class CQL(OfflineAlgorithm):
                 conservative_loss = (alpha * (action_gap - self.cql_target_action_gap)).sum()
                 metrics["train/cql_alpha_loss"] = multiplier_loss
             else:
-                alpha = th.tensor(self.cql_alpha, device=self.device)
+                alpha = self._cql_alpha_tensor
                 conservative_loss = alpha * action_gap.sum()
             critic_loss = critic_loss + conservative_loss
             metrics["train/cql_loss"] = conservative_loss
@@ -399,6 +400,7 @@ class CQL(OfflineAlgorithm):
             "_critic_forward",
             "_critic_target_forward",
             "_actor_params",
+            "_cql_alpha_tensor",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
