@@ -57,6 +57,16 @@ def test_sac_levels(minari_root):
     assert np.isfinite(high)
 
 
+def test_builds_are_reproducible(minari_root):
+    def build(namespace):
+        dataset = build_datasets("InvertedPendulum-v5", ["random"], n_steps=300, namespace=namespace, progress=False)
+        return dataset["random"]
+
+    first, second = build("repro-a"), build("repro-b")
+    np.testing.assert_array_equal(load_transitions(first).actions, load_transitions(second).actions)
+    assert first.storage.metadata["ref_min_score"] == second.storage.metadata["ref_min_score"]
+
+
 def test_existing_dataset_is_not_overwritten(pendulum_random):
     before = pendulum_random.total_steps
     with pytest.raises(FileExistsError, match="overwrite"):

@@ -121,7 +121,9 @@ def mean_return(env: gym.Env, policy: PolicyFn, n_episodes: int, seed: int | Non
     return float(np.mean(returns))
 
 
-def random_policy(env: gym.Env) -> PolicyFn:
+def random_policy(env: gym.Env, seed: int | None = None) -> PolicyFn:
+    """Uniform random actions, from the action space's own seeded RNG (so that builds are reproducible)."""
+    env.action_space.seed(seed)
     return lambda _obs: env.action_space.sample()
 
 
@@ -216,7 +218,7 @@ def train_behavior(
     way from random to expert return is the medium agent, its replay buffer up to then medium-replay."""
     env = gym.make(env_id)
     eval_env = gym.make(env_id)
-    random_ret = mean_return(eval_env, random_policy(eval_env), max(eval_episodes, 10), seed=seed + 10_000)
+    random_ret = mean_return(eval_env, random_policy(eval_env, seed), max(eval_episodes, 10), seed=seed + 10_000)
     eval_freq = eval_freq or max(sac_timesteps // 20, 1)
     kwargs = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
     kwargs.update(sac_kwargs or {})
@@ -336,14 +338,14 @@ def build_datasets(
         if short in D4RL_REF_SCORES:
             ref_scores = D4RL_REF_SCORES[short]
         elif short in KNOWN_MAX_RETURNS and behavior is None:
-            random_ret = mean_return(env, random_policy(env), max(eval_episodes, 10), seed=seed + 10_000)
+            random_ret = mean_return(env, random_policy(env, seed), max(eval_episodes, 10), seed=seed + 10_000)
             ref_scores = (random_ret, KNOWN_MAX_RETURNS[short])
         else:
             assert expert is not None
             if behavior is not None and expert is behavior.expert:
                 low, high = behavior.random_return, behavior.expert_return
             else:
-                low = mean_return(env, random_policy(env), max(eval_episodes, 10), seed=seed + 10_000)
+                low = mean_return(env, random_policy(env, seed), max(eval_episodes, 10), seed=seed + 10_000)
                 high = mean_return(env, agent_policy(expert), eval_episodes, seed=seed + 30_000)
             ref_scores = (low, high)
 
@@ -356,7 +358,7 @@ def build_datasets(
         if level in cache:
             return cache[level]
         if level == "random":
-            eps = rollout(random_policy(env), n_steps, 1, "random")
+            eps = rollout(random_policy(env, seed + 1), n_steps, 1, "random")
         elif level == "expert":
             assert expert is not None
             eps = rollout(agent_policy(expert), n_steps, 2, "expert")
