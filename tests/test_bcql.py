@@ -38,7 +38,7 @@ def uncertain_reference(pendulum_random):
 
 def fitted(dataset, reference, beta, seed=0):
     model = BCQL(
-        "MlpPolicy", None, dataset=dataset, reference_policy=reference, generator_steps=300, seed=seed,
+        "MlpPolicy", None, dataset=dataset, reference_policy=reference, generator_steps=600, seed=seed,
         generator_kwargs=dict(entropy_weight=beta, learning_rate=1e-3, net_arch=[64, 64]), **NETS,
     )  # fmt: skip
     model.learn(0)  # Algorithm 1, line 1 only
@@ -46,16 +46,17 @@ def fitted(dataset, reference, beta, seed=0):
 
 
 def test_generator_raises_reference_entropy_and_beta_sets_the_distance(pendulum_random, uncertain_reference):
-    """Measured (seeds 0-2, 300 generator steps): the reference's entropy is 0.37-0.38 on data states and
-    0.63-0.67 on states generated with beta_G=5; KL to the data 2.2-2.6 at beta_G=5 against 0.006-0.13 at
-    beta_G=0.2 (paper Table 2's direction). At beta_G=1 the KL fell between the two for seeds 0-1 but not
-    for seed 2 (0.08 < 0.13): at this budget the GAN is noisy, so only the far ends are compared."""
+    """Measured (seeds 0-4, 600 generator steps): the reference's entropy is 0.37 on data states and
+    0.47-0.66 on states generated with beta_G=5 (0.66 for seed 0); the KL to the data is 0.07-2.8 at beta_G=5
+    against 0.008-0.044 at beta_G=0.2 (4.6x at the least, seed 3), and the states move 0.35-1.33 std against
+    0.13-0.26: paper Table 2's direction. With 300 steps, 2 of 5 seeds at beta_G=5 went so far that the
+    squashed (tanh) entropy fell again, so the test trains 600 steps and keeps margins below the worst seed."""
     diagnostics = {
         beta: fitted(pendulum_random, uncertain_reference, beta).boundary_diagnostics(1024) for beta in (0.2, 5.0)
     }
     strong, weak = diagnostics[5.0], diagnostics[0.2]
-    assert strong["ref_entropy_generated"] > strong["ref_entropy_data"] + 0.15
-    assert strong["kl"] > 5 * weak["kl"]
+    assert strong["ref_entropy_generated"] > strong["ref_entropy_data"] + 0.1
+    assert strong["kl"] > 3 * weak["kl"]
     assert strong["mean_distance"] > weak["mean_distance"]
     assert set(strong) >= {"kl", "ref_entropy_generated", "ref_entropy_data", "policy_entropy_generated",
                            "policy_entropy_data", "discriminator_accuracy"}  # fmt: skip
