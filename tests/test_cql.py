@@ -186,8 +186,8 @@ def inverted_pendulum_random(minari_root):
 
 
 def test_cql_beats_the_random_policy(inverted_pendulum_random):
-    """Measured (seeds 0-2, 2 threads): random-policy data returns 4.7 per episode; CQL with these
-    settings returns 24-47 after 1000 steps and 29-37 after 2000. The bar is 3x the data's return."""
+    """Measured on this data (seeds 0-2, 1 thread): the random policy returns 5.0 per episode; CQL with these
+    settings returns 39.5, 31.3 and 170.0 after 1500 steps. The bar is 3x the random policy's return."""
     from sb3_bcql import evaluate_normalized
 
     model = CQL(
