@@ -10,7 +10,7 @@ import minari
 import numpy as np
 import pytest
 import torch as th
-from conftest import PENDULUM_REF, make_episode, pendulum_buffers
+from conftest import PENDULUM_REF, pendulum_buffers
 
 from sb3_bcql import CQL, DatasetError
 from sb3_bcql.common.buffers import OfflineReplayBuffer
@@ -215,8 +215,3 @@ def test_d4rl_import_uses_d4rl_reference_scores(tmp_path, minari_root):
     with pytest.raises(ValueError, match="No D4RL reference scores"):
         _write_d4rl(tmp_path / "p.hdf5", with_next=True)
         import_d4rl(tmp_path / "p.hdf5", "Pendulum-v1", "test/pendulum/noref-v2")
-
-
-def test_make_episode_helper_is_consistent():
-    ep = make_episode(0, [[0, 0, 0]] * 3, [[0.0]] * 2, terminated=True, truncated=False)
-    assert ep.terminations.tolist() == [False, True] and len(ep.observations) == 3

@@ -151,7 +151,7 @@ class BCQL(CQL):
         for parameter in policy.parameters():
             parameter.requires_grad_(False)
         self.reference_policy = policy
-        self._reference_arch = (type(policy), dict(getattr(policy, "_bcql_kwargs", None) or _policy_kwargs(policy)))
+        self._reference_arch = (type(policy), _policy_kwargs(policy))
 
     def _setup_learn(self, *args: Any, **kwargs: Any):  # type: ignore[no-untyped-def]
         total_timesteps, callback = super()._setup_learn(*args, **kwargs)

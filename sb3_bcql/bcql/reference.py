@@ -128,7 +128,7 @@ def train_cql(model: BCQL, n_steps: int, progress: bool = False) -> CQLPolicy:
 
 
 def obtain_reference(model: BCQL) -> BasePolicy:
-    """The frozen reference policy of ``model`` from ``model.reference_policy_spec``."""
+    """The reference policy of ``model`` from ``model.reference_policy_spec`` (``BCQL`` freezes it)."""
     spec = model.reference_policy_spec
     progress = model.verbose >= 1
     if isinstance(spec, BaseAlgorithm):
@@ -140,7 +140,4 @@ def obtain_reference(model: BCQL) -> BasePolicy:
     else:
         policy = load_saved(spec).policy.to(model.device)
     _check_spaces(policy, model)
-    policy.set_training_mode(False)
-    for parameter in policy.parameters():
-        parameter.requires_grad_(False)
     return policy

@@ -54,6 +54,10 @@ def make_eval_env(model: Any, seed: int | None = None) -> gym.Env:
         raise ValueError(
             "The model's dataset records no evaluation env: pass `env=` (a Gym env or an env id) to evaluate."
         )
+    return _monitored(env_id, seed)
+
+
+def _monitored(env_id: str, seed: int | None) -> gym.Env:
     env = Monitor(gym.make(env_id))
     if seed is not None:
         env.reset(seed=seed)
@@ -83,9 +87,7 @@ def evaluate_normalized(
     if env is None:
         env = make_eval_env(model, seed=seed)
     elif isinstance(env, str):
-        env = Monitor(gym.make(env))
-        if seed is not None:
-            env.reset(seed=seed)
+        env = _monitored(env, seed)
     returns, lengths = evaluate_policy(
         model,
         env,

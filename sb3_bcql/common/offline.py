@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from minari import MinariDataset
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
@@ -143,15 +144,14 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             raise ValueError(f"`tau` must be in (0, 1], got {tau}.")
         if finite_check_freq < 0:
             raise ValueError(f"`finite_check_freq` must be >= 0, got {finite_check_freq}.")
-        self.dataset = None if dataset is None else resolve_dataset(dataset, download=download)
-        self.dataset_id = None if self.dataset is None else self.dataset.id
+        self.dataset, self.dataset_id, self.ref_scores, self.eval_env_id = None, None, None, None
+        if dataset is not None:
+            self._adopt_dataset(resolve_dataset(dataset, download=download))
         self.download = download
         self.normalize_observations = normalize_observations
         self.reward_scale = reward_scale
         self.reward_bias = reward_bias
         self.finite_check_freq = finite_check_freq
-        self.ref_scores = None if self.dataset is None else reference_scores(self.dataset)
-        self.eval_env_id = None if self.dataset is None else dataset_env_id(self.dataset)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -197,7 +197,6 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
         self._restore_rng_on_learn = False
         if self.dataset is not None:
-            self.dataset = resolve_dataset(self.dataset, download=self.download)
             self._fill_buffer()
 
     def _fill_buffer(self, obs_stats: tuple[np.ndarray, np.ndarray] | None = None) -> None:
@@ -234,12 +233,16 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         """
         resolved = resolve_dataset(dataset, download=download)
         check_spaces(resolved, self.observation_space, self.action_space)
-        self.dataset, self.dataset_id = resolved, resolved.id
-        self.ref_scores = reference_scores(resolved)
-        self.eval_env_id = dataset_env_id(resolved)
+        self._adopt_dataset(resolved)
         normalizer = self.policy.obs_normalizer
         stats = (normalizer.mean.cpu().numpy().copy(), normalizer.std.cpu().numpy().copy())
         self._fill_buffer(stats if self.normalize_observations else None)
+
+    def _adopt_dataset(self, dataset: MinariDataset) -> None:
+        """Keep the dataset and what is saved of it: its id, reference scores and evaluation env."""
+        self.dataset, self.dataset_id = dataset, dataset.id
+        self.ref_scores = reference_scores(dataset)
+        self.eval_env_id = dataset_env_id(dataset)
 
     def _excluded_save_params(self) -> list[str]:
         return [

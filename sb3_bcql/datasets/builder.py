@@ -127,6 +127,11 @@ def random_policy(env: gym.Env, seed: int | None = None) -> PolicyFn:
     return lambda _obs: env.action_space.sample()
 
 
+def random_return(env: gym.Env, seed: int, eval_episodes: int) -> float:
+    """The random policy's mean return (the ``ref_min_score`` of D4RL), over at least 10 episodes."""
+    return mean_return(env, random_policy(env, seed), max(eval_episodes, 10), seed=seed + 10_000)
+
+
 def agent_policy(agent: BaseAlgorithm, deterministic: bool = False) -> PolicyFn:
     return lambda obs: agent.predict(obs, deterministic=deterministic)[0]
 
@@ -218,7 +223,7 @@ def train_behavior(
     way from random to expert return is the medium agent, its replay buffer up to then medium-replay."""
     env = gym.make(env_id)
     eval_env = gym.make(env_id)
-    random_ret = mean_return(eval_env, random_policy(eval_env, seed), max(eval_episodes, 10), seed=seed + 10_000)
+    random_ret = random_return(eval_env, seed, eval_episodes)
     eval_freq = eval_freq or max(sac_timesteps // 20, 1)
     kwargs = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
     kwargs.update(sac_kwargs or {})
@@ -338,14 +343,14 @@ def build_datasets(
         if short in D4RL_REF_SCORES:
             ref_scores = D4RL_REF_SCORES[short]
         elif short in KNOWN_MAX_RETURNS and behavior is None:
-            random_ret = mean_return(env, random_policy(env, seed), max(eval_episodes, 10), seed=seed + 10_000)
+            random_ret = random_return(env, seed, eval_episodes)
             ref_scores = (random_ret, KNOWN_MAX_RETURNS[short])
         else:
             assert expert is not None
             if behavior is not None and expert is behavior.expert:
                 low, high = behavior.random_return, behavior.expert_return
             else:
-                low = mean_return(env, random_policy(env, seed), max(eval_episodes, 10), seed=seed + 10_000)
+                low = random_return(env, seed, eval_episodes)
                 high = mean_return(env, agent_policy(expert), eval_episodes, seed=seed + 30_000)
             ref_scores = (low, high)
 
