@@ -1,0 +1,54 @@
+"""``python -m sb3_bcql.train``: rl_zoo3's ``train`` with ``cql`` and ``bcql``, trained offline.
+
+Every rl_zoo3 flag works as in rl_zoo3 (``--algo``, ``--env``, ``-conf``, ``-n``, ``--eval-freq``,
+``--save-freq``, ``-P``, ``-tb``, ``--seed``, ``-params``, ``-i``, ``-optimize``, ``--storage`` ...), plus:
+
+  --dataset TASK_OR_ID   the entry ``<env>@<task>`` of the hyperparameter file (e.g. ``medium-replay``),
+                         or a dataset id (the env's entry made for it, else its default entry with it)
+
+Without ``-conf``, the hyperparameters are read from ``zoo_hyperparams/<algo>.yml``.
+
+Example::
+
+    python -m sb3_bcql.train --algo bcql --env Hopper-v5 --dataset medium-replay -P --eval-freq 10000
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+
+from sb3_bcql.common.data import DatasetError
+from sb3_bcql.zoo import ZooConfigError, register
+
+
+def _split_argv(argv: list[str]) -> tuple[str | None, list[str]]:
+    """Take ``--dataset`` out of the command line; the rest is rl_zoo3's."""
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--dataset", default=None)
+    known, rest = parser.parse_known_args(argv)
+    return known.dataset, rest
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if "-h" in argv or "--help" in argv:
+        print(__doc__)
+    dataset, rest = _split_argv(argv)
+    register()
+    import rl_zoo3.train
+
+    from sb3_bcql.zoo.experiment import OfflineExperimentManager
+
+    # rl_zoo3's train() builds its ExperimentManager by name: give it the offline one
+    rl_zoo3.train.ExperimentManager = functools.partial(OfflineExperimentManager, dataset=dataset)  # type: ignore[misc]
+    sys.argv = [sys.argv[0], *rest]
+    try:
+        rl_zoo3.train.train()
+    except (DatasetError, ZooConfigError) as error:
+        sys.exit(f"error: {error}")
+
+
+if __name__ == "__main__":
+    main()

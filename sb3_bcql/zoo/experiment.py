@@ -1,0 +1,136 @@
+"""rl_zoo3's ``ExperimentManager``, taught offline datasets.
+
+What changes against rl_zoo3 (everything else, flags and outputs included, is rl_zoo3's own):
+
+- the entry is chosen by env id and ``--dataset`` (see :mod:`sb3_bcql.zoo.entries`), and its dataset is
+  opened and checked against the env *before* any log folder is created;
+- the evaluation callback is :class:`~sb3_bcql.common.evaluation.NormalizedEvalCallback`, so
+  ``evaluations.npz`` also holds ``normalized_results``;
+- ``-optimize`` maximises the normalised score (the intermediate values reported to the pruner too), and
+  leaves the hyperparameters given with ``-params`` fixed.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+from collections import OrderedDict
+from pprint import pprint
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import optuna
+from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER
+from stable_baselines3.common.callbacks import EvalCallback
+
+from sb3_bcql.common.data import check_spaces, normalized_score, reference_scores, resolve_dataset
+from sb3_bcql.common.evaluation import NormalizedEvalCallback
+from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
+
+#: the hyperparameter files shipped with the repository (used when -conf is not given)
+REPO_HYPERPARAMS = pathlib.Path(__file__).resolve().parents[2] / "zoo_hyperparams"
+
+
+def default_config(algo: str) -> str:
+    """``zoo_hyperparams/<algo>.yml`` of the working directory, else the repository's."""
+    local = pathlib.Path("zoo_hyperparams") / f"{algo}.yml"
+    return str(local if local.is_file() else REPO_HYPERPARAMS / f"{algo}.yml")
+
+
+class _NormalizedTrial:
+    """An Optuna trial whose reported values are normalised scores; everything else is the trial's."""
+
+    def __init__(
+        self, trial: optuna.Trial, ref_scores: tuple[float, float] | None, base: dict[str, Any], fixed: set[str]
+    ):
+        self._trial = trial
+        self._ref_scores = ref_scores
+        self.base_hyperparams = base  # read by the samplers, to merge nested kwargs
+        self.fixed_hyperparams = fixed  # set with -params: the samplers leave them alone
+
+    def normalize(self, value: float) -> float:
+        return value if self._ref_scores is None else float(normalized_score(value, self._ref_scores))
+
+    def report(self, value: float, step: int) -> None:
+        self._trial.report(self.normalize(value), step)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._trial, name)
+
+
+class OfflineExperimentManager(ExperimentManager):
+    """rl_zoo3's experiment manager for the offline algorithms (``cql``, ``bcql``).
+
+    Takes rl_zoo3's arguments, plus ``dataset``: the ``--dataset`` choice (a task name such as
+    ``medium-replay``, a dataset id, or ``None`` for the env's default entry).
+    """
+
+    def __init__(self, *args: Any, dataset: str | None = None, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.dataset_choice = dataset
+        if kwargs.get("config") is None:
+            self.config = default_config(self.algo)
+        self.ref_scores: tuple[float, float] | None = None
+
+    # ------------------------------------------------------------------ hyperparameters
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        print(f"Loading hyperparameters from: {self.config}")
+        env_id = self.env_name.gym_id
+        key, hyperparams = select_entry(load_table(self.config), env_id, self.dataset_choice, source=self.config)
+        print(f"Using the entry '{key}'")
+        if self.storage and self.study_name and self.trial_id:
+            print("Loading from Optuna study...")
+            params = self.load_trial(self.storage, self.study_name, self.trial_id, convert=False)
+            hyperparams.update(HYPERPARAMS_CONVERTER[self.algo](params, hyperparams))
+        if self.custom_hyperparams is not None:
+            hyperparams.update(self.custom_hyperparams)
+        if self.env_kwargs and "env_kwargs" in hyperparams:
+            hyperparams["env_kwargs"] = self.env_kwargs  # the command line wins over the file
+            if self._eval_env_kwargs_args is None:
+                self.eval_env_kwargs = self.env_kwargs
+        for required in ("dataset", "n_timesteps"):
+            if required not in hyperparams:
+                raise ZooConfigError(f"The entry '{key}' of {self.config} sets no `{required}`.")
+        self._check_dataset(hyperparams)
+        saved = OrderedDict((name, hyperparams[name]) for name in sorted(hyperparams))
+        print("Default hyperparameters for environment (ones being tuned will be overridden):")
+        pprint(saved)
+        return hyperparams, saved
+
+    def _check_dataset(self, hyperparams: dict[str, Any]) -> None:
+        """Open the dataset and compare its spaces with the env's: fail before any folder is made."""
+        dataset = resolve_dataset(hyperparams["dataset"], download=bool(hyperparams.get("download", False)))
+        env = gym.make(self.env_name.gym_id, **(hyperparams.get("env_kwargs") or self.env_kwargs))
+        try:
+            check_spaces(dataset, env.observation_space, env.action_space)
+        finally:
+            env.close()
+        self.ref_scores = reference_scores(dataset)
+
+    # ------------------------------------------------------------------ callbacks
+    def create_callbacks(self) -> None:
+        """rl_zoo3's callbacks, with its ``EvalCallback`` replaced by one that records the normalised score."""
+        super().create_callbacks()
+        for index, callback in enumerate(self.callbacks):
+            if type(callback) is EvalCallback:
+                self.callbacks[index] = NormalizedEvalCallback(
+                    callback.eval_env,
+                    callback_on_new_best=callback.callback_on_new_best,
+                    best_model_save_path=callback.best_model_save_path,
+                    n_eval_episodes=callback.n_eval_episodes,
+                    log_path=None if callback.log_path is None else os.path.dirname(callback.log_path),
+                    eval_freq=callback.eval_freq,
+                    deterministic=callback.deterministic,
+                    ref_scores=self.ref_scores,
+                )
+
+    # ------------------------------------------------------------------ optimisation
+    def objective(self, trial: optuna.Trial) -> float:
+        """rl_zoo3's objective, with the normalised score as the value (the order of trials is unchanged)."""
+        proxy = _NormalizedTrial(trial, self.ref_scores, self._hyperparams, set(self.custom_hyperparams or {}))
+        mean_return = super().objective(proxy)  # type: ignore[arg-type]
+        value = proxy.normalize(mean_return)
+        trial.set_user_attr("mean_return", float(mean_return))
+        return value if np.isfinite(value) else float("-inf")

@@ -1,0 +1,102 @@
+# CQL in rl-zoo format: python -m sb3_bcql.train --algo cql --env Hopper-v5 [--dataset medium-replay]
+#
+# An entry key is an env id (its default task, medium for the locomotion envs) or `<env id>@<task>`;
+# `--dataset <task>` picks `<env id>@<task>`, `--dataset <dataset id>` the entry using that id (else the
+# env's default entry with the id replaced). `dataset` is the Minari id: the public `mujoco/<env>/{medium,expert}-v0`
+# where they exist (download=True fetches them), locally built `local/<env>/<level>-v0` otherwise
+# (python -m sb3_bcql.datasets build --env Hopper-v5 --levels medium-replay medium-expert).
+# Locomotion settings: CORL's CQL (alpha 10, actor lr 3e-5, critic lr 3e-4, 3x256 nets, N=10, state
+# normalisation, 1M gradient steps). One timestep is one gradient step.
+
+# Shared settings (keys starting with "_" are templates, never selected).
+_locomotion: &cql_locomotion
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  learning_rate: !!float 3e-4      # critics
+  actor_learning_rate: !!float 3e-5
+  batch_size: 256
+  gamma: 0.99
+  tau: 0.005
+  cql_alpha: 10.0
+  cql_n_actions: 10
+  normalize_observations: true
+  policy_kwargs: "dict(net_arch=[256, 256, 256])"
+
+HalfCheetah-v5:
+  <<: *cql_locomotion
+  dataset: mujoco/halfcheetah/medium-v0
+
+HalfCheetah-v5@medium-replay:
+  <<: *cql_locomotion
+  dataset: local/halfcheetah/medium-replay-v0
+
+HalfCheetah-v5@medium-expert:
+  <<: *cql_locomotion
+  dataset: local/halfcheetah/medium-expert-v0
+
+HalfCheetah-v5@expert:
+  <<: *cql_locomotion
+  dataset: mujoco/halfcheetah/expert-v0
+
+Hopper-v5:
+  <<: *cql_locomotion
+  dataset: mujoco/hopper/medium-v0
+
+Hopper-v5@medium-replay:
+  <<: *cql_locomotion
+  dataset: local/hopper/medium-replay-v0
+
+Hopper-v5@medium-expert:
+  <<: *cql_locomotion
+  dataset: local/hopper/medium-expert-v0
+
+Hopper-v5@expert:
+  <<: *cql_locomotion
+  dataset: mujoco/hopper/expert-v0
+
+Walker2d-v5:
+  <<: *cql_locomotion
+  dataset: mujoco/walker2d/medium-v0
+
+Walker2d-v5@medium-replay:
+  <<: *cql_locomotion
+  dataset: local/walker2d/medium-replay-v0
+
+Walker2d-v5@medium-expert:
+  <<: *cql_locomotion
+  dataset: local/walker2d/medium-expert-v0
+
+Walker2d-v5@expert:
+  <<: *cql_locomotion
+  dataset: mujoco/walker2d/expert-v0
+
+# Small tasks that run in minutes on a CPU. Build their data first:
+#   python -m sb3_bcql.datasets build --env Pendulum-v1 --levels random medium --steps 10000 --sac-steps 10000
+#   python -m sb3_bcql.datasets build --env InvertedPendulum-v5 --levels random medium --steps 10000 --sac-steps 10000
+_small: &cql_small
+  n_timesteps: 10000
+  policy: MlpPolicy
+  learning_rate: !!float 3e-4
+  actor_learning_rate: !!float 1e-4
+  batch_size: 256
+  cql_alpha: 5.0
+  cql_n_actions: 10
+  normalize_observations: true
+  policy_kwargs: "dict(net_arch=[64, 64])"
+
+Pendulum-v1:
+  <<: *cql_small
+  dataset: local/pendulum/medium-v0
+
+Pendulum-v1@random:
+  <<: *cql_small
+  dataset: local/pendulum/random-v0
+
+InvertedPendulum-v5:
+  <<: *cql_small
+  n_timesteps: 3000
+  dataset: local/invertedpendulum/random-v0
+
+InvertedPendulum-v5@medium:
+  <<: *cql_small
+  dataset: local/invertedpendulum/medium-v0
