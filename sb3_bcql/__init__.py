@@ -4,6 +4,7 @@ from sb3_bcql.bcql import BCQL, BoundaryStateGenerator, GaussianNoiseGenerator
 from sb3_bcql.common.data import DatasetError, resolve_dataset
 from sb3_bcql.common.evaluation import NormalizedEvalCallback, evaluate_normalized
 from sb3_bcql.common.offline import NonFiniteLossError, OfflineAlgorithm
+from sb3_bcql.common.robustness import RobustnessResult, evaluate_robustness, plot_robustness
 from sb3_bcql.cql import CQL
 
 __version__ = "0.1.0"
@@ -17,6 +18,9 @@ __all__ = [
     "NonFiniteLossError",
     "NormalizedEvalCallback",
     "OfflineAlgorithm",
+    "RobustnessResult",
     "evaluate_normalized",
+    "evaluate_robustness",
+    "plot_robustness",
     "resolve_dataset",
 ]

@@ -1,5 +1,24 @@
-"""Gym wrappers: ``from sb3_bcql.wrappers import OfflineEnv, NormalizedScoreInfo``."""
+"""Gym wrappers: the dataset's env (``OfflineEnv``, ``NormalizedScoreInfo``) and perturbations for robustness.
 
+``ObservationNoise``, ``InitialStateNoise``, ``RandomPush`` and ``ActionNoise`` perturb an env;
+``sb3_bcql.evaluate_robustness`` scores a model under them.
+"""
+
+from sb3_bcql.common.perturbations import (
+    ActionNoise,
+    InitialStateNoise,
+    ObservationNoise,
+    RandomPush,
+    dataset_observation_std,
+)
 from sb3_bcql.common.wrappers import NormalizedScoreInfo, OfflineEnv
 
-__all__ = ["NormalizedScoreInfo", "OfflineEnv"]
+__all__ = [
+    "ActionNoise",
+    "InitialStateNoise",
+    "NormalizedScoreInfo",
+    "ObservationNoise",
+    "OfflineEnv",
+    "RandomPush",
+    "dataset_observation_std",
+]

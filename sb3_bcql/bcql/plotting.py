@@ -8,26 +8,62 @@ import numpy as np
 import torch as th
 
 
-def boundary_states(model: Any, n_states: int = 1000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """``(data_states, generated_states)`` for ``n_states`` origin states of a fitted BCQL model."""
+def _sample_states(model: Any, n_states: int, seed: int) -> tuple[th.Tensor, th.Tensor]:
+    """Data states and their boundary states, as the policy sees them (normalised if the model normalises)."""
     buffer = model.replay_buffer
     rng = th.Generator(device=model.device)
     rng.manual_seed(seed)
     rows = buffer.obs_index[th.randint(buffer.size(), (n_states,), generator=rng, device=model.device)]
     data = buffer.observations[rows]
-    return data.cpu().numpy(), model.generator.sample(data).cpu().numpy()
+    with th.no_grad():
+        return data, model.generator.sample(data)
 
 
-def plot_boundary_states(model: Any, n_states: int = 1000, dims: tuple[int, int] | None = None, ax: Any = None):  # type: ignore[no-untyped-def]
+def boundary_states(
+    model: Any, n_states: int = 1000, seed: int = 0, raw: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(data_states, generated_states)`` for ``n_states`` origin states of a fitted BCQL model.
+
+    :param raw: in the env's observation units (``True``), or as the policy sees them, normalised if the model
+        normalises observations (``False``)
+    """
+    data, generated = _sample_states(model, n_states, seed)
+    if raw:
+        normalizer = model.policy.obs_normalizer
+        data, generated = (states * normalizer.std + normalizer.mean for states in (data, generated))
+    return data.cpu().numpy(), generated.cpu().numpy()
+
+
+def boundary_entropies(
+    model: Any, n_states: int = 1000, seed: int = 0, entropy_samples: int = 16
+) -> tuple[np.ndarray, np.ndarray]:
+    """The reference policy's entropy at each of ``n_states`` data states and at their boundary states (Fig. 5).
+
+    :return: ``(entropy_on_data, entropy_on_generated)``, one value per state (sampled estimate)
+    """
+    from sb3_bcql.bcql.generators import policy_entropy
+
+    data, generated = _sample_states(model, n_states, seed)
+    with th.no_grad():
+        return tuple(  # type: ignore[return-value]
+            policy_entropy(*model._reference_distribution(states), entropy_samples).cpu().numpy()
+            for states in (data, generated)
+        )
+
+
+def plot_boundary_states(  # type: ignore[no-untyped-def]
+    model: Any, n_states: int = 1000, dims: tuple[int, int] | None = None, ax: Any = None, raw: bool = False
+):
     """Scatter data states and their boundary states in 2-D.
 
     :param dims: two observation dimensions to show; ``None`` projects on the data's first two
         principal components
+    :param raw: in the env's observation units instead of the normalised ones the policy sees
     :return: the matplotlib axes
     """
     import matplotlib.pyplot as plt
 
-    data, generated = boundary_states(model, n_states)
+    data, generated = boundary_states(model, n_states, raw=raw)
     if dims is None:
         mean = data.mean(0)
         _, _, vt = np.linalg.svd(data - mean, full_matrices=False)
