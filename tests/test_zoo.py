@@ -213,17 +213,17 @@ def test_optimize_with_storage_then_train_from_a_trial(pendulum_random, tmp_path
         }
     assert list((tmp_path / "logs" / "bcql").glob("report_Pendulum-v1_2-trials-60-random-none_*.csv"))
 
-    # a trial's hyperparameters reach a training run (--storage/--study-name/--trial-id)
+    # a trial's hyperparameters reach a training run (--storage/--study-name/--trial-id; trial 0, which rl_zoo3 skips)
     run_cli(
         "sb3_bcql.train",
         *common,
-        *("-n", "20", "--eval-freq", "-1", "--storage", storage, "--study-name", "s", "--trial-id", "1"),
+        *("-n", "20", "--eval-freq", "-1", "--storage", storage, "--study-name", "s", "--trial-id", "0"),
         *tiny_bcql,
         *TINY,
         cwd=tmp_path,
     )
     model = BCQL.load(tmp_path / "logs" / "bcql" / "Pendulum-v1_2" / "Pendulum-v1.zip")  # _1: the -optimize run
-    params = study.trials[1].params
+    params = study.trials[0].params
     assert model.boundary_weight == pytest.approx(params["boundary_weight"])
     assert model.generator_kwargs["entropy_weight"] == pytest.approx(params["entropy_weight"])
     assert model.cql_alpha == pytest.approx(params["cql_alpha"])

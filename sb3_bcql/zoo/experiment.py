@@ -80,7 +80,7 @@ class OfflineExperimentManager(ExperimentManager):
         env_id = self.env_name.gym_id
         key, hyperparams = select_entry(load_table(self.config), env_id, self.dataset_choice, source=self.config)
         print(f"Using the entry '{key}'")
-        if self.storage and self.study_name and self.trial_id:
+        if self.storage and self.study_name and self.trial_id is not None:  # rl_zoo3 skips trial 0
             print("Loading from Optuna study...")
             params = self.load_trial(self.storage, self.study_name, self.trial_id, convert=False)
             hyperparams.update(HYPERPARAMS_CONVERTER[self.algo](params, hyperparams))
