@@ -10,7 +10,6 @@ Run: ``python benchmarks/bench_lambda.py [--env InvertedPendulum-v5 --level medi
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import sys
 import time
@@ -18,38 +17,25 @@ import time
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from common import write_results  # noqa: E402
-
-WORK = pathlib.Path(__file__).parent / "_work"
+from common import SMALL_TASK_MODEL, add_small_task_arguments, small_task_dataset, write_results  # noqa: E402
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="InvertedPendulum-v5")
-    parser.add_argument("--level", default="medium")
-    parser.add_argument("--data-steps", type=int, default=10000)
-    parser.add_argument("--sac-steps", type=int, default=10000)
-    parser.add_argument("--steps", type=int, default=3000)
+    add_small_task_arguments(parser)
     parser.add_argument("--lambdas", type=float, nargs="+", default=[0.0, 0.5, 1.0, 1.5])
     parser.add_argument("--beta", type=float, default=1.0)
     parser.add_argument("--generator-steps", type=int, default=1000)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--episodes", type=int, default=10)
     args = parser.parse_args()
-    os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
+    dataset = small_task_dataset(args)
 
-    import minari
     import torch as th
 
     from sb3_bcql import BCQL, CQL, evaluate_normalized
-    from sb3_bcql.datasets import build_datasets
-    from sb3_bcql.datasets.builder import default_dataset_id, env_short_name
+    from sb3_bcql.datasets.builder import env_short_name
 
     th.set_num_threads(2)
-    dataset = default_dataset_id(args.env, args.level)
-    if dataset not in minari.list_local_datasets():
-        build_datasets(args.env, [args.level], n_steps=args.data_steps, sac_timesteps=args.sac_steps, progress=False)
-    common = dict(policy_kwargs=dict(net_arch=[64, 64]), batch_size=256)
+    common = SMALL_TASK_MODEL
     scores: dict[float, list[float]] = {lam: [] for lam in args.lambdas}
     reference_scores = []
     start = time.perf_counter()

@@ -22,8 +22,6 @@ import time
 
 import numpy as np
 
-WORK = pathlib.Path(__file__).parent / "_work"
-
 
 class D3rlpyPolicy:
     """d3rlpy's algorithm behind SB3's ``predict`` signature, for ``evaluate_policy``."""
@@ -93,7 +91,7 @@ def run_d3rlpy(dataset_id: str, args, seed: int, env_id: str, ref):  # type: ign
 
 def main() -> None:
     sys.path.insert(0, str(pathlib.Path(__file__).parent))
-    from common import RESULTS, write_results
+    from common import RESULTS, WORK, write_results
 
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--env", default="Hopper-v5")

@@ -19,7 +19,6 @@ import pathlib
 import subprocess
 import sys
 
-WORK = pathlib.Path(__file__).parent / "_work"
 DATASET_ID = "bench/halfcheetah/synthetic-v0"
 
 CHILD = r"""
@@ -94,7 +93,7 @@ def build(steps: int) -> None:
 
 def main() -> None:
     sys.path.insert(0, str(pathlib.Path(__file__).parent))
-    from common import write_results
+    from common import WORK, write_results
 
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=1_000_000)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import os
 import pathlib
 import sys
 import time
@@ -21,9 +20,13 @@ import time
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from common import RESULTS, write_results  # noqa: E402
-
-WORK = pathlib.Path(__file__).parent / "_work"
+from common import (  # noqa: E402
+    RESULTS,
+    SMALL_TASK_MODEL,
+    add_small_task_arguments,
+    small_task_dataset,
+    write_results,
+)
 
 
 def perturbations(kind: str, strengths: list[float], std: np.ndarray, seed: int) -> dict:
@@ -39,36 +42,24 @@ def perturbations(kind: str, strengths: list[float], std: np.ndarray, seed: int)
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="InvertedPendulum-v5")
-    parser.add_argument("--level", default="medium")
-    parser.add_argument("--data-steps", type=int, default=10000)
-    parser.add_argument("--sac-steps", type=int, default=10000)
-    parser.add_argument("--steps", type=int, default=3000, help="gradient steps of CQL and of BCQL")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--episodes", type=int, default=10)
+    add_small_task_arguments(parser)
     parser.add_argument("--obs", type=float, nargs="+", default=[0, 0.1, 0.3, 1.0], help="obs noise, dataset stds")
     parser.add_argument("--init", type=float, nargs="+", default=[0, 0.05, 0.1, 0.2], help="qpos/qvel noise")
     parser.add_argument("--push", type=float, nargs="+", default=[0, 0.5, 1.0, 2.0], help="qvel kick std")
     args = parser.parse_args()
-    os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
+    dataset = small_task_dataset(args)
 
-    import minari
     import torch as th
 
-    from sb3_bcql import BCQL, CQL, evaluate_robustness, plot_robustness
-    from sb3_bcql.datasets import build_datasets
-    from sb3_bcql.datasets.builder import default_dataset_id, env_short_name
+    from sb3_bcql import BCQL, CQL, evaluate_robustness
+    from sb3_bcql.datasets.builder import env_short_name
     from sb3_bcql.wrappers import dataset_observation_std
 
     th.set_num_threads(2)
-    dataset = default_dataset_id(args.env, args.level)
-    if dataset not in minari.list_local_datasets():
-        build_datasets(args.env, [args.level], n_steps=args.data_steps, sac_timesteps=args.sac_steps, progress=False)
     std = dataset_observation_std(dataset)
-    common = dict(policy_kwargs=dict(net_arch=[64, 64]), batch_size=256)
+    common = SMALL_TASK_MODEL
     kinds = {"obs": args.obs, "init": args.init, "push": args.push}
     scores: dict[str, dict[str, list[float]]] = {"CQL": {}, "BCQL": {}}
-    results_by_seed = {}
     start = time.perf_counter()
     for seed in args.seeds:
         cql = CQL("MlpPolicy", None, dataset=dataset, seed=seed, **common).learn(args.steps)
@@ -80,7 +71,6 @@ def main() -> None:
                 result = evaluate_robustness(
                     model, args.env, perturbations(kind, strengths, std, seed), n_eval_episodes=args.episodes, seed=seed
                 )
-                results_by_seed[(label, seed, kind)] = result
                 for name, evaluation in result.rows.items():
                     scores[label].setdefault(name, []).append(evaluation.mean_normalized)
         print(f"seed {seed} done at {time.perf_counter() - start:.0f} s", flush=True)
@@ -104,11 +94,6 @@ def main() -> None:
     figure.suptitle(f"{args.env}, {dataset}, {args.steps} steps, {len(args.seeds)} seeds")
     figure.tight_layout()
     figure.savefig(RESULTS / f"{name}.png")
-    # the per-seed plot helper of the package, for the first seed (shows it works on real results)
-    plot_robustness(
-        {label: results_by_seed[(label, args.seeds[0], "obs")] for label in ("CQL", "BCQL")},
-        {f"obs {s:g}": s for s in args.obs},
-    )
 
     rows = ["| perturbation | CQL | BCQL | BCQL − CQL |", "|---|---|---|---|"]
     for perturbation in scores["CQL"]:

@@ -18,9 +18,7 @@ import sys
 import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from common import RESULTS, write_results  # noqa: E402
-
-WORK = pathlib.Path(__file__).parent / "_work"
+from common import RESULTS, WORK, write_results  # noqa: E402
 
 
 def main() -> None:

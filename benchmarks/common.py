@@ -10,6 +10,10 @@ import platform
 import sys
 
 RESULTS = pathlib.Path(__file__).parent / "results"
+#: where the benchmarks build their datasets and logs (ignored by git)
+WORK = pathlib.Path(__file__).parent / "_work"
+#: nets and batch of the small-task benchmarks (lambda sweep, robustness)
+SMALL_TASK_MODEL = {"policy_kwargs": {"net_arch": [64, 64]}, "batch_size": 256}
 
 
 def machine() -> dict:
@@ -54,3 +58,28 @@ def write_results(name: str, markdown: str, data: dict) -> pathlib.Path:
         json.dumps({"command": command, "when": when, "machine": info, **data}, indent=2)
     )
     return path
+
+
+def add_small_task_arguments(parser) -> None:  # type: ignore[no-untyped-def]
+    """The task, budget and evaluation arguments of the small-task benchmarks, with their defaults."""
+    parser.add_argument("--env", default="InvertedPendulum-v5")
+    parser.add_argument("--level", default="medium")
+    parser.add_argument("--data-steps", type=int, default=10000)
+    parser.add_argument("--sac-steps", type=int, default=10000)
+    parser.add_argument("--steps", type=int, default=3000, help="gradient steps of each CQL and BCQL run")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes per seed (and perturbation)")
+
+
+def small_task_dataset(args) -> str:  # type: ignore[no-untyped-def]
+    """Point Minari at ``_work/minari``, build the task's dataset there if it is missing, return its id."""
+    os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
+    import minari
+
+    from sb3_bcql.datasets import build_datasets
+    from sb3_bcql.datasets.builder import default_dataset_id
+
+    dataset = default_dataset_id(args.env, args.level)
+    if dataset not in minari.list_local_datasets():
+        build_datasets(args.env, [args.level], n_steps=args.data_steps, sac_timesteps=args.sac_steps, progress=False)
+    return dataset
