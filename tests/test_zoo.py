@@ -164,7 +164,8 @@ def test_learning_curves(trained_run, tmp_path):
     assert curve.dataset == "local/pendulum/random-v0" and list(curve.timesteps) == [100, 200]
     with np.load(cwd / "logs" / "cql" / "Pendulum-v1_1" / "evaluations.npz") as log:
         np.testing.assert_allclose(curve.scores[0], log["normalized_results"].mean(axis=1))
-    assert pathlib.Path(plot_curves([curve], tmp_path / "curve.png")).stat().st_size > 1000
+    plot_curves([curve], tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").stat().st_size > 1000
     # rl_zoo3's own all_plots reads the normalised scores too
     out = tmp_path / "all_plots"
     run_cli(

@@ -50,6 +50,11 @@ def _mujoco(env: gym.Env, wrapper: str) -> Any:
     return unwrapped
 
 
+def _check_scale_and_probability(scale: float, probability: float) -> None:
+    if scale < 0 or not 0 <= probability <= 1:
+        raise ValueError(f"Need scale >= 0 and 0 <= probability <= 1, got {scale}, {probability}.")
+
+
 class ObservationNoise(_SeededWrapper):
     """Adds Gaussian noise to every observation the agent sees: ``obs + scale * std * N(0, 1)``.
 
@@ -144,8 +149,7 @@ class RandomPush(_SeededWrapper):
         seed: int | None = None,
     ):
         mujoco_env = _mujoco(env, "RandomPush")
-        if scale < 0 or not 0 <= probability <= 1:
-            raise ValueError(f"Need scale >= 0 and 0 <= probability <= 1, got {scale}, {probability}.")
+        _check_scale_and_probability(scale, probability)
         self.dofs = np.arange(mujoco_env.model.nv) if dofs is None else np.asarray(dofs, dtype=int)
         if self.dofs.size and (self.dofs.min() < 0 or self.dofs.max() >= mujoco_env.model.nv):
             raise ValueError(f"`dofs` must index the {mujoco_env.model.nv} velocity coordinates, got {dofs}.")
@@ -180,8 +184,7 @@ class ActionNoise(_SeededWrapper):
         space = env.action_space
         if not (isinstance(space, spaces.Box) and np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
             raise TypeError(f"ActionNoise needs a bounded Box action space, not {space}.")
-        if scale < 0 or not 0 <= probability <= 1:
-            raise ValueError(f"Need scale >= 0 and 0 <= probability <= 1, got {scale}, {probability}.")
+        _check_scale_and_probability(scale, probability)
         super().__init__(env, seed)
         self.scale, self.probability = float(scale), float(probability)
         self._half_range = (space.high - space.low) / 2.0

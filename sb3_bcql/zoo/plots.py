@@ -12,6 +12,7 @@ import glob
 import os
 import pathlib
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import yaml
@@ -86,23 +87,32 @@ def collect_curves(folder: str, algos: list[str], env_id: str, key: str = "norma
     return curves
 
 
-def plot_curves(curves: list[Curve], output: str | os.PathLike, title: str = "", ylabel: str = "normalised score"):
-    """Draw the curves (mean ± std over runs) into ``output`` (any format matplotlib writes)."""
-    import matplotlib
+def plot_curves(
+    curves: list[Curve],
+    output: str | os.PathLike | None = None,
+    title: str = "",
+    ylabel: str = "normalised score",
+    ax: Any = None,
+):
+    """Draw the curves (mean ± std over runs) against gradient steps.
 
-    matplotlib.use("Agg")
+    :param output: image file to write (any format matplotlib writes; ``None``: only draw)
+    :param ax: a matplotlib axis to draw on (default: a new figure)
+    :return: the axis
+    """
     import matplotlib.pyplot as plt
 
-    figure, axis = plt.subplots(figsize=(6.4, 4.0))
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.4, 4.0))
     for curve in curves:
         mean, std = curve.scores.mean(axis=0), curve.scores.std(axis=0)
-        axis.plot(curve.timesteps, mean, label=f"{curve.label} ({len(curve.runs)} runs)")
-        axis.fill_between(curve.timesteps, mean - std, mean + std, alpha=0.2)
-    axis.set_xlabel("gradient steps")
-    axis.set_ylabel(ylabel)
-    axis.set_title(title)
-    axis.legend()
-    figure.tight_layout()
-    figure.savefig(output)
-    plt.close(figure)
-    return output
+        ax.plot(curve.timesteps, mean, marker="o", label=f"{curve.label} ({len(curve.runs)} runs)")
+        ax.fill_between(curve.timesteps, mean - std, mean + std, alpha=0.2)
+    ax.set_xlabel("gradient steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend()
+    if output is not None:
+        ax.figure.tight_layout()
+        ax.figure.savefig(output)
+    return ax
