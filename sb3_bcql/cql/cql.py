@@ -24,6 +24,7 @@ from torch.nn import functional as F
 
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
+from sb3_bcql.cql.blocked_critic import blocked_q_values, supports_blocked_critic
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
@@ -82,6 +83,14 @@ class CQL(OfflineAlgorithm):
     :param use_bf16: run the network forwards under bf16 autocast (fast on CPUs with AMX and on
         GPUs; losses and optimiser states stay fp32). Off by default
     :param compile: ``torch.compile`` the actor and critic forwards (opt-in; the first steps compile)
+    :param critic_block_rows: the critics' evaluation on the data and the ``3N`` sampled actions (the
+        bulk of a step) runs in blocks of about this many rows, with a hand-written backward that
+        keeps each block's activations in cache and computes the first layer's state part once per
+        state (:mod:`sb3_bcql.cql.blocked_critic`; the same values and gradients up to float
+        rounding). ``None`` (default): 2048 for fp32 on CPU, where it measured fastest; SB3's forward
+        and autograd under ``use_bf16`` (autocast was faster there) and on other devices (where
+        ``compile`` is the fast path). ``0``: always SB3's forward. Critics other than Linear+ReLU
+        MLPs always take SB3's forward
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
         stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never)
     :param policy_kwargs: additional arguments passed to the policy on creation
@@ -123,6 +132,7 @@ class CQL(OfflineAlgorithm):
         reward_bias: float = 0.0,
         use_bf16: bool = False,
         compile: bool = False,
+        critic_block_rows: int | None = None,
         finite_check_freq: int = 1,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -139,6 +149,8 @@ class CQL(OfflineAlgorithm):
             raise ValueError(f"`cql_temperature` must be > 0, got {cql_temperature}.")
         if target_update_interval < 1:
             raise ValueError(f"`target_update_interval` must be >= 1, got {target_update_interval}.")
+        if critic_block_rows is not None and critic_block_rows < 0:
+            raise ValueError(f"`critic_block_rows` must be >= 0 or None, got {critic_block_rows}.")
         if isinstance(ent_coef, (int, float)) and ent_coef < 0:
             raise ValueError(f"`ent_coef` must be >= 0 or 'auto', got {ent_coef}.")
         super().__init__(
@@ -174,6 +186,7 @@ class CQL(OfflineAlgorithm):
         self.backup_entropy = backup_entropy
         self.use_bf16 = use_bf16
         self.compile = compile
+        self.critic_block_rows = critic_block_rows
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
         self.log_cql_alpha: th.Tensor | None = None
@@ -218,6 +231,11 @@ class CQL(OfflineAlgorithm):
             self._critic_forward = th.compile(self.critic.forward)
             self._critic_target_forward = th.compile(self.critic_target.forward)
             self._actor_params = th.compile(self.actor.get_action_dist_params)
+        block_rows = getattr(self, "critic_block_rows", None)  # absent from models saved before it existed
+        if block_rows is None:
+            block_rows = 2048 if self.device.type == "cpu" and not self.use_bf16 else 0
+        self._block_rows = block_rows if supports_blocked_critic(self.critic) else 0
+        self._critic_workspace: dict = {}
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
@@ -375,7 +393,11 @@ class CQL(OfflineAlgorithm):
         policy_actions = policy_actions.reshape(n, 2, n_obs, action_dim).transpose(0, 1).reshape(2 * n, n_obs, -1)
         policy_log_prob = policy_log_prob.reshape(n, 2, n_obs).transpose(0, 1).reshape(2 * n, n_obs)
         all_actions = th.cat([actions.unsqueeze(0), uniform, policy_actions])  # (1 + 3N, B, A)
-        q = self._q_values(self._critic_forward, obs, all_actions).float()
+        if self._block_rows > 0:
+            dtype = th.bfloat16 if self.use_bf16 else None
+            q = blocked_q_values(self.critic, obs, all_actions, self._block_rows, dtype, self._critic_workspace)
+        else:
+            q = self._q_values(self._critic_forward, obs, all_actions).float()
         uniform_log_density = action_dim * math.log(0.5)
         q_sampled = th.cat(
             [
@@ -401,6 +423,8 @@ class CQL(OfflineAlgorithm):
             "_critic_target_forward",
             "_actor_params",
             "_cql_alpha_tensor",
+            "_block_rows",
+            "_critic_workspace",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

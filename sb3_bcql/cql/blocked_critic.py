@@ -1,0 +1,179 @@
+"""The critics on many actions per state, block by block, with a hand-written backward.
+
+CQL's critic loss evaluates every critic on ``1 + 3N`` actions per state: ``(1 + 3N) * B`` rows,
+7936 at batch 256 and ``N = 10``. Under autograd every hidden layer then makes an 8 MB
+activation that goes through memory for the matmul, again for the ReLU, again for the ReLU's
+backward and again for the bias gradient. On a 2-core CPU that traffic costs about as much as
+the matmuls (``benchmarks/profile_cql_step.py``). Here the rows are taken a few samples at a time,
+a block small enough to stay in the core's cache, and the bias add, the ReLU and its backward run
+on data the matmul has just written.
+
+Two savings are exact algebra on SB3's critic ``Q(s, a) = MLP([s, a])``:
+
+- the first layer's state part ``W_s s + b`` is computed once per state, not once per
+  (state, action) row;
+- its weight gradient is taken after summing the rows' gradients over the actions of each state.
+
+The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to
+float rounding (``tests/test_blocked_critic.py``).
+"""
+
+from __future__ import annotations
+
+import torch as th
+from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from torch import nn
+
+
+def supports_blocked_critic(critic: nn.Module) -> bool:
+    """Whether ``critic`` is one this module computes: SB3's ``ContinuousCritic`` with flattened
+    observations and Q-networks of ``Linear``, ``ReLU``, ..., ``Linear(., 1)`` (at least one hidden
+    layer). Other critics (another activation, a CNN) take SB3's forward."""
+    if not isinstance(critic, ContinuousCritic) or type(critic.features_extractor) is not FlattenExtractor:
+        return False
+    for q_net in critic.q_networks:
+        layers = list(q_net)
+        if len(layers) < 3 or len(layers) % 2 == 0 or layers[-1].out_features != 1:
+            return False
+        for i, layer in enumerate(layers):
+            expected = nn.Linear if i % 2 == 0 else nn.ReLU
+            if type(layer) is not expected or (expected is nn.Linear and layer.bias is None):
+                return False
+    return True
+
+
+def blocked_q_values(
+    critic: ContinuousCritic,
+    obs: th.Tensor,
+    actions: th.Tensor,
+    block_rows: int,
+    dtype: th.dtype | None = None,
+    workspace: dict | None = None,
+) -> th.Tensor:
+    """``Q_i(s_b, a_kb)`` for every critic ``i``, as SB3's ``critic(obs, actions_k)`` for each ``k``.
+
+    :param critic: a critic for which :func:`supports_blocked_critic` holds
+    :param obs: ``(B, *obs_shape)`` observations
+    :param actions: ``(K, B, A)`` actions, ``K`` per observation
+    :param block_rows: about this many rows (whole samples of ``B`` rows, at least one) per block
+    :param dtype: the matmuls' dtype (``th.bfloat16`` for the bf16 mode); ``None``: the weights'.
+        Weight gradients are accumulated in the weights' dtype
+    :param workspace: a dict kept by the caller between calls: the activations are written into the
+        tensors it holds instead of freshly allocated ones (a fresh 8 MB tensor costs the kernel's
+        page faults and zeroing on first touch, about a tenth of the step here). Writing into a
+        buffer still saved for an earlier call's backward bumps its version counter, so that
+        backward then raises instead of using overwritten values
+    :return: ``(n_critics, K, B)`` Q-values in the weights' dtype
+    """
+    obs = obs.reshape(obs.shape[0], -1)
+    block_samples = max(1, block_rows // obs.shape[0])
+    compute_dtype = dtype or critic.q_networks[0][0].weight.dtype
+    values = []
+    for index, q_net in enumerate(critic.q_networks):
+        linears = list(q_net[::2])
+        shapes = [(actions.shape[0], actions.shape[1], layer.out_features) for layer in linears[:-1]]
+        hidden = _buffers(workspace, index, shapes, compute_dtype, actions.device)
+        params = [p for layer in linears for p in (layer.weight, layer.bias)]
+        values.append(_BlockedMLPQ.apply(obs, actions, block_samples, dtype, hidden, *params))
+    return th.stack(values)
+
+
+def _buffers(
+    workspace: dict | None, index: int, shapes: list[tuple[int, ...]], dtype: th.dtype, device: th.device
+) -> list[th.Tensor]:
+    """The hidden activations' storage of Q-network ``index``: from ``workspace`` when it fits."""
+    key = (index, dtype, device)
+    buffers = None if workspace is None else workspace.get(key)
+    if buffers is None or [tuple(b.shape) for b in buffers] != shapes:
+        buffers = [th.empty(shape, dtype=dtype, device=device) for shape in shapes]
+        if workspace is not None:
+            workspace[key] = buffers
+    return buffers
+
+
+class _BlockedMLPQ(th.autograd.Function):
+    """One Q-network ``Linear, ReLU, ..., Linear(., 1)`` on ``[s_b, a_kb]`` for all ``k, b``.
+
+    Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))``,
+    ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``; the ``h_l`` are kept for the
+    backward. Backward, per block: ``g_L = dq``; for ``l = L..1``: ``dW_l += g_l^T h_(l-1)``,
+    ``db_l += sum g_l``, ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then ``dW_a += g_0^T a`` and
+    ``G += sum_k g_0`` (per state). After the blocks: ``dW_s = G^T s``, ``db_0 = sum_b G``.
+    """
+
+    @staticmethod
+    def forward(ctx, obs, actions, block_samples, dtype, hidden, *params):  # type: ignore[no-untyped-def, override]
+        param_dtype = params[0].dtype
+        dtype = dtype or param_dtype
+        n_samples, n_obs, _ = actions.shape
+        state_dim = obs.shape[1]
+        with th.autocast(obs.device.type, enabled=False):
+            weights = [p.to(dtype) for p in params[0::2]]
+            biases = [p.to(dtype) for p in params[1::2]]
+            obs_c, actions_c = obs.to(dtype), actions.to(dtype).contiguous()
+            w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:].contiguous()
+            state_part = th.addmm(biases[0], obs_c, w_state.t())  # (B, H_0), once per state
+            q = actions_c.new_empty(n_samples, n_obs)
+            for start in range(0, n_samples, block_samples):
+                block = slice(start, start + block_samples)
+                h = hidden[0][block]
+                th.mm(actions_c[block].flatten(0, 1), w_action.t(), out=h.flatten(0, 1))
+                h.add_(state_part).relu_()
+                h = h.flatten(0, 1)
+                for layer in range(1, len(weights) - 1):
+                    out = hidden[layer][block].flatten(0, 1)
+                    th.addmm(biases[layer], h, weights[layer].t(), out=out).relu_()
+                    h = out
+                th.addmm(biases[-1], h, weights[-1].t(), out=q[block].reshape(-1, 1))
+        ctx.save_for_backward(obs, actions_c, *hidden, *weights)
+        ctx.block_samples, ctx.n_hidden, ctx.param_dtype = block_samples, len(hidden), param_dtype
+        return q.to(param_dtype)
+
+    @staticmethod
+    def backward(ctx, grad_q):  # type: ignore[no-untyped-def, override]
+        obs, actions, *rest = ctx.saved_tensors
+        hidden, weights = rest[: ctx.n_hidden], rest[ctx.n_hidden :]
+        param_dtype, dtype = ctx.param_dtype, weights[0].dtype
+        n_samples, n_obs, _ = actions.shape
+        state_dim = obs.shape[1]
+        need_obs, need_actions = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+        w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:]
+
+        grad_w = [th.zeros(w.shape, dtype=param_dtype, device=w.device) for w in weights]
+        grad_b = [th.zeros(w.shape[0], dtype=param_dtype, device=w.device) for w in weights]
+        grad_w_action = th.zeros(w_action.shape, dtype=param_dtype, device=obs.device)
+        grad_state_part = th.zeros((n_obs, w_state.shape[0]), dtype=param_dtype, device=obs.device)
+        grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
+        grad_q = grad_q.to(dtype)
+        rows = min(ctx.block_samples, n_samples) * n_obs
+        buffers = [actions.new_empty(rows, w.shape[1]) for w in weights[1:]]
+
+        def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
+            if dtype == param_dtype:
+                total.addmm_(a, b)
+            else:
+                total.add_(a @ b)
+
+        for start in range(0, n_samples, ctx.block_samples):
+            block = slice(start, start + ctx.block_samples)
+            g = grad_q[block].reshape(-1, 1)
+            for layer in range(len(weights) - 1, 0, -1):
+                h_prev = hidden[layer - 1][block].flatten(0, 1)
+                accumulate(grad_w[layer], g.t(), h_prev)
+                grad_b[layer].add_(g.sum(0, dtype=param_dtype))
+                g_prev = buffers[layer - 1][: h_prev.shape[0]]
+                th.mm(g, weights[layer], out=g_prev)
+                th.ops.aten.threshold_backward.grad_input(g_prev, h_prev, 0, grad_input=g_prev)
+                g = g_prev
+            # g: gradient at the first layer's pre-activation, rows (k, b) of this block
+            accumulate(grad_w_action, g.t(), actions[block].flatten(0, 1))
+            grad_state_part.add_(g.view(-1, n_obs, g.shape[1]).sum(0, dtype=param_dtype))
+            if grad_actions is not None:
+                grad_actions[block] = (g @ w_action).view(-1, n_obs, w_action.shape[1])
+
+        grad_w[0] = th.cat([grad_state_part.t() @ obs.to(param_dtype), grad_w_action], dim=1)
+        grad_b[0] = grad_state_part.sum(0)
+        grad_obs = grad_state_part @ w_state.to(param_dtype) if need_obs else None
+        grads = [g for pair in zip(grad_w, grad_b, strict=True) for g in pair]
+        return grad_obs, grad_actions, None, None, None, *grads

@@ -1,0 +1,156 @@
+"""The blocked critic evaluation: SB3's critic values and autograd gradients, up to float rounding."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from torch import nn
+
+from sb3_bcql import CQL
+from sb3_bcql.cql.blocked_critic import _BlockedMLPQ, blocked_q_values, supports_blocked_critic
+
+OBS_DIM, ACT_DIM, N_OBS, N_SAMPLES = 5, 3, 7, 9
+
+
+def make_critic(net_arch, activation_fn=nn.ReLU, n_critics=2) -> ContinuousCritic:
+    obs_space = spaces.Box(-1, 1, (OBS_DIM,), np.float32)
+    action_space = spaces.Box(-1, 1, (ACT_DIM,), np.float32)
+    th.manual_seed(0)
+    return ContinuousCritic(
+        obs_space, action_space, net_arch, FlattenExtractor(obs_space), OBS_DIM, activation_fn, n_critics=n_critics
+    )
+
+
+def inputs(dtype=th.float32):
+    generator = th.Generator().manual_seed(1)
+    obs = th.randn(N_OBS, OBS_DIM, generator=generator, dtype=dtype)
+    actions = th.rand(N_SAMPLES, N_OBS, ACT_DIM, generator=generator, dtype=dtype) * 2 - 1
+    # a loss weighting every (critic, sample, state) differently, so that no gradient is symmetric
+    weights = th.randn(2, N_SAMPLES, N_OBS, generator=generator, dtype=dtype)
+    return obs.requires_grad_(True), actions.requires_grad_(True), weights
+
+
+def sb3_values(critic, obs, actions):
+    """SB3's own forward, one call per sample: ``(n_critics, K, B)``."""
+    per_sample = [th.cat(critic(obs, actions[k]), dim=1).t() for k in range(actions.shape[0])]
+    return th.stack(per_sample, dim=1)
+
+
+def gradients(critic, obs, actions, values, weights):
+    (values * weights).sum().backward()
+    grads = [obs.grad.clone(), actions.grad.clone(), *(p.grad.clone() for p in critic.parameters())]
+    for tensor in (obs, actions, *critic.parameters()):
+        tensor.grad = None
+    return grads
+
+
+@pytest.mark.parametrize("net_arch", [[16], [16, 8, 12]])
+@pytest.mark.parametrize("block_rows", [1, 2 * N_OBS, 4 * N_OBS, 1000])  # 1 sample per block, uneven, one block
+def test_values_and_gradients_match_sb3(net_arch, block_rows):
+    critic = make_critic(net_arch)
+    obs, actions, weights = inputs()
+    expected = sb3_values(critic, obs, actions)
+    expected_grads = gradients(critic, obs, actions, expected, weights)
+    values = blocked_q_values(critic, obs, actions, block_rows)
+    grads = gradients(critic, obs, actions, values, weights)
+    assert values.shape == (2, N_SAMPLES, N_OBS)
+    th.testing.assert_close(values, expected, rtol=1e-5, atol=1e-6)
+    assert len(grads) == 2 + 2 * 2 * (len(net_arch) + 1)
+    for ours, theirs in zip(grads, expected_grads, strict=True):
+        assert theirs.abs().max() > 0
+        th.testing.assert_close(ours, theirs, rtol=1e-4, atol=1e-5)
+
+
+def test_gradients_pass_gradcheck_in_float64():
+    critic = make_critic([6, 4]).double()
+    obs, actions, _ = inputs(th.float64)
+    params = [p for layer in critic.q_networks[0][::2] for p in (layer.weight, layer.bias)]
+
+    def q(obs, actions, *params):
+        hidden = [th.empty(N_SAMPLES, N_OBS, width, dtype=th.float64) for width in (6, 4)]
+        return _BlockedMLPQ.apply(obs, actions, 2, None, hidden, *params)
+
+    assert th.autograd.gradcheck(q, (obs, actions, *params))
+
+
+def test_bf16_errs_no_more_than_sb3_under_autocast():
+    critic = make_critic([64, 64])
+    obs, actions, weights = inputs()
+    fp32 = blocked_q_values(critic, obs, actions, 3 * N_OBS)
+    fp32_grads = gradients(critic, obs, actions, fp32, weights)
+    bf16 = blocked_q_values(critic, obs, actions, 3 * N_OBS, th.bfloat16)
+    bf16_grads = gradients(critic, obs, actions, bf16, weights)
+    with th.autocast("cpu", dtype=th.bfloat16):
+        autocast = sb3_values(critic, obs, actions).float()
+    autocast_grads = gradients(critic, obs, actions, autocast, weights)
+    assert bf16.dtype == th.float32 and not th.equal(bf16, fp32)  # computed in bf16, returned in fp32
+    th.testing.assert_close(bf16, fp32, rtol=0.02, atol=0.01)
+
+    def error(grad, exact):
+        return ((grad - exact).norm() / exact.norm()).item()
+
+    # bf16 gradients are rough either way (autocast: up to 17% relative error here); ours are no
+    # rougher: measured at most 1.19x autocast's error, +0.003
+    for ours, theirs, exact in zip(bf16_grads, autocast_grads, fp32_grads, strict=True):
+        assert error(ours, exact) <= 1.25 * error(theirs, exact) + 0.01
+
+
+def test_workspace_is_reused_and_an_overwritten_one_is_refused():
+    critic = make_critic([16, 16])
+    obs, actions, weights = inputs()
+    workspace: dict = {}
+    first = blocked_q_values(critic, obs, actions, 2 * N_OBS, workspace=workspace)
+    buffers = [t.data_ptr() for pair in workspace.values() for t in pair]
+    assert len(buffers) == 2 * 2  # two critics, two hidden layers
+    (first * weights).sum().backward()
+    second = blocked_q_values(critic, obs, actions, 2 * N_OBS, workspace=workspace)
+    assert [t.data_ptr() for pair in workspace.values() for t in pair] == buffers
+    th.testing.assert_close(second, first)
+    # a third call before the second's backward overwrites what that backward needs: refused, not wrong
+    blocked_q_values(critic, obs, actions, 2 * N_OBS, workspace=workspace)
+    with pytest.raises(RuntimeError, match="modified by an inplace operation"):
+        (second * weights).sum().backward()
+
+
+def test_which_critics_are_supported():
+    assert supports_blocked_critic(make_critic([8, 8]))
+    assert not supports_blocked_critic(make_critic([8, 8], activation_fn=nn.Tanh))
+    assert not supports_blocked_critic(make_critic([]))  # no hidden layer
+    assert not supports_blocked_critic(nn.Linear(3, 1))
+
+
+def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random):
+    tiny = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, **tiny)._block_rows == 2048
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=0, **tiny)._block_rows == 0
+    tanh = dict(tiny, policy_kwargs=dict(net_arch=[16, 16], activation_fn=nn.Tanh))
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, **tanh)
+    assert model._block_rows == 0
+    model.learn(3)  # SB3's forward instead
+    with pytest.raises(ValueError, match="critic_block_rows"):
+        CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=-1, **tiny)
+
+
+def test_blocked_and_sb3_critic_give_the_same_update(pendulum_random):
+    from stable_baselines3.common.logger import Logger
+
+    tiny = dict(policy_kwargs=dict(net_arch=[32, 32]), batch_size=32, cql_n_actions=4, seed=0)
+    models = {rows: CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=rows, **tiny) for rows in (0, 64)}
+    batch = models[0].replay_buffer.sample(32)
+    for model in models.values():
+        model.replay_buffer.sample = lambda *_a, **_k: batch
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        th.manual_seed(3)
+        model.train(1, 32)
+    plain, blocked = models[0], models[64]
+    for key in ("train/critic_loss", "train/cql_loss", "train/actor_loss"):
+        assert blocked._metric_sums[key].item() == pytest.approx(plain._metric_sums[key].item(), rel=1e-5)
+    before = CQL("MlpPolicy", None, dataset=pendulum_random, **tiny).critic
+    moved = max((a - b).abs().max().item() for a, b in zip(plain.critic.parameters(), before.parameters()))
+    assert moved > 1e-4
+    diff = max((a - b).abs().max().item() for a, b in zip(plain.critic.parameters(), blocked.critic.parameters()))
+    assert diff < 1e-6  # measured 4e-9 to 1.5e-8 over seeds 0-2 (one Adam step moves weights by 3e-4)
