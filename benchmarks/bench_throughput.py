@@ -1,13 +1,21 @@
 """Gradient steps per second of CQL against d3rlpy's CQL, on HalfCheetah shapes, in the same run.
 
 Shapes: observations 17, actions 6, batch 256, 10 sampled actions per kind, two critics, hidden
-layers 2x256 and 3x256. Our modes: fp32 eager (the default), fp32 + ``torch.compile``, bf16
-autocast, bf16 + compile. Every measurement includes sampling the batch from the buffer. The
-modes are measured in interleaved rounds (the median reported), so that noise on this shared machine
-hits them alike. Also reports the fraction of the fp32 matmul ceiling each reaches: the FLOPs of a
-CQL step (counted below) divided by the step time and by the fp32 GEMM rate measured in this run.
+layers 2x256 and 3x256. Our modes: fp32 eager (the default: blocked critic evaluation), fp32 eager
+with SB3's critic forward (``critic_block_rows=0``, for comparison), fp32 + ``torch.compile``, bf16
+autocast, bf16 with the blocked critic, bf16 + compile. Every measurement includes sampling the
+batch from the buffer. The modes are measured in interleaved rounds (the median reported), so that
+noise on this shared machine hits them alike. Also reports the fraction of the fp32 matmul ceiling
+each reaches: the FLOPs of a CQL step (counted below) divided by the step time and by the fp32 GEMM
+rate measured in this run.
 
-Run: ``python benchmarks/bench_throughput.py [--steps 60] [--rounds 3] [--threads 2]``.
+``--keep-freed-memory`` re-runs the whole benchmark (d3rlpy included) in a child process with glibc
+told never to hand freed memory back to the OS (``MALLOC_MMAP_THRESHOLD_``,
+``MALLOC_TRIM_THRESHOLD_``): PyTorch's CPU allocator frees its large activations every step, and
+the kernel's page faults and zeroing on their next use are a large part of a bf16 step. Results go
+to ``throughput_keep_freed_memory.md``.
+
+Run: ``python benchmarks/bench_throughput.py [--steps 60] [--rounds 5] [--threads 2] [--keep-freed-memory]``.
 """
 
 from __future__ import annotations
@@ -15,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
+import subprocess
 import sys
 import tempfile
 import time
@@ -23,6 +32,8 @@ import numpy as np
 import torch as th
 
 OBS, ACT, BATCH, N = 17, 6, 256, 10
+#: glibc malloc settings of ``--keep-freed-memory``: no mmap for large blocks, no trimming of the heap
+KEEP_FREED_MEMORY = {"MALLOC_MMAP_THRESHOLD_": str(2**32), "MALLOC_TRIM_THRESHOLD_": str(2**34)}
 
 
 def cql_step_flops(hidden: int, layers: int, n_critics: int = 2) -> float:
@@ -76,7 +87,7 @@ def make_dataset(root: pathlib.Path, steps: int = 20_000):
     )  # fmt: skip
 
 
-def ours(dataset, hidden: int, layers: int, bf16: bool, compiled: bool):
+def ours(dataset, hidden: int, layers: int, bf16: bool, compiled: bool, block_rows: int | None = None):
     from stable_baselines3.common.logger import Logger
 
     from sb3_bcql import CQL
@@ -84,6 +95,7 @@ def ours(dataset, hidden: int, layers: int, bf16: bool, compiled: bool):
     model = CQL(
         "MlpPolicy", None, dataset=dataset, batch_size=BATCH, cql_n_actions=N, seed=0, device="cpu",
         policy_kwargs=dict(net_arch=[hidden] * layers), use_bf16=bf16, compile=compiled,
+        critic_block_rows=block_rows,
     )  # fmt: skip
     model.set_logger(Logger(folder=None, output_formats=[]))
     return lambda: model.train(1, BATCH)
@@ -141,7 +153,15 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--warmup", type=int, default=15, help="untimed steps first (compilation)")
     parser.add_argument("--hidden-layers", type=int, nargs="+", default=[2, 3])
+    parser.add_argument("--keep-freed-memory", action="store_true", help="glibc keeps freed memory (see above)")
     args = parser.parse_args()
+    results_name = "throughput"
+    if args.keep_freed_memory:
+        if any(os.environ.get(key) != value for key, value in KEEP_FREED_MEMORY.items()):
+            # malloc reads these at process start: run again as a child with them set
+            env = {**os.environ, **KEEP_FREED_MEMORY}
+            raise SystemExit(subprocess.call([sys.executable, *sys.argv], env=env))
+        results_name = "throughput_keep_freed_memory"
     th.set_num_threads(args.threads)
     import logging
 
@@ -153,8 +173,10 @@ def main() -> None:
         steps = {
             "d3rlpy CQL": d3rlpy_step(dataset, hidden, layers),
             "fp32 eager (default)": ours(dataset, hidden, layers, bf16=False, compiled=False),
+            "fp32 eager, SB3 critic forward": ours(dataset, hidden, layers, bf16=False, compiled=False, block_rows=0),
             "fp32 compile": ours(dataset, hidden, layers, bf16=False, compiled=True),
             "bf16 eager": ours(dataset, hidden, layers, bf16=True, compiled=False),
+            "bf16 eager, blocked critic": ours(dataset, hidden, layers, bf16=True, compiled=False, block_rows=2048),
             "bf16 compile": ours(dataset, hidden, layers, bf16=True, compiled=True),
         }
         rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup)
@@ -174,7 +196,12 @@ def main() -> None:
         [
             f"HalfCheetah shapes (obs {OBS}, act {ACT}), batch {BATCH}, {N} sampled actions per kind, 2 critics, "
             f"{args.threads} threads; {args.rounds} interleaved rounds of {args.steps} steps after {args.warmup} "
-            "warm-up steps; batch sampling included. Ratios and ceiling fractions use the medians.",
+            "warm-up steps; batch sampling included. Ratios and ceiling fractions use the medians. "
+            + (
+                "glibc malloc keeps freed memory (" + ", ".join(f"{k}={v}" for k, v in KEEP_FREED_MEMORY.items()) + ")."
+                if args.keep_freed_memory
+                else "Default glibc malloc settings."
+            ),
             "",
             "| hidden | implementation | steps/s (median) | (best) | vs d3rlpy | of fp32 matmul ceiling |",
             "|---|---|---|---|---|---|",
@@ -183,7 +210,7 @@ def main() -> None:
             "Targets (issue 3, CPU): default >= 1.25x d3rlpy; fp32 + compile >= 1.5x; fastest mode >= 3x.",
         ]
     )
-    path = write_results("throughput", table, data)
+    path = write_results(results_name, table, data)
     print(path.read_text())
 
 

@@ -98,8 +98,9 @@ class _BlockedMLPQ(th.autograd.Function):
     Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))``,
     ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``; the ``h_l`` are kept for the
     backward. Backward, per block: ``g_L = dq``; for ``l = L..1``: ``dW_l += g_l^T h_(l-1)``,
-    ``db_l += sum g_l``, ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then ``dW_a += g_0^T a`` and
-    ``G += sum_k g_0`` (per state). After the blocks: ``dW_s = G^T s``, ``db_0 = sum_b G``.
+    ``db_l += sum g_l``, ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then
+    ``[dW_s, dW_a, db_0] += g_0^T [s, a, 1]``, ``da = g_0 W_a`` and (for ``ds = G W_s``)
+    ``G += sum_k g_0`` per state.
     """
 
     @staticmethod
@@ -142,12 +143,17 @@ class _BlockedMLPQ(th.autograd.Function):
 
         grad_w = [th.zeros(w.shape, dtype=param_dtype, device=w.device) for w in weights]
         grad_b = [th.zeros(w.shape[0], dtype=param_dtype, device=w.device) for w in weights]
-        grad_w_action = th.zeros(w_action.shape, dtype=param_dtype, device=obs.device)
+        # the first layer's inputs [s, a, 1] by row: one matmul per block gives dW_s, dW_a and db_0
+        # (accumulated transposed, (S + A + 1, H): twice as fast as (H, S + A + 1) here)
+        ones = actions.new_ones(n_samples, n_obs, 1)
+        inputs = th.cat([obs.to(dtype).expand(n_samples, -1, -1), actions, ones], dim=2)
+        grad_first_t = th.zeros((inputs.shape[2], weights[0].shape[0]), dtype=param_dtype, device=obs.device)
         grad_state_part = th.zeros((n_obs, w_state.shape[0]), dtype=param_dtype, device=obs.device)
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
         buffers = [actions.new_empty(rows, w.shape[1]) for w in weights[1:]]
+        ones_row = actions.new_ones(1, rows)  # bias gradients as (1, rows) @ g: faster than g.sum(0)
 
         def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
             if dtype == param_dtype:
@@ -161,19 +167,19 @@ class _BlockedMLPQ(th.autograd.Function):
             for layer in range(len(weights) - 1, 0, -1):
                 h_prev = hidden[layer - 1][block].flatten(0, 1)
                 accumulate(grad_w[layer], g.t(), h_prev)
-                grad_b[layer].add_(g.sum(0, dtype=param_dtype))
+                accumulate(grad_b[layer].unsqueeze(0), ones_row[:, : g.shape[0]], g)
                 g_prev = buffers[layer - 1][: h_prev.shape[0]]
                 th.mm(g, weights[layer], out=g_prev)
                 th.ops.aten.threshold_backward.grad_input(g_prev, h_prev, 0, grad_input=g_prev)
                 g = g_prev
             # g: gradient at the first layer's pre-activation, rows (k, b) of this block
-            accumulate(grad_w_action, g.t(), actions[block].flatten(0, 1))
-            grad_state_part.add_(g.view(-1, n_obs, g.shape[1]).sum(0, dtype=param_dtype))
+            accumulate(grad_first_t, inputs[block].flatten(0, 1).t(), g)
+            if need_obs:  # G = sum_k g_0 per state
+                grad_state_part.add_(g.view(-1, n_obs, g.shape[1]).sum(0, dtype=param_dtype))
             if grad_actions is not None:
                 grad_actions[block] = (g @ w_action).view(-1, n_obs, w_action.shape[1])
 
-        grad_w[0] = th.cat([grad_state_part.t() @ obs.to(param_dtype), grad_w_action], dim=1)
-        grad_b[0] = grad_state_part.sum(0)
+        grad_w[0], grad_b[0] = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
         grad_obs = grad_state_part @ w_state.to(param_dtype) if need_obs else None
         grads = [g for pair in zip(grad_w, grad_b, strict=True) for g in pair]
         return grad_obs, grad_actions, None, None, None, *grads
