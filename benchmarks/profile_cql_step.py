@@ -1,7 +1,8 @@
 """Where a CQL gradient step's time goes: torch profiler, HalfCheetah shapes, per mode.
 
 Run: ``python benchmarks/profile_cql_step.py [--steps 20] [--threads 2]``; writes the top operators
-of each mode (fp32 eager, bf16 eager) into ``results/profile_cql_step.md``.
+of each mode (fp32 eager with the default blocked critic, fp32 eager with SB3's critic forward,
+bf16 eager) into ``results/profile_cql_step.md``.
 """
 
 from __future__ import annotations
@@ -28,8 +29,13 @@ def main() -> None:
     th.set_num_threads(args.threads)
     dataset = make_dataset(pathlib.Path(tempfile.mkdtemp()), 5000)
     sections = []
-    for label, bf16 in (("fp32 eager", False), ("bf16 eager", True)):
-        step = ours(dataset, 256, 2, bf16=bf16, compiled=False)
+    modes = (
+        ("fp32 eager (default: blocked critic)", False, None),
+        ("fp32 eager, SB3 critic forward", False, 0),
+        ("bf16 eager", True, None),
+    )
+    for label, bf16, block_rows in modes:
+        step = ours(dataset, 256, 2, bf16=bf16, compiled=False, block_rows=block_rows)
         for _ in range(5):
             step()
         with profile(activities=[ProfilerActivity.CPU]) as prof:
