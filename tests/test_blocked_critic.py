@@ -11,7 +11,12 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from sb3_bcql import CQL
-from sb3_bcql.cql.blocked_critic import _BlockedMLPQ, blocked_q_values, supports_blocked_critic
+from sb3_bcql.cql.blocked_critic import (
+    _BlockedMLPQ,
+    blocked_q_values,
+    cache_sized_block_rows,
+    supports_blocked_critic,
+)
 
 OBS_DIM, ACT_DIM, N_OBS, N_SAMPLES = 5, 3, 7, 9
 
@@ -123,10 +128,21 @@ def test_which_critics_are_supported():
     assert not supports_blocked_critic(nn.Linear(3, 1))
 
 
-def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random):
+def test_default_blocks_hold_about_2_mib_of_activations():
+    assert cache_sized_block_rows(make_critic([256, 256])) == 2048
+    assert cache_sized_block_rows(make_critic([64, 256, 32])) == 2048  # the widest layer counts
+    assert cache_sized_block_rows(make_critic([64, 64])) == 8192
+
+
+def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random, tmp_path):
     tiny = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
-    assert CQL("MlpPolicy", None, dataset=pendulum_random, **tiny)._block_rows == 2048
-    assert CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=0, **tiny)._block_rows == 0
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, **tiny)
+    assert model._block_rows == cache_sized_block_rows(model.critic) > 0
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)._block_rows == 0
+    plain = CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=0, **tiny)
+    assert plain._block_rows == 0
+    plain.save(tmp_path / "plain")
+    assert CQL.load(tmp_path / "plain", dataset=pendulum_random)._block_rows == 0
     tanh = dict(tiny, policy_kwargs=dict(net_arch=[16, 16], activation_fn=nn.Tanh))
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **tanh)
     assert model._block_rows == 0

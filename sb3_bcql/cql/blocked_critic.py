@@ -43,6 +43,15 @@ def supports_blocked_critic(critic: nn.Module) -> bool:
     return True
 
 
+def cache_sized_block_rows(critic: ContinuousCritic, cache_bytes: int = 2**21) -> int:
+    """Rows per block such that one layer's fp32 activations of a block take about ``cache_bytes``
+    (2 MiB, a core's L2 cache here): 2048 rows at 256 units, 8192 at 64. Measured on HalfCheetah
+    shapes, 1024 to 4096 rows ran alike at 256 units and one block of all 7936 rows 15% slower; at 64
+    units one block was the fastest."""
+    widest = max(layer.out_features for q_net in critic.q_networks for layer in list(q_net)[:-1:2])
+    return max(1, cache_bytes // (4 * widest))
+
+
 def blocked_q_values(
     critic: ContinuousCritic,
     obs: th.Tensor,

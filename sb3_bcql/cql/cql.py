@@ -24,7 +24,7 @@ from torch.nn import functional as F
 
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
-from sb3_bcql.cql.blocked_critic import blocked_q_values, supports_blocked_critic
+from sb3_bcql.cql.blocked_critic import blocked_q_values, cache_sized_block_rows, supports_blocked_critic
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
@@ -87,7 +87,8 @@ class CQL(OfflineAlgorithm):
         bulk of a step) runs in blocks of about this many rows, with a hand-written backward that
         keeps each block's activations in cache and computes the first layer's state part once per
         state (:mod:`sb3_bcql.cql.blocked_critic`; the same values and gradients up to float
-        rounding). ``None`` (default): 2048 for fp32 on CPU, where it measured fastest; SB3's forward
+        rounding). ``None`` (default): for fp32 on CPU, where it measured fastest, blocks of about
+        2 MiB of activations per layer (2048 rows at 256 units, 8192 at 64); SB3's forward
         and autograd under ``use_bf16`` (autocast was faster there) and on other devices (where
         ``compile`` is the fast path). ``0``: always SB3's forward. Critics other than Linear+ReLU
         MLPs always take SB3's forward
@@ -232,9 +233,12 @@ class CQL(OfflineAlgorithm):
             self._critic_target_forward = th.compile(self.critic_target.forward)
             self._actor_params = th.compile(self.actor.get_action_dist_params)
         block_rows = getattr(self, "critic_block_rows", None)  # absent from models saved before it existed
-        if block_rows is None:
-            block_rows = 2048 if self.device.type == "cpu" and not self.use_bf16 else 0
-        self._block_rows = block_rows if supports_blocked_critic(self.critic) else 0
+        if not supports_blocked_critic(self.critic):
+            block_rows = 0
+        elif block_rows is None:
+            on_cpu_fp32 = self.device.type == "cpu" and not self.use_bf16
+            block_rows = cache_sized_block_rows(self.critic) if on_cpu_fp32 else 0
+        self._block_rows = block_rows
         self._critic_workspace: dict = {}
 
     def _create_aliases(self) -> None:
