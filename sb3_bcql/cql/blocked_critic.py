@@ -8,11 +8,12 @@ the matmuls (``benchmarks/profile_cql_step.py``). Here the rows are taken a few 
 a block small enough to stay in the core's cache, and the bias add, the ReLU and its backward run
 on data the matmul has just written.
 
-Two savings are exact algebra on SB3's critic ``Q(s, a) = MLP([s, a])``:
+Two more savings use the structure of SB3's critic ``Q(s, a) = MLP([s, a])``:
 
 - the first layer's state part ``W_s s + b`` is computed once per state, not once per
   (state, action) row;
-- its weight gradient is taken after summing the rows' gradients over the actions of each state.
+- the first layer's weight and bias gradients come from one matmul per block with the rows'
+  inputs ``[s, a, 1]``, and the input gradient (the data and sampled actions need none) is skipped.
 
 The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to
 float rounding (``tests/test_blocked_critic.py``).
@@ -70,7 +71,7 @@ def blocked_q_values(
         Weight gradients are accumulated in the weights' dtype
     :param workspace: a dict kept by the caller between calls: the activations are written into the
         tensors it holds instead of freshly allocated ones (a fresh 8 MB tensor costs the kernel's
-        page faults and zeroing on first touch, about a tenth of the step here). Writing into a
+        page faults and zeroing on first touch, several percent of the step here). Writing into a
         buffer still saved for an earlier call's backward bumps its version counter, so that
         backward then raises instead of using overwritten values
     :return: ``(n_critics, K, B)`` Q-values in the weights' dtype
@@ -150,14 +151,18 @@ class _BlockedMLPQ(th.autograd.Function):
         need_obs, need_actions = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
         w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:]
 
-        grad_w = [th.zeros(w.shape, dtype=param_dtype, device=w.device) for w in weights]
-        grad_b = [th.zeros(w.shape[0], dtype=param_dtype, device=w.device) for w in weights]
+        def zeros(*shape: int) -> th.Tensor:
+            return th.zeros(shape, dtype=param_dtype, device=obs.device)
+
+        # layers 1..L; the first layer's gradients are gathered in grad_first_t
+        grad_w = [None, *(zeros(*w.shape) for w in weights[1:])]
+        grad_b = [None, *(zeros(w.shape[0]) for w in weights[1:])]
         # the first layer's inputs [s, a, 1] by row: one matmul per block gives dW_s, dW_a and db_0
         # (accumulated transposed, (S + A + 1, H): twice as fast as (H, S + A + 1) here)
         ones = actions.new_ones(n_samples, n_obs, 1)
         inputs = th.cat([obs.to(dtype).expand(n_samples, -1, -1), actions, ones], dim=2)
-        grad_first_t = th.zeros((inputs.shape[2], weights[0].shape[0]), dtype=param_dtype, device=obs.device)
-        grad_state_part = th.zeros((n_obs, w_state.shape[0]), dtype=param_dtype, device=obs.device)
+        grad_first_t = zeros(inputs.shape[2], weights[0].shape[0])
+        grad_state_part = zeros(n_obs, w_state.shape[0]) if need_obs else None
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
@@ -183,12 +188,12 @@ class _BlockedMLPQ(th.autograd.Function):
                 g = g_prev
             # g: gradient at the first layer's pre-activation, rows (k, b) of this block
             accumulate(grad_first_t, inputs[block].flatten(0, 1).t(), g)
-            if need_obs:  # G = sum_k g_0 per state
+            if grad_state_part is not None:  # G = sum_k g_0 per state
                 grad_state_part.add_(g.view(-1, n_obs, g.shape[1]).sum(0, dtype=param_dtype))
             if grad_actions is not None:
                 grad_actions[block] = (g @ w_action).view(-1, n_obs, w_action.shape[1])
 
         grad_w[0], grad_b[0] = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
-        grad_obs = grad_state_part @ w_state.to(param_dtype) if need_obs else None
+        grad_obs = None if grad_state_part is None else grad_state_part @ w_state.to(param_dtype)
         grads = [g for pair in zip(grad_w, grad_b, strict=True) for g in pair]
         return grad_obs, grad_actions, None, None, None, *grads
