@@ -159,6 +159,23 @@ def test_bf16_matches_fp32_up_to_rounding(pendulum_random):
     assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.03)
 
 
+def test_compile_gives_the_updates_of_eager(pendulum_random):
+    models = {flag: CQL("MlpPolicy", None, dataset=pendulum_random, compile=flag, **TINY) for flag in (False, True)}
+    batch = models[False].replay_buffer.sample(16)
+    for model in models.values():
+        model.replay_buffer.sample = lambda *_a, **_k: batch
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        th.manual_seed(0)
+        model.train(2, 16)  # the second step runs the compiled code on updated weights
+    eager, compiled = models[False], models[True]
+    for key in ("train/critic_loss", "train/actor_loss"):
+        assert compiled._metric_sums[key].item() == pytest.approx(eager._metric_sums[key].item(), rel=1e-6)
+    moved = (flat(eager.policy) - flat(CQL("MlpPolicy", None, dataset=pendulum_random, **TINY).policy)).abs().max()
+    assert moved > 1e-4
+    # measured: 1.2e-10 (float rounding of the compiled kernels)
+    assert (flat(eager.policy) - flat(compiled.policy)).abs().max().item() < 1e-6
+
+
 def test_net_arch_and_critics_from_policy_kwargs(pendulum_random):
     model = CQL(
         "MlpPolicy",
