@@ -12,6 +12,7 @@ import numpy as np
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_bcql.common.evaluation import EvaluationResult, evaluate_normalized
+from sb3_bcql.common.plotting import finish_axes
 
 #: a perturbation wraps an env (``None``: the unperturbed env)
 Perturbation = Callable[[gym.Env], gym.Env] | None
@@ -145,11 +146,4 @@ def plot_robustness(
         ax.errorbar(x, mean, yerr=std, capsize=3, marker="o", label=label)
         if strengths is None:
             ax.set_xticks(range(len(names)), names)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("normalised score")
-    ax.set_title(title)
-    ax.legend()
-    if output is not None:
-        ax.figure.tight_layout()
-        ax.figure.savefig(output)
-    return ax
+    return finish_axes(ax, xlabel, "normalised score", title, output)

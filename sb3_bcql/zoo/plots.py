@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from sb3_bcql.common.plotting import finish_axes
+
 
 @dataclass
 class Curve:
@@ -108,11 +110,4 @@ def plot_curves(
         mean, std = curve.scores.mean(axis=0), curve.scores.std(axis=0)
         ax.plot(curve.timesteps, mean, marker="o", label=f"{curve.label} ({len(curve.runs)} runs)")
         ax.fill_between(curve.timesteps, mean - std, mean + std, alpha=0.2)
-    ax.set_xlabel("gradient steps")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.legend()
-    if output is not None:
-        ax.figure.tight_layout()
-        ax.figure.savefig(output)
-    return ax
+    return finish_axes(ax, "gradient steps", ylabel, title, output)
