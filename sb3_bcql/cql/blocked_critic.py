@@ -81,7 +81,7 @@ def blocked_q_values(
     compute_dtype = dtype or critic.q_networks[0][0].weight.dtype
     values = []
     for index, q_net in enumerate(critic.q_networks):
-        linears = list(q_net[::2])
+        linears = list(q_net)[::2]  # a list slice: slicing the Sequential would build a new module each step
         shapes = [(actions.shape[0], actions.shape[1], layer.out_features) for layer in linears[:-1]]
         hidden = _buffers(workspace, index, shapes, compute_dtype, actions.device)
         params = [p for layer in linears for p in (layer.weight, layer.bias)]
