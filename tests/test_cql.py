@@ -223,3 +223,23 @@ def test_cql_beats_the_random_policy(inverted_pendulum_random):
     assert 3.0 < random_return < 8.0
     assert result.mean_return > 3 * random_return
     assert result.mean_normalized > 1.0
+
+
+def test_fused_adam_is_the_default_and_matches_sb3_adam(pendulum_random):
+    def model(**optimizer_kwargs):
+        kwargs = dict(TINY, policy_kwargs=dict(net_arch=[16, 16], optimizer_kwargs=optimizer_kwargs))
+        return CQL("MlpPolicy", None, dataset=pendulum_random, cql_lagrange=True, **kwargs)
+
+    fused = model()
+    optimizers = (fused.actor.optimizer, fused.critic.optimizer, fused.ent_coef_optimizer, fused.cql_alpha_optimizer)
+    assert all(opt.defaults["fused"] for opt in optimizers)
+    start = flat(fused.policy)
+    fused = flat(fused.learn(10).policy)
+    plain = model(foreach=False)  # SB3's default: PyTorch's single-tensor Adam on CPU
+    assert plain.critic.optimizer.defaults["foreach"] is False and not plain.critic.optimizer.defaults["fused"]
+    plain = flat(plain.learn(10).policy)
+    assert (plain - start).abs().max().item() > 1e-3
+    assert (fused - plain).abs().max().item() < 1e-6  # measured: bit-identical over seeds 0-2
+    rms = dict(TINY, policy_kwargs=dict(optimizer_class=th.optim.RMSprop))
+    rms = CQL("MlpPolicy", None, dataset=pendulum_random, **rms)
+    assert isinstance(rms.critic.optimizer, th.optim.RMSprop) and "fused" not in rms.policy.optimizer_kwargs

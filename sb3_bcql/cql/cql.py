@@ -95,7 +95,9 @@ class CQL(OfflineAlgorithm):
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
         stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never)
     :param policy_kwargs: additional arguments passed to the policy on creation
-        (``net_arch``, ``n_critics``, ``activation_fn``, ...)
+        (``net_arch``, ``n_critics``, ``activation_fn``, ``optimizer_class``, ``optimizer_kwargs``, ...).
+        Adam, the default, runs fused (``fused=True``) unless ``optimizer_kwargs`` say otherwise
+        (:class:`~sb3_bcql.cql.policies.CQLPolicy`)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: 0 no output, 1 info messages, 2 debug messages
     :param seed: seed of the pseudo random generators
@@ -216,14 +218,14 @@ class CQL(OfflineAlgorithm):
             if init_value <= 0.0:
                 raise ValueError(f"The initial value of `ent_coef` must be > 0, got {init_value}.")
             self.log_ent_coef = th.log(th.ones(1, device=self.device) * init_value).requires_grad_(True)
-            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
+            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1), fused=True)
         else:
             self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
 
         self._cql_alpha_tensor = th.tensor(float(self.cql_alpha), device=self.device)
         if self.cql_lagrange:
             self.log_cql_alpha = th.zeros(1, device=self.device, requires_grad=True)
-            self.cql_alpha_optimizer = th.optim.Adam([self.log_cql_alpha], lr=self.lr_schedule(1))
+            self.cql_alpha_optimizer = th.optim.Adam([self.log_cql_alpha], lr=self.lr_schedule(1), fused=True)
 
         self._critic_forward = self.critic.forward
         self._critic_target_forward = self.critic_target.forward

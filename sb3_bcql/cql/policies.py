@@ -23,11 +23,26 @@ class CQLPolicy(NormalizedObservationMixin, SACPolicy):
     architectures, ``n_critics`` the number of Q-networks). Adds an
     :class:`~sb3_bcql.common.policies.ObservationNormalizer` applied to the raw observations
     given to ``predict()``; the networks themselves see normalised observations.
+
+    The default optimiser is SB3's (Adam) in PyTorch's fused implementation (``fused=True``: one
+    kernel per parameter and step instead of about a dozen; the same update up to float rounding,
+    a few percent of a CQL step on CPU here). ``optimizer_kwargs`` that name ``fused`` or
+    ``foreach``, and other optimiser classes, are passed on unchanged.
     """
 
     def __init__(self, *args, **kwargs):
+        kwargs["optimizer_kwargs"] = fused_adam_kwargs(kwargs.get("optimizer_class"), kwargs.get("optimizer_kwargs"))
         super().__init__(*args, **kwargs)
         self._build_normalizer(self.observation_space)  # type: ignore[arg-type]
+
+
+def fused_adam_kwargs(optimizer_class: type[th.optim.Optimizer] | None, optimizer_kwargs: dict | None) -> dict:
+    """``optimizer_kwargs`` with ``fused=True`` added when the optimiser is Adam (SB3's default,
+    ``optimizer_class=None``) and the user chose no implementation (``fused`` / ``foreach``)."""
+    kwargs = dict(optimizer_kwargs or {})
+    if optimizer_class in (None, th.optim.Adam) and not {"fused", "foreach"} & kwargs.keys():
+        kwargs["fused"] = True
+    return kwargs
 
 
 def sample_squashed_gaussian(mean: th.Tensor, log_std: th.Tensor, n_samples: int) -> tuple[th.Tensor, th.Tensor]:
@@ -53,4 +68,4 @@ def sample_squashed_gaussian(mean: th.Tensor, log_std: th.Tensor, n_samples: int
 
 MlpPolicy = CQLPolicy
 
-__all__ = ["BasePolicy", "CQLPolicy", "MlpPolicy", "sample_squashed_gaussian"]
+__all__ = ["BasePolicy", "CQLPolicy", "MlpPolicy", "fused_adam_kwargs", "sample_squashed_gaussian"]
