@@ -176,7 +176,7 @@ def main() -> None:
             "fp32 eager, SB3 critic forward": ours(dataset, hidden, layers, bf16=False, compiled=False, block_rows=0),
             "fp32 compile": ours(dataset, hidden, layers, bf16=False, compiled=True),
             "bf16 eager": ours(dataset, hidden, layers, bf16=True, compiled=False),
-            "bf16 eager, blocked critic": ours(dataset, hidden, layers, bf16=True, compiled=False, block_rows=2048),
+            "bf16 eager, blocked critic": ours(dataset, hidden, layers, bf16=True, compiled=False, block_rows=4096),
             "bf16 compile": ours(dataset, hidden, layers, bf16=True, compiled=True),
         }
         rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup)

@@ -15,6 +15,7 @@ from sb3_bcql.cql.blocked_critic import (
     _BlockedMLPQ,
     blocked_q_values,
     cache_sized_block_rows,
+    first_layer_inputs,
     supports_blocked_critic,
 )
 
@@ -77,7 +78,8 @@ def test_gradients_pass_gradcheck_in_float64():
 
     def q(obs, actions, *params):
         hidden = [th.empty(N_SAMPLES, N_OBS, width, dtype=th.float64) for width in (6, 4)]
-        return _BlockedMLPQ.apply(obs, actions, 2, None, hidden, *params)
+        first_inputs = first_layer_inputs(obs.detach(), actions.detach(), th.float64)
+        return _BlockedMLPQ.apply(obs, actions, first_inputs, 2, None, hidden, *params)
 
     assert th.autograd.gradcheck(q, (obs, actions, *params))
 
@@ -132,6 +134,7 @@ def test_default_blocks_hold_about_2_mib_of_activations():
     assert cache_sized_block_rows(make_critic([256, 256])) == 2048
     assert cache_sized_block_rows(make_critic([64, 256, 32])) == 2048  # the widest layer counts
     assert cache_sized_block_rows(make_critic([64, 64])) == 8192
+    assert cache_sized_block_rows(make_critic([256, 256]), dtype=th.bfloat16) == 4096
 
 
 def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random, tmp_path):

@@ -44,13 +44,14 @@ def supports_blocked_critic(critic: nn.Module) -> bool:
     return True
 
 
-def cache_sized_block_rows(critic: ContinuousCritic, cache_bytes: int = 2**21) -> int:
-    """Rows per block such that one layer's fp32 activations of a block take about ``cache_bytes``
-    (2 MiB, a core's L2 cache here): 2048 rows at 256 units, 8192 at 64. Measured on HalfCheetah
-    shapes, 1024 to 4096 rows ran alike at 256 units and one block of all 7936 rows 15% slower; at 64
-    units one block was the fastest."""
+def cache_sized_block_rows(critic: ContinuousCritic, cache_bytes: int = 2**21, dtype: th.dtype = th.float32) -> int:
+    """Rows per block such that one layer's activations of a block in ``dtype`` take about
+    ``cache_bytes`` (2 MiB, a core's L2 cache here): in fp32 2048 rows at 256 units, 8192 at 64; in
+    bf16 twice as many. Measured on HalfCheetah shapes, 1024 to 4096 fp32 rows ran alike at 256 units
+    and one block of all 7936 rows 15% slower; at 64 units one block was the fastest."""
     widest = max(layer.out_features for q_net in critic.q_networks for layer in list(q_net)[:-1:2])
-    return max(1, cache_bytes // (4 * widest))
+    element_bytes = th.empty((), dtype=dtype).element_size()
+    return max(1, cache_bytes // (element_bytes * widest))
 
 
 def blocked_q_values(
@@ -79,14 +80,23 @@ def blocked_q_values(
     obs = obs.reshape(obs.shape[0], -1)
     block_samples = max(1, block_rows // obs.shape[0])
     compute_dtype = dtype or critic.q_networks[0][0].weight.dtype
+    first_inputs = first_layer_inputs(obs.detach(), actions.detach(), compute_dtype)  # for every critic
     values = []
     for index, q_net in enumerate(critic.q_networks):
         linears = list(q_net)[::2]  # a list slice: slicing the Sequential would build a new module each step
         shapes = [(actions.shape[0], actions.shape[1], layer.out_features) for layer in linears[:-1]]
         hidden = _buffers(workspace, index, shapes, compute_dtype, actions.device)
         params = [p for layer in linears for p in (layer.weight, layer.bias)]
-        values.append(_BlockedMLPQ.apply(obs, actions, block_samples, dtype, hidden, *params))
+        values.append(_BlockedMLPQ.apply(obs, actions, first_inputs, block_samples, dtype, hidden, *params))
     return th.stack(values)
+
+
+def first_layer_inputs(obs: th.Tensor, actions: th.Tensor, dtype: th.dtype) -> th.Tensor:
+    """``[s_b, a_kb, 1]`` for every row ``(k, b)``, shape ``(K, B, S + A + 1)``: one matmul with a
+    block's rows gives the first layer's weight and bias gradients together."""
+    n_samples, n_obs, _ = actions.shape
+    ones = actions.new_ones(n_samples, n_obs, 1, dtype=dtype)
+    return th.cat([obs.to(dtype).expand(n_samples, -1, -1), actions.to(dtype), ones], dim=2)
 
 
 def _buffers(
@@ -114,7 +124,7 @@ class _BlockedMLPQ(th.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, obs, actions, block_samples, dtype, hidden, *params):  # type: ignore[no-untyped-def, override]
+    def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, *params):  # type: ignore[no-untyped-def, override]
         param_dtype = params[0].dtype
         dtype = dtype or param_dtype
         n_samples, n_obs, _ = actions.shape
@@ -134,16 +144,16 @@ class _BlockedMLPQ(th.autograd.Function):
                 h = h.flatten(0, 1)
                 for layer in range(1, len(weights) - 1):
                     out = hidden[layer][block].flatten(0, 1)
-                    th.addmm(biases[layer], h, weights[layer].t(), out=out).relu_()
+                    th.mm(h, weights[layer].t(), out=out).add_(biases[layer]).relu_()
                     h = out
                 th.addmm(biases[-1], h, weights[-1].t(), out=q[block].reshape(-1, 1))
-        ctx.save_for_backward(obs, actions_c, *hidden, *weights)
+        ctx.save_for_backward(obs, actions_c, first_inputs, *hidden, *weights)
         ctx.block_samples, ctx.n_hidden, ctx.param_dtype = block_samples, len(hidden), param_dtype
         return q.to(param_dtype)
 
     @staticmethod
     def backward(ctx, grad_q):  # type: ignore[no-untyped-def, override]
-        obs, actions, *rest = ctx.saved_tensors
+        obs, actions, inputs, *rest = ctx.saved_tensors
         hidden, weights = rest[: ctx.n_hidden], rest[ctx.n_hidden :]
         param_dtype, dtype = ctx.param_dtype, weights[0].dtype
         n_samples, n_obs, _ = actions.shape
@@ -159,15 +169,13 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_b = [None, *(zeros(w.shape[0]) for w in weights[1:])]
         # the first layer's inputs [s, a, 1] by row: one matmul per block gives dW_s, dW_a and db_0
         # (accumulated transposed, (S + A + 1, H): twice as fast as (H, S + A + 1) here)
-        ones = actions.new_ones(n_samples, n_obs, 1)
-        inputs = th.cat([obs.to(dtype).expand(n_samples, -1, -1), actions, ones], dim=2)
         grad_first_t = zeros(inputs.shape[2], weights[0].shape[0])
         grad_state_part = zeros(n_obs, w_state.shape[0]) if need_obs else None
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
         buffers = [actions.new_empty(rows, w.shape[1]) for w in weights[1:]]
-        ones_row = actions.new_ones(1, rows)  # bias gradients as (1, rows) @ g: faster than g.sum(0)
+        ones_row = actions.new_ones(1, rows)
 
         def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
             if dtype == param_dtype:
@@ -181,7 +189,10 @@ class _BlockedMLPQ(th.autograd.Function):
             for layer in range(len(weights) - 1, 0, -1):
                 h_prev = hidden[layer - 1][block].flatten(0, 1)
                 accumulate(grad_w[layer], g.t(), h_prev)
-                accumulate(grad_b[layer].unsqueeze(0), ones_row[:, : g.shape[0]], g)
+                if dtype == param_dtype:  # fp32: a (1, rows) @ g matmul beats g.sum(0) here
+                    grad_b[layer].unsqueeze(0).addmm_(ones_row[:, : g.shape[0]], g)
+                else:  # bf16: the reverse (bf16 matrix-vector products are slow)
+                    grad_b[layer].add_(g.sum(0))
                 g_prev = buffers[layer - 1][: h_prev.shape[0]]
                 th.mm(g, weights[layer], out=g_prev)
                 th.ops.aten.threshold_backward.grad_input(g_prev, h_prev, 0, grad_input=g_prev)
@@ -196,4 +207,4 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_w[0], grad_b[0] = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
         grad_obs = None if grad_state_part is None else grad_state_part @ w_state.to(param_dtype)
         grads = [g for pair in zip(grad_w, grad_b, strict=True) for g in pair]
-        return grad_obs, grad_actions, None, None, None, *grads
+        return grad_obs, grad_actions, None, None, None, None, *grads
