@@ -13,6 +13,7 @@ from stable_baselines3.common.logger import Logger
 from torch.distributions import Normal
 
 from sb3_bcql import CQL, NonFiniteLossError
+from sb3_bcql.cql.cql import MIN_RECOMPILE_LIMIT
 
 TINY = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
 
@@ -174,6 +175,8 @@ def test_compile_gives_the_updates_of_eager(pendulum_random):
     assert moved > 1e-4
     # measured: 1.2e-10 (float rounding of the compiled kernels)
     assert (flat(eager.policy) - flat(compiled.policy)).abs().max().item() < 1e-6
+    # each compiled model adds variants of SB3's shared forwards: the limit PyTorch stops compiling at is raised
+    assert th._dynamo.config.recompile_limit >= MIN_RECOMPILE_LIMIT
 
 
 def test_net_arch_and_critics_from_policy_kwargs(pendulum_random):

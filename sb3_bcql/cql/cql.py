@@ -29,6 +29,9 @@ from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
 
+#: ``compile=True`` raises ``torch._dynamo.config.recompile_limit`` to at least this (see ``_setup_model``)
+MIN_RECOMPILE_LIMIT = 64
+
 
 class CQL(OfflineAlgorithm):
     """Conservative Q-Learning (CQL(H)), offline, on SB3's SAC actor and critics.
@@ -82,7 +85,9 @@ class CQL(OfflineAlgorithm):
     :param reward_bias: see ``reward_scale``
     :param use_bf16: run the network forwards under bf16 autocast (fast on CPUs with AMX and on
         GPUs; losses and optimiser states stay fp32). Off by default
-    :param compile: ``torch.compile`` the actor and critic forwards (opt-in; the first steps compile)
+    :param compile: ``torch.compile`` the actor and critic forwards (opt-in; the first steps compile).
+        Raises ``torch._dynamo.config.recompile_limit`` to at least 64: each model adds compiled variants
+        of the same SB3 forwards, and past the limit (8) PyTorch would silently run them eagerly
     :param critic_block_rows: the critics' evaluation on the data and the ``3N`` sampled actions (the
         bulk of a step) runs in blocks of about this many rows, with a hand-written backward that
         keeps each block's activations in cache and computes the first layer's state part once per
@@ -231,6 +236,10 @@ class CQL(OfflineAlgorithm):
         self._critic_target_forward = self.critic_target.forward
         self._actor_params = self.actor.get_action_dist_params
         if self.compile:
+            # Every (architecture, grad mode, autocast dtype) of a model is one more compiled variant of SB3's
+            # critic forward, the same function for all models. After `recompile_limit` (8) variants of one
+            # function in a process PyTorch runs it eagerly for good, so a third model would silently lose compile.
+            th._dynamo.config.recompile_limit = max(th._dynamo.config.recompile_limit, MIN_RECOMPILE_LIMIT)
             self._critic_forward = th.compile(self.critic.forward)
             self._critic_target_forward = th.compile(self.critic_target.forward)
             self._actor_params = th.compile(self.actor.get_action_dist_params)
