@@ -6,6 +6,7 @@ import matplotlib
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_bcql import BCQL, CQL, GaussianNoiseGenerator
 
@@ -127,6 +128,35 @@ def test_every_reference_form(pendulum_random, tmp_path, form):
             ours = model.reference_policy.actor(obs, deterministic=True)
         np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=1e-5, atol=1e-6)
     assert all(not p.requires_grad for p in model.reference_policy.parameters())
+
+
+class RecordingWriter(KVWriter):
+    """Keeps the keys of every dump."""
+
+    def __init__(self):
+        self.dumps: list[set[str]] = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.dumps.append(set(key_values))
+
+    def close(self):
+        pass
+
+
+def test_cql_reference_logs_under_its_own_prefix(pendulum_random):
+    writer = RecordingWriter()
+    model = BCQL(
+        "MlpPolicy", None, dataset=pendulum_random, reference_policy="cql", reference_steps=1000, generator_steps=5,
+        generator_kwargs=dict(net_arch=[16]), seed=0, **NETS,
+    )  # fmt: skip
+    model.set_logger(Logger(folder=None, output_formats=[writer]))
+    model.learn(10, log_interval=10)
+    # dumps: the reference's (at its step 1000), the generator's (step 5), BCQL's own (step 10)
+    reference_dump, generator_dump, own_dump = writer.dumps
+    assert "reference/train/critic_loss" in reference_dump
+    assert not any(key.startswith("train/") for key in reference_dump)
+    assert all(key.startswith("generator/") for key in generator_dump)
+    assert "train/critic_loss" in own_dump and not any(key.startswith("reference/train/") for key in own_dump)
 
 
 def test_gaussian_noise_generator_is_pluggable(pendulum_random):

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import ConstantSchedule
 from tqdm.auto import tqdm
@@ -117,14 +118,36 @@ def train_cql(model: BCQL, n_steps: int, progress: bool = False) -> CQLPolicy:
         reward_scale=model.reward_scale,
         reward_bias=model.reward_bias,
         policy_kwargs=model.policy_kwargs,
+        # the speed options: the same results up to float rounding, at the model's speed
+        use_bf16=model.use_bf16,
+        compile=model.compile,
+        critic_block_rows=model.critic_block_rows,
+        finite_check_freq=model.finite_check_freq,
         seed=None if model.seed is None else model.seed + 1,
         device=model.device,
     )
     kwargs.update(model.reference_kwargs)
     reference = CQL("MlpPolicy", None, dataset=model.dataset, **kwargs)
-    reference.set_logger(model.logger)
+    reference.set_logger(PrefixedLogger(model.logger, "reference"))
     reference.learn(n_steps, progress_bar=progress, log_interval=1000, tb_log_name="reference")
     return reference.policy
+
+
+class PrefixedLogger(Logger):
+    """Writes to the outputs of ``logger``, every key as ``prefix/key``: the reference CQL's
+    ``train/critic_loss`` becomes ``reference/train/critic_loss`` instead of landing on BCQL's own
+    curves (at the same steps: both count from 0)."""
+
+    def __init__(self, logger: Logger, prefix: str):
+        super().__init__(folder=logger.get_dir(), output_formats=logger.output_formats)
+        self.level = logger.level
+        self.prefix = prefix
+
+    def record(self, key: str, value: Any, exclude: str | tuple[str, ...] | None = None) -> None:
+        super().record(f"{self.prefix}/{key}", value, exclude)
+
+    def record_mean(self, key: str, value: float | None, exclude: str | tuple[str, ...] | None = None) -> None:
+        super().record_mean(f"{self.prefix}/{key}", value, exclude)
 
 
 def obtain_reference(model: BCQL) -> BasePolicy:
