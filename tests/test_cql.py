@@ -134,6 +134,39 @@ def test_non_finite_loss_stops_before_the_update(pendulum_random):
     assert th.equal(flat(model.critic), critic_before)
 
 
+@pytest.mark.parametrize("raised_at", ["the next check", "the end of learn"])
+def test_guard_skips_updates_between_checks_without_a_sync(pendulum_random, raised_at):
+    # checked steps: 1, 6, 11, ... (freq 5) or 1, 11, ... (freq 10); NaN rewards from step 4 on
+    freq, more_steps = (5, 10) if raised_at == "the next check" else (10, 2)
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=freq, cql_lagrange=True, **TINY)
+    assert all(opt.found_inf is model._nonfinite["skip"] for opt in (model.critic.optimizer, model.cql_alpha_optimizer))
+    model.learn(3)
+    state = [
+        flat(model.critic),
+        flat(model.actor),
+        model.log_ent_coef.detach().clone(),
+        model.log_cql_alpha.detach().clone(),
+    ]
+    model.replay_buffer.rewards[:] = float("nan")
+    with pytest.raises(
+        NonFiniteLossError, match=r"critic_loss at gradient step 4; the updates from that step on \(to step 5\)"
+    ):
+        model.learn(more_steps, reset_num_timesteps=False)
+    assert model.num_timesteps == 5  # raised in step 6's check, or after step 5, the last of learn()
+    after = [flat(model.critic), flat(model.actor), model.log_ent_coef.detach(), model.log_cql_alpha.detach()]
+    for before, now in zip(state, after, strict=True):
+        assert th.equal(before, now)  # steps 4 and 5 were skipped on the device
+    assert float(model.critic.optimizer.state_dict()["state"][0]["step"]) == 3
+    assert th.isfinite(flat(model.critic_target)).all()
+
+
+def test_no_device_guard_for_unfused_optimizers(pendulum_random):
+    kwargs = dict(TINY, policy_kwargs=dict(net_arch=[16, 16], optimizer_kwargs=dict(foreach=False)))
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=5, **kwargs)
+    assert model._nonfinite is None and not hasattr(model.critic.optimizer, "found_inf")
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=0, **TINY)._nonfinite is None
+
+
 def test_lagrange_and_max_backup_log_their_terms(pendulum_random, tmp_path):
     from stable_baselines3.common.logger import configure
 

@@ -94,9 +94,12 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     :param tau: soft update coefficient of the target networks
     :param gamma: discount factor
     :param finite_check_freq: check every ``finite_check_freq`` gradient steps that the losses are
-        finite, and stop with :class:`NonFiniteLossError` before the optimiser step if not. ``1``
-        (default) guarantees that NaN never reaches the weights; it costs one host sync per step,
-        which is free on a CPU. ``0`` disables the check.
+        finite, and stop with :class:`NonFiniteLossError` before the optimiser step if not (one host
+        sync per check: free on a CPU; on a GPU pass e.g. the log interval). In between, when the
+        optimisers are fused Adam (the default), the steps are guarded on the device without a sync:
+        from the first non-finite loss on every update is skipped, so NaN never reaches the weights,
+        and the next check (or log dump, or the end of ``learn()``) raises, naming that step. With
+        other optimisers only the checked steps are guarded. ``0`` disables checks and guards.
     :param policy_kwargs: additional arguments passed to the policy on creation
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: 0 no output, 1 info messages, 2 debug messages
@@ -193,6 +196,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self.policy = self.policy.to(self.device)
         self._convert_train_freq()
         self._metric_sums, self._metric_counts = {}, {}
+        self._nonfinite = None  # the device-side guard, set up by subclasses with _guard_updates
         self.rng_state = th.get_rng_state()
         self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
         self._restore_rng_on_learn = False
@@ -250,6 +254,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             "dataset",
             "_metric_sums",
             "_metric_counts",
+            "_nonfinite",
+            "_guarded_since_check",
         ]
 
     # ------------------------------------------------------------------ the offline loop
@@ -348,6 +354,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             self._on_step()
             if log_interval is not None and self.num_timesteps % log_interval == 0:
                 self.dump_logs()
+        self._raise_if_skipped_updates()
         callback.on_rollout_end()
         callback.on_training_end()
         return self
@@ -364,11 +371,39 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 self._metric_sums[name] = value.clone()
                 self._metric_counts[name] = 1
 
-    def _check_finite(self, **losses: th.Tensor) -> None:
-        """Raise :class:`NonFiniteLossError` naming the step and the loss, if one is not finite."""
-        if self.finite_check_freq == 0 or self._n_updates % self.finite_check_freq != 0:
+    def _guard_updates(self, optimizers: Iterable[th.optim.Optimizer | None]) -> None:
+        """Let :meth:`_check_finite` skip the updates of ``optimizers`` on the device, between checks.
+
+        Possible when every one is fused Adam: PyTorch's fused kernel leaves the parameters and the
+        optimiser state untouched when its ``found_inf`` tensor is 1, the flag AMP's ``GradScaler``
+        sets. Here it is one flag for all, raised for good at the first non-finite loss.
+        """
+        optimizers = [optimizer for optimizer in optimizers if optimizer is not None]
+        fused = all(isinstance(o, th.optim.Adam) and o.defaults.get("fused") for o in optimizers)
+        self._nonfinite: dict[str, th.Tensor] | None = None
+        self._guarded_since_check = False
+        if self.finite_check_freq == 0 or not fused:
             return
-        values = th.stack([loss.detach().float() for loss in losses.values()])
+        self._nonfinite = {
+            "skip": th.zeros((), device=self.device),  # found_inf: 1.0 from the first non-finite loss on
+            "step": th.full((), -1, dtype=th.long, device=self.device),  # that gradient step
+        }  # and per loss name, whether it was non-finite at that step
+        for optimizer in optimizers:
+            optimizer.found_inf = self._nonfinite["skip"]  # type: ignore[attr-defined]
+
+    def _check_finite(self, **losses: th.Tensor) -> None:
+        """Before the optimiser steps of ``losses``: raise :class:`NonFiniteLossError` naming the step
+        and the loss if one is not finite (every ``finite_check_freq`` steps, a host sync); in between,
+        with guarded optimisers, record it on the device, which skips the updates (no sync)."""
+        if self.finite_check_freq == 0:
+            return
+        values = th.stack([loss.detach().float().reshape(()) for loss in losses.values()])
+        if self._n_updates % self.finite_check_freq != 0:
+            if self._nonfinite is not None:
+                self._record_nonfinite(losses, values)
+                self._guarded_since_check = True
+            return
+        self._raise_if_skipped_updates()
         if not bool(th.isfinite(values).all()):
             bad = [name for name, v in zip(losses, values.tolist()) if not np.isfinite(v)]
             raise NonFiniteLossError(
@@ -377,8 +412,37 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 "Lower the learning rates, normalise observations, or scale the rewards."
             )
 
+    def _record_nonfinite(self, losses: dict[str, th.Tensor], values: th.Tensor) -> None:
+        """The device-side guard: no host sync."""
+        assert self._nonfinite is not None
+        bad = ~th.isfinite(values)
+        first = (self._nonfinite["skip"] == 0) & bad.any()
+        for name, is_bad in zip(losses, bad, strict=True):
+            flag = self._nonfinite.setdefault(name, th.zeros((), dtype=th.bool, device=self.device))
+            flag.logical_or_(first & is_bad)
+        self._nonfinite["step"].copy_(th.where(first, self._n_updates + 1, self._nonfinite["step"]))
+        self._nonfinite["skip"].copy_(th.maximum(self._nonfinite["skip"], first.float()))
+
+    def _raise_if_skipped_updates(self) -> None:
+        """Raise :class:`NonFiniteLossError` if the device-side guard has skipped updates (a host sync,
+        only when it guarded steps since the last check)."""
+        if self._nonfinite is None or not self._guarded_since_check:
+            return
+        self._guarded_since_check = False
+        if not bool(self._nonfinite["skip"]):
+            return
+        step = int(self._nonfinite["step"])
+        bad = [name for name, flag in self._nonfinite.items() if name not in ("skip", "step") and bool(flag)]
+        raise NonFiniteLossError(
+            f"{type(self).__name__}: non-finite {', '.join(bad)} at gradient step {step}; the updates from that "
+            f"step on (to step {self._n_updates}) were skipped, so the networks hold the weights of step "
+            f"{step - 1} (the target networks kept averaging toward them). Lower the learning rates, "
+            "normalise observations, or scale the rewards."
+        )
+
     def dump_logs(self) -> None:
         """Record the means of the metrics since the last dump (one host sync), then write the logs."""
+        self._raise_if_skipped_updates()
         if self._metric_sums:
             names = list(self._metric_sums)
             means = th.stack([self._metric_sums[n] / self._metric_counts[n] for n in names]).cpu().tolist()

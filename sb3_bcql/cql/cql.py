@@ -98,7 +98,10 @@ class CQL(OfflineAlgorithm):
         ``compile`` is the fast path). ``0``: always SB3's forward. Critics other than Linear+ReLU
         MLPs always take SB3's forward
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
-        stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never)
+        stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never). With the
+        default fused Adam, the steps in between are guarded on the device without a host sync (a
+        non-finite loss skips every update from its step on; the next check raises, naming it), so
+        on a GPU a larger value (e.g. the log interval) loses nothing
     :param policy_kwargs: additional arguments passed to the policy on creation
         (``net_arch``, ``n_critics``, ``activation_fn``, ``optimizer_class``, ``optimizer_kwargs``, ...).
         Adam, the default, runs fused (``fused=True``) unless ``optimizer_kwargs`` say otherwise
@@ -251,6 +254,8 @@ class CQL(OfflineAlgorithm):
             block_rows = cache_sized_block_rows(self.critic) if on_cpu_fp32 else 0
         self._block_rows = block_rows
         self._critic_workspace: dict = {}
+        optimizers = (self.actor.optimizer, self.critic.optimizer, self.ent_coef_optimizer, self.cql_alpha_optimizer)
+        self._guard_updates(optimizers)
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
@@ -292,13 +297,14 @@ class CQL(OfflineAlgorithm):
         actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])
         log_prob = log_prob.reshape(-1, 1)
 
+        # the losses of the critic stage and their optimisers, stepped together after the finite check
+        stage: dict[str, tuple[th.Tensor, th.optim.Optimizer]] = {}
+
         # --- entropy coefficient (SAC): L(alpha_ent) = -log(alpha_ent) * E[log pi(a|s) + H_target]
         if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
             ent_coef = th.exp(self.log_ent_coef.detach())
             ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-            self.ent_coef_optimizer.zero_grad()
-            ent_coef_loss.backward()
-            self.ent_coef_optimizer.step()
+            stage["ent_coef_loss"] = (ent_coef_loss, self.ent_coef_optimizer)
             metrics["train/ent_coef_loss"] = ent_coef_loss
         else:
             ent_coef = self.ent_coef_tensor
@@ -346,9 +352,7 @@ class CQL(OfflineAlgorithm):
                 # dual ascent: alpha' >= 0 grows while the gap exceeds the target gap tau
                 multiplier = self.log_cql_alpha.exp().clamp(0.0, 1e6)
                 multiplier_loss = -(multiplier * (action_gap.detach() - self.cql_target_action_gap)).mean()
-                self.cql_alpha_optimizer.zero_grad()
-                multiplier_loss.backward()
-                self.cql_alpha_optimizer.step()
+                stage["cql_alpha_loss"] = (multiplier_loss, self.cql_alpha_optimizer)
                 alpha = self.cql_alpha * multiplier.detach()
                 conservative_loss = (alpha * (action_gap - self.cql_target_action_gap)).sum()
                 metrics["train/cql_alpha_loss"] = multiplier_loss
@@ -362,10 +366,12 @@ class CQL(OfflineAlgorithm):
             metrics["train/q_sampled_logsumexp"] = logsumexp_q.mean()
         metrics["train/critic_loss"] = critic_loss
 
-        self._check_finite(critic_loss=critic_loss)
-        self.critic.optimizer.zero_grad()
-        critic_loss.backward()
-        self.critic.optimizer.step()
+        stage["critic_loss"] = (critic_loss, self.critic.optimizer)
+        self._check_finite(**{name: loss for name, (loss, _) in stage.items()})
+        for loss, optimizer in stage.values():
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
 
         # --- actor (SAC, Eq. 6 without the boundary term): E[alpha_ent * log pi(a|s) - min_i Q_i(s, a)]
         with self._autocast():
