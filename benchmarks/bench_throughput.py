@@ -15,7 +15,12 @@ told never to hand freed memory back to the OS (``MALLOC_MMAP_THRESHOLD_``,
 the kernel's page faults and zeroing on their next use are a large part of a bf16 step. Results go
 to ``throughput_keep_freed_memory.md``.
 
-Run: ``python benchmarks/bench_throughput.py [--steps 60] [--rounds 5] [--threads 2] [--keep-freed-memory]``.
+``--device cuda`` measures the same modes on a GPU (results to ``throughput_cuda.md``; d3rlpy on the
+same GPU; CUDA synchronised around every timed round; our models check finiteness every 1000 steps,
+the device-side guard in between, so that no step waits for the host).
+
+Run: ``python benchmarks/bench_throughput.py [--steps 60] [--rounds 5] [--threads 2] [--keep-freed-memory]
+[--device cuda]``.
 """
 
 from __future__ import annotations
@@ -50,15 +55,22 @@ def cql_step_flops(hidden: int, layers: int, n_critics: int = 2) -> float:
     return float(critic + actor)
 
 
-def gemm_rate(hidden: int) -> float:
+def synchronize(device: str) -> None:
+    if device.startswith("cuda"):
+        th.cuda.synchronize()
+
+
+def gemm_rate(hidden: int, device: str = "cpu") -> float:
     """fp32 GFLOP/s of the step's dominant GEMM shape, measured now."""
-    a = th.randn((1 + 3 * N) * BATCH, hidden)
-    b = th.randn(hidden, hidden)
+    a = th.randn((1 + 3 * N) * BATCH, hidden, device=device)
+    b = th.randn(hidden, hidden, device=device)
     for _ in range(5):
         a @ b
+    synchronize(device)
     reps, start = 50, time.perf_counter()
     for _ in range(reps):
         a @ b
+    synchronize(device)
     return 2 * a.shape[0] * hidden * hidden * reps / (time.perf_counter() - start) / 1e9
 
 
@@ -87,21 +99,21 @@ def make_dataset(root: pathlib.Path, steps: int = 20_000):
     )  # fmt: skip
 
 
-def ours(dataset, hidden: int, layers: int, bf16: bool, compiled: bool, block_rows: int | None = None):
+def ours(dataset, hidden: int, layers: int, bf16: bool, compiled: bool, block_rows: int | None = None, device="cpu"):  # type: ignore[no-untyped-def]
     from stable_baselines3.common.logger import Logger
 
     from sb3_bcql import CQL
 
     model = CQL(
-        "MlpPolicy", None, dataset=dataset, batch_size=BATCH, cql_n_actions=N, seed=0, device="cpu",
+        "MlpPolicy", None, dataset=dataset, batch_size=BATCH, cql_n_actions=N, seed=0, device=device,
         policy_kwargs=dict(net_arch=[hidden] * layers), use_bf16=bf16, compile=compiled,
-        critic_block_rows=block_rows,
+        critic_block_rows=block_rows, finite_check_freq=1 if device == "cpu" else 1000,
     )  # fmt: skip
     model.set_logger(Logger(folder=None, output_formats=[]))
     return lambda: model.train(1, BATCH)
 
 
-def d3rlpy_step(dataset, hidden: int, layers: int):
+def d3rlpy_step(dataset, hidden: int, layers: int, device: str = "cpu"):
     import d3rlpy
     from d3rlpy.models.encoders import VectorEncoderFactory
 
@@ -115,7 +127,7 @@ def d3rlpy_step(dataset, hidden: int, layers: int):
         batch_size=BATCH, n_action_samples=N, n_critics=2,
         actor_encoder_factory=VectorEncoderFactory([hidden] * layers),
         critic_encoder_factory=VectorEncoderFactory([hidden] * layers),
-    ).create(device="cpu:0")  # fmt: skip
+    ).create(device="cpu:0" if device == "cpu" else f"{device}:0")  # fmt: skip
     algo.build_with_dataset(mdp)
 
     def step() -> None:
@@ -124,14 +136,18 @@ def d3rlpy_step(dataset, hidden: int, layers: int):
     return step
 
 
-def steps_per_second(step, n_steps: int) -> float:
+def steps_per_second(step, n_steps: int, device: str = "cpu") -> float:
+    synchronize(device)
     start = time.perf_counter()
     for _ in range(n_steps):
         step()
+    synchronize(device)
     return n_steps / (time.perf_counter() - start)
 
 
-def interleaved_rates(steps: dict, rounds: int, n_steps: int, warmup: int) -> dict[str, list[float]]:
+def interleaved_rates(
+    steps: dict, rounds: int, n_steps: int, warmup: int, device: str = "cpu"
+) -> dict[str, list[float]]:
     """Steps/s of each callable, after ``warmup`` untimed steps, in ``rounds`` interleaved rounds."""
     for step in steps.values():
         for _ in range(warmup):
@@ -139,7 +155,7 @@ def interleaved_rates(steps: dict, rounds: int, n_steps: int, warmup: int) -> di
     rates: dict[str, list[float]] = {name: [] for name in steps}
     for _ in range(rounds):
         for name, step in steps.items():
-            rates[name].append(steps_per_second(step, n_steps))
+            rates[name].append(steps_per_second(step, n_steps, device))
     return rates
 
 
@@ -154,14 +170,18 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=15, help="untimed steps first (compilation)")
     parser.add_argument("--hidden-layers", type=int, nargs="+", default=[2, 3])
     parser.add_argument("--keep-freed-memory", action="store_true", help="glibc keeps freed memory (see above)")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
     args = parser.parse_args()
-    results_name = "throughput"
+    device = args.device
+    if device.startswith("cuda") and not th.cuda.is_available():
+        raise SystemExit("--device cuda: PyTorch sees no CUDA device here.")
+    results_name = "throughput" if device == "cpu" else f"throughput_{device.split(':')[0]}"
     if args.keep_freed_memory:
         if any(os.environ.get(key) != value for key, value in KEEP_FREED_MEMORY.items()):
             # malloc reads these at process start: run again as a child with them set
             env = {**os.environ, **KEEP_FREED_MEMORY}
             raise SystemExit(subprocess.call([sys.executable, *sys.argv], env=env))
-        results_name = "throughput_keep_freed_memory"
+        results_name += "_keep_freed_memory"
     th.set_num_threads(args.threads)
     import logging
 
@@ -171,16 +191,20 @@ def main() -> None:
     for layers in args.hidden_layers:
         hidden = 256
         steps = {
-            "d3rlpy CQL": d3rlpy_step(dataset, hidden, layers),
-            "fp32 eager (default)": ours(dataset, hidden, layers, bf16=False, compiled=False),
-            "fp32 eager, SB3 critic forward": ours(dataset, hidden, layers, bf16=False, compiled=False, block_rows=0),
-            "fp32 compile": ours(dataset, hidden, layers, bf16=False, compiled=True),
-            "bf16 eager": ours(dataset, hidden, layers, bf16=True, compiled=False),
-            "bf16 eager, blocked critic": ours(dataset, hidden, layers, bf16=True, compiled=False, block_rows=4096),
-            "bf16 compile": ours(dataset, hidden, layers, bf16=True, compiled=True),
+            "d3rlpy CQL": d3rlpy_step(dataset, hidden, layers, device),
+            "fp32 eager (default)": ours(dataset, hidden, layers, bf16=False, compiled=False, device=device),
+            "fp32 eager, SB3 critic forward": ours(
+                dataset, hidden, layers, bf16=False, compiled=False, block_rows=0, device=device
+            ),
+            "fp32 compile": ours(dataset, hidden, layers, bf16=False, compiled=True, device=device),
+            "bf16 eager": ours(dataset, hidden, layers, bf16=True, compiled=False, device=device),
+            "bf16 eager, blocked critic": ours(
+                dataset, hidden, layers, bf16=True, compiled=False, block_rows=4096, device=device
+            ),
+            "bf16 compile": ours(dataset, hidden, layers, bf16=True, compiled=True, device=device),
         }
-        rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup)
-        gemm = gemm_rate(hidden)
+        rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup, device)
+        gemm = gemm_rate(hidden, device)
         flops = cql_step_flops(hidden, layers)
         peer = float(np.median(rates["d3rlpy CQL"]))
         for name, values in rates.items():
@@ -197,6 +221,7 @@ def main() -> None:
             f"HalfCheetah shapes (obs {OBS}, act {ACT}), batch {BATCH}, {N} sampled actions per kind, 2 critics, "
             f"{args.threads} threads; {args.rounds} interleaved rounds of {args.steps} steps after {args.warmup} "
             "warm-up steps; batch sampling included. Ratios and ceiling fractions use the medians. "
+            + (f"Device {device} (ours with finite_check_freq=1000). " if device != "cpu" else "")
             + (
                 "glibc malloc keeps freed memory (" + ", ".join(f"{k}={v}" for k, v in KEEP_FREED_MEMORY.items()) + ")."
                 if args.keep_freed_memory
