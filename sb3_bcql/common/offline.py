@@ -397,11 +397,13 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         with guarded optimisers, record it on the device, which skips the updates (no sync)."""
         if self.finite_check_freq == 0:
             return
+        check_now = self._n_updates % self.finite_check_freq == 0
+        if not check_now and self._nonfinite is None:
+            return
         values = th.stack([loss.detach().float().reshape(()) for loss in losses.values()])
-        if self._n_updates % self.finite_check_freq != 0:
-            if self._nonfinite is not None:
-                self._record_nonfinite(losses, values)
-                self._guarded_since_check = True
+        if not check_now:
+            self._record_nonfinite(losses, values)
+            self._guarded_since_check = True
             return
         self._raise_if_skipped_updates()
         if not bool(th.isfinite(values).all()):
