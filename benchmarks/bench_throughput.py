@@ -206,21 +206,25 @@ def main() -> None:
         rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup, device)
         gemm = gemm_rate(hidden, device)
         flops = cql_step_flops(hidden, layers)
-        peer = float(np.median(rates["d3rlpy CQL"]))
+        peer = np.asarray(rates["d3rlpy CQL"])
         for name, values in rates.items():
             median = float(np.median(values))
             fraction = median * flops / (gemm * 1e9)
+            # within a round the modes run back to back: the round's ratio cancels the machine's slower drift
+            round_ratios = np.asarray(values) / peer
             rows.append(
-                f"| {layers}x{hidden} | {name} | {median:.1f} | {max(values):.1f} | {median / peer:.2f}x | "
+                f"| {layers}x{hidden} | {name} | {median:.1f} | {max(values):.1f} | {median / np.median(peer):.2f}x | "
+                f"{np.median(round_ratios):.2f}x ({round_ratios.min():.2f}-{round_ratios.max():.2f}) | "
                 f"{100 * fraction:.0f}% |"
             )
         data[f"{layers}x{hidden}"] = {"rates": rates, "gemm_gflops": gemm, "step_gflop": flops / 1e9}
-        rows.append(f"| {layers}x{hidden} | (fp32 GEMM {gemm:.0f} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | | |")
+        rows.append(f"| {layers}x{hidden} | (fp32 GEMM {gemm:.0f} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | | | |")
     table = "\n".join(
         [
             f"HalfCheetah shapes (obs {OBS}, act {ACT}), batch {BATCH}, {N} sampled actions per kind, 2 critics, "
             f"{args.threads} threads; {args.rounds} interleaved rounds of {args.steps} steps after {args.warmup} "
-            "warm-up steps; batch sampling included. Ratios and ceiling fractions use the medians. "
+            "warm-up steps; batch sampling included. Ceiling fractions use the medians. The rounds' ratios "
+            "compare each mode with the d3rlpy steps of the same round, which cancels most of the machine's drift. "
             + (f"Device {device} (ours with finite_check_freq=1000). " if device != "cpu" else "")
             + (
                 "glibc malloc keeps freed memory (" + ", ".join(f"{k}={v}" for k, v in KEEP_FREED_MEMORY.items()) + ")."
@@ -228,8 +232,9 @@ def main() -> None:
                 else "Default glibc malloc settings."
             ),
             "",
-            "| hidden | implementation | steps/s (median) | (best) | vs d3rlpy | of fp32 matmul ceiling |",
-            "|---|---|---|---|---|---|",
+            "| hidden | implementation | steps/s (median) | (best) | vs d3rlpy (medians) "
+            "| vs d3rlpy (median of the rounds' ratios, range) | of fp32 matmul ceiling |",
+            "|---|---|---|---|---|---|---|",
             *rows,
             "",
             "Targets (issue 3, CPU): default >= 1.25x d3rlpy; fp32 + compile >= 1.5x; fastest mode >= 3x.",
