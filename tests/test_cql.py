@@ -139,7 +139,7 @@ def test_guard_skips_updates_between_checks_without_a_sync(pendulum_random, rais
     # checked steps: 1, 6, 11, ... (freq 5) or 1, 11, ... (freq 10); NaN rewards from step 4 on
     freq, more_steps = (5, 10) if raised_at == "the next check" else (10, 2)
     model = CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=freq, cql_lagrange=True, **TINY)
-    assert all(opt.found_inf is model._nonfinite["skip"] for opt in (model.critic.optimizer, model.cql_alpha_optimizer))
+    assert all(opt.found_inf is model._nonfinite.skip for opt in (model.critic.optimizer, model.cql_alpha_optimizer))
     model.learn(3)
     state = [
         flat(model.critic),

@@ -9,6 +9,7 @@ import tempfile
 import time
 from collections import deque
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -42,6 +43,20 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
 #: added to the per-dimension std of the observations when normalising (as CORL does)
 OBS_STD_EPS = 1e-3
+
+
+@dataclass
+class _NonFiniteGuard:
+    """The device-side record of the first non-finite loss between host checks (``_guard_updates``)."""
+
+    #: ``found_inf`` of the guarded optimisers: 1.0 from the first non-finite loss on
+    skip: th.Tensor
+    #: the gradient step of that loss (-1: none yet)
+    step: th.Tensor
+    #: per loss name, whether it was non-finite at that step
+    losses: dict[str, th.Tensor] = field(default_factory=dict)
+    #: host side: steps were guarded since the last check (only then is reading ``skip`` worth a sync)
+    recorded: bool = False
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -196,7 +211,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self.policy = self.policy.to(self.device)
         self._convert_train_freq()
         self._metric_sums, self._metric_counts = {}, {}
-        self._nonfinite = None  # the device-side guard, set up by subclasses with _guard_updates
+        self._nonfinite: _NonFiniteGuard | None = None  # set up by subclasses with _guard_updates
         self.rng_state = th.get_rng_state()
         self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
         self._restore_rng_on_learn = False
@@ -255,7 +270,6 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             "_metric_sums",
             "_metric_counts",
             "_nonfinite",
-            "_guarded_since_check",
         ]
 
     # ------------------------------------------------------------------ the offline loop
@@ -380,16 +394,13 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         """
         optimizers = [optimizer for optimizer in optimizers if optimizer is not None]
         fused = all(isinstance(o, th.optim.Adam) and o.defaults.get("fused") for o in optimizers)
-        self._nonfinite: dict[str, th.Tensor] | None = None
-        self._guarded_since_check = False
         if self.finite_check_freq == 0 or not fused:
             return
-        self._nonfinite = {
-            "skip": th.zeros((), device=self.device),  # found_inf: 1.0 from the first non-finite loss on
-            "step": th.full((), -1, dtype=th.long, device=self.device),  # that gradient step
-        }  # and per loss name, whether it was non-finite at that step
+        self._nonfinite = _NonFiniteGuard(
+            skip=th.zeros((), device=self.device), step=th.full((), -1, dtype=th.long, device=self.device)
+        )
         for optimizer in optimizers:
-            optimizer.found_inf = self._nonfinite["skip"]  # type: ignore[attr-defined]
+            optimizer.found_inf = self._nonfinite.skip  # type: ignore[attr-defined]
 
     def _check_finite(self, **losses: th.Tensor) -> None:
         """Before the optimiser steps of ``losses``: raise :class:`NonFiniteLossError` naming the step
@@ -403,7 +414,6 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         values = th.stack([loss.detach().float().reshape(()) for loss in losses.values()])
         if not check_now:
             self._record_nonfinite(losses, values)
-            self._guarded_since_check = True
             return
         self._raise_if_skipped_updates()
         if not bool(th.isfinite(values).all()):
@@ -416,25 +426,28 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
 
     def _record_nonfinite(self, losses: dict[str, th.Tensor], values: th.Tensor) -> None:
         """The device-side guard: no host sync."""
-        assert self._nonfinite is not None
+        guard = self._nonfinite
+        assert guard is not None
         bad = ~th.isfinite(values)
-        first = (self._nonfinite["skip"] == 0) & bad.any()
+        first = (guard.skip == 0) & bad.any()
         for name, is_bad in zip(losses, bad, strict=True):
-            flag = self._nonfinite.setdefault(name, th.zeros((), dtype=th.bool, device=self.device))
+            flag = guard.losses.setdefault(name, th.zeros((), dtype=th.bool, device=self.device))
             flag.logical_or_(first & is_bad)
-        self._nonfinite["step"].copy_(th.where(first, self._n_updates + 1, self._nonfinite["step"]))
-        self._nonfinite["skip"].copy_(th.maximum(self._nonfinite["skip"], first.float()))
+        guard.step.copy_(th.where(first, self._n_updates + 1, guard.step))
+        guard.skip.copy_(th.maximum(guard.skip, first.float()))
+        guard.recorded = True
 
     def _raise_if_skipped_updates(self) -> None:
         """Raise :class:`NonFiniteLossError` if the device-side guard has skipped updates (a host sync,
         only when it guarded steps since the last check)."""
-        if self._nonfinite is None or not self._guarded_since_check:
+        guard = self._nonfinite
+        if guard is None or not guard.recorded:
             return
-        self._guarded_since_check = False
-        if not bool(self._nonfinite["skip"]):
+        guard.recorded = False
+        if not bool(guard.skip):
             return
-        step = int(self._nonfinite["step"])
-        bad = [name for name, flag in self._nonfinite.items() if name not in ("skip", "step") and bool(flag)]
+        step = int(guard.step)
+        bad = [name for name, flag in guard.losses.items() if bool(flag)]
         raise NonFiniteLossError(
             f"{type(self).__name__}: non-finite {', '.join(bad)} at gradient step {step}; the updates from that "
             f"step on (to step {self._n_updates}) were skipped, so the networks hold the weights of step "

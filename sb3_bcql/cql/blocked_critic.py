@@ -175,7 +175,7 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
         buffers = [actions.new_empty(rows, w.shape[1]) for w in weights[1:]]
-        ones_row = actions.new_ones(1, rows)
+        ones_row = actions.new_ones(1, rows) if dtype == param_dtype else None  # fp32 bias gradients
 
         def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
             if dtype == param_dtype:
@@ -189,7 +189,7 @@ class _BlockedMLPQ(th.autograd.Function):
             for layer in range(len(weights) - 1, 0, -1):
                 h_prev = hidden[layer - 1][block].flatten(0, 1)
                 accumulate(grad_w[layer], g.t(), h_prev)
-                if dtype == param_dtype:  # fp32: a (1, rows) @ g matmul beats g.sum(0) here
+                if ones_row is not None:  # fp32: a (1, rows) @ g matmul beats g.sum(0) here
                     grad_b[layer].unsqueeze(0).addmm_(ones_row[:, : g.shape[0]], g)
                 else:  # bf16: the reverse (bf16 matrix-vector products are slow)
                     grad_b[layer].add_(g.sum(0))

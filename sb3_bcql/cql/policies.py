@@ -25,9 +25,9 @@ class CQLPolicy(NormalizedObservationMixin, SACPolicy):
     given to ``predict()``; the networks themselves see normalised observations.
 
     The default optimiser is SB3's (Adam) in PyTorch's fused implementation (``fused=True``: one
-    kernel per parameter and step instead of about a dozen; the same update up to float rounding,
-    a few percent of a CQL step on CPU here). ``optimizer_kwargs`` that name ``fused`` or
-    ``foreach``, and other optimiser classes, are passed on unchanged.
+    kernel per parameter and step instead of about a dozen; the same update up to float rounding).
+    ``optimizer_kwargs`` that name ``fused`` or ``foreach``, and other optimiser classes, are passed on
+    unchanged.
     """
 
     def __init__(self, *args, **kwargs):
