@@ -3,7 +3,9 @@
 Shapes: observations 17, actions 6, batch 256, 10 sampled actions per kind, two critics, hidden
 layers 2x256 and 3x256. Our modes: fp32 eager (the default: blocked critic evaluation), fp32 eager
 with SB3's critic forward (``critic_block_rows=0``, for comparison), fp32 + ``torch.compile``, bf16
-autocast, bf16 with the blocked critic, bf16 + compile. Every measurement includes sampling the
+eager (its default: the blocked critic in bf16, fused oneDNN layers), bf16 with SB3's critic forward
+under autocast, bf16 + compile (compiled SB3 forward, its default) and bf16 + compile with the
+blocked critic. Every measurement includes sampling the
 batch from the buffer. The modes are measured in interleaved rounds (the median reported), so that
 noise on this shared machine hits them alike. Also reports the fraction of the fp32 matmul ceiling
 each reaches: the FLOPs of a CQL step (counted below) divided by the step time and by the fp32 GEMM
@@ -190,6 +192,7 @@ def main() -> None:
     rows, data = [], {}
     for layers in args.hidden_layers:
         hidden = 256
+        bf16_rows = 4096  # = cache_sized_block_rows(critic, dtype=th.bfloat16) at 256 units, the bf16 eager default
         steps = {
             "d3rlpy CQL": d3rlpy_step(dataset, hidden, layers, device),
             "fp32 eager (default)": ours(dataset, hidden, layers, bf16=False, compiled=False, device=device),
@@ -198,10 +201,13 @@ def main() -> None:
             ),
             "fp32 compile": ours(dataset, hidden, layers, bf16=False, compiled=True, device=device),
             "bf16 eager": ours(dataset, hidden, layers, bf16=True, compiled=False, device=device),
-            "bf16 eager, blocked critic": ours(
-                dataset, hidden, layers, bf16=True, compiled=False, block_rows=4096, device=device
+            "bf16 eager, SB3 critic forward (autocast)": ours(
+                dataset, hidden, layers, bf16=True, compiled=False, block_rows=0, device=device
             ),
             "bf16 compile": ours(dataset, hidden, layers, bf16=True, compiled=True, device=device),
+            "bf16 compile, blocked critic": ours(
+                dataset, hidden, layers, bf16=True, compiled=True, block_rows=bf16_rows, device=device
+            ),
         }
         rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup, device)
         gemm = gemm_rate(hidden, device)

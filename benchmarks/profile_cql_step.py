@@ -2,7 +2,8 @@
 
 Run: ``python benchmarks/profile_cql_step.py [--steps 20] [--threads 2]``; writes the top operators
 of each mode (fp32 eager with the default blocked critic, fp32 eager with SB3's critic forward,
-bf16 eager) into ``results/profile_cql_step.md``.
+bf16 eager with its default blocked critic and with SB3's forward under autocast) into
+``results/profile_cql_step.md``.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ def main() -> None:
     modes = (
         ("fp32 eager (default: blocked critic)", False, None),
         ("fp32 eager, SB3 critic forward", False, 0),
-        ("bf16 eager", True, None),
+        ("bf16 eager (default: blocked critic, fused oneDNN layers)", True, None),
+        ("bf16 eager, SB3 critic forward (autocast)", True, 0),
     )
     for label, bf16, block_rows in modes:
         step = ours(dataset, 256, 2, bf16=bf16, compiled=False, block_rows=block_rows)

@@ -11,11 +11,13 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from sb3_bcql import CQL
+from sb3_bcql.cql import blocked_critic
 from sb3_bcql.cql.blocked_critic import (
     _BlockedMLPQ,
     blocked_q_values,
     cache_sized_block_rows,
     first_layer_inputs,
+    fused_linear_relu_available,
     supports_blocked_critic,
 )
 
@@ -84,7 +86,11 @@ def test_gradients_pass_gradcheck_in_float64():
     assert th.autograd.gradcheck(q, (obs, actions, *params))
 
 
-def test_bf16_errs_no_more_than_sb3_under_autocast():
+@pytest.mark.parametrize("fused", [True, False])  # oneDNN's matmul + bias + ReLU kernels, or matmul then in place
+def test_bf16_errs_no_more_than_sb3_under_autocast(fused, monkeypatch):
+    if fused and not fused_linear_relu_available(th.device("cpu")):
+        pytest.skip("this PyTorch build has no oneDNN")
+    monkeypatch.setattr(blocked_critic, "fused_linear_relu_available", lambda device: fused)
     critic = make_critic([64, 64])
     obs, actions, weights = inputs()
     fp32 = blocked_q_values(critic, obs, actions, 3 * N_OBS)
@@ -104,6 +110,22 @@ def test_bf16_errs_no_more_than_sb3_under_autocast():
     # rougher: measured at most 1.19x autocast's error, +0.003
     for ours, theirs, exact in zip(bf16_grads, autocast_grads, fp32_grads, strict=True):
         assert error(ours, exact) <= 1.25 * error(theirs, exact) + 0.01
+
+
+def test_bf16_on_onednn_takes_the_fused_kernels():
+    if not fused_linear_relu_available(th.device("cpu")):
+        pytest.skip("this PyTorch build has no oneDNN")
+    critic = make_critic([16, 16])
+    obs, actions, weights = inputs()
+    workspace: dict = {}
+    with th.profiler.profile(activities=[th.profiler.ProfilerActivity.CPU]) as prof:
+        values = blocked_q_values(critic, obs, actions, 2 * N_OBS, th.bfloat16, workspace)
+        (values * weights).sum().backward()
+    calls = {event.key: event.count for event in prof.key_averages()}
+    blocks = -(-N_SAMPLES // 2)
+    assert calls.get("mkldnn::_linear_pointwise") == 2 * 2 * blocks  # critics x hidden layers x blocks
+    assert workspace == {}  # the fused kernels allocate their outputs
+    assert all(p.grad is not None and p.grad.abs().max() > 0 for p in critic.parameters())
 
 
 def test_workspace_is_reused_and_an_overwritten_one_is_refused():
@@ -141,7 +163,11 @@ def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random, tmp_path):
     tiny = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **tiny)
     assert model._block_rows == cache_sized_block_rows(model.critic) > 0
-    assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)._block_rows == 0
+    if fused_linear_relu_available(th.device("cpu")):  # bf16: blocked where oneDNN fuses the layers
+        bf16_rows = cache_sized_block_rows(model.critic, dtype=th.bfloat16)
+        assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)._block_rows == bf16_rows
+    # bf16 + compile: SB3's forward, compiled (as fast there)
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, compile=True, **tiny)._block_rows == 0
     plain = CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=0, **tiny)
     assert plain._block_rows == 0
     plain.save(tmp_path / "plain")

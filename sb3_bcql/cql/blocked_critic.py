@@ -10,10 +10,14 @@ on data the matmul has just written.
 
 Two more savings use the structure of SB3's critic ``Q(s, a) = MLP([s, a])``:
 
-- the first layer's state part ``W_s s + b`` is computed once per state, not once per
+- in fp32 the first layer's state part ``W_s s + b`` is computed once per state, not once per
   (state, action) row;
 - the first layer's weight and bias gradients come from one matmul per block with the rows'
   inputs ``[s, a, 1]``, and the input gradient (the data and sampled actions need none) is skipped.
+
+In bf16 on a CPU every layer's matmul, bias and ReLU run as one oneDNN kernel (the op that
+``torch.compile`` emits for ``relu(linear(x))``), the first layer on the rows' ``[s, a, 1]``:
+there a separate elementwise bf16 pass over a block costs about as much as its matmul.
 
 The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to
 float rounding (``tests/test_blocked_critic.py``).
@@ -70,7 +74,8 @@ def blocked_q_values(
     :param block_rows: about this many rows (whole samples of ``B`` rows, at least one) per block
     :param dtype: the matmuls' dtype (``th.bfloat16`` for the bf16 mode); ``None``: the weights'.
         Weight gradients are accumulated in the weights' dtype
-    :param workspace: a dict kept by the caller between calls: the activations are written into the
+    :param workspace: a dict kept by the caller between calls (unused by the fused bf16 kernels,
+        which allocate their outputs): the activations are written into the
         tensors it holds instead of freshly allocated ones (a fresh 8 MB tensor costs the kernel's
         page faults and zeroing on first touch, several percent of the step here). Writing into a
         buffer still saved for an earlier call's backward bumps its version counter, so that
@@ -81,11 +86,12 @@ def blocked_q_values(
     block_samples = max(1, block_rows // obs.shape[0])
     compute_dtype = dtype or critic.q_networks[0][0].weight.dtype
     first_inputs = first_layer_inputs(obs.detach(), actions.detach(), compute_dtype)  # for every critic
+    fused = compute_dtype == th.bfloat16 and fused_linear_relu_available(obs.device)  # no workspace then
     values = []
     for index, q_net in enumerate(critic.q_networks):
         linears = list(q_net)[::2]  # a list slice: slicing the Sequential would build a new module each step
         shapes = [(actions.shape[0], actions.shape[1], layer.out_features) for layer in linears[:-1]]
-        hidden = _buffers(workspace, index, shapes, compute_dtype, actions.device)
+        hidden = None if fused else _buffers(workspace, index, shapes, compute_dtype, actions.device)
         params = [p for layer in linears for p in (layer.weight, layer.bias)]
         values.append(_BlockedMLPQ.apply(obs, actions, first_inputs, block_samples, dtype, hidden, *params))
     return th.stack(values)
@@ -112,10 +118,25 @@ def _buffers(
     return buffers
 
 
+def fused_linear_relu_available(device: th.device) -> bool:
+    """Whether oneDNN's fused ``relu(x W^T + b)`` (PyTorch's ``mkldnn::_linear_pointwise``, the op
+    ``torch.compile`` itself emits on CPU) runs on ``device``: a CPU build with oneDNN."""
+    return device.type == "cpu" and th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")
+
+
+def _linear_relu(x: th.Tensor, weight: th.Tensor, bias: th.Tensor | None) -> th.Tensor:
+    """``relu(x @ weight.T + bias)`` in one oneDNN kernel (see :func:`fused_linear_relu_available`)."""
+    return th.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [None], "")
+
+
 class _BlockedMLPQ(th.autograd.Function):
     """One Q-network ``Linear, ReLU, ..., Linear(., 1)`` on ``[s_b, a_kb]`` for all ``k, b``.
 
-    Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))``,
+    ``hidden``: the workspace tensors ``(K, B, H_l)`` the activations are written into, or ``None``
+    for the fused oneDNN kernels (bf16 on CPU).
+
+    Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))`` (in bf16 on oneDNN
+    ``relu([W_s, W_a, b_0] [s, a, 1])``),
     ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``; the ``h_l`` are kept for the
     backward. Backward, per block: ``g_L = dq``; for ``l = L..1``: ``dW_l += g_l^T h_(l-1)``,
     ``db_l += sum g_l``, ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then
@@ -129,32 +150,49 @@ class _BlockedMLPQ(th.autograd.Function):
         dtype = dtype or param_dtype
         n_samples, n_obs, _ = actions.shape
         state_dim = obs.shape[1]
+        fused = hidden is None
         with th.autocast(obs.device.type, enabled=False):
             weights = [p.to(dtype) for p in params[0::2]]
             biases = [p.to(dtype) for p in params[1::2]]
-            obs_c, actions_c = obs.to(dtype), actions.to(dtype).contiguous()
-            w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:].contiguous()
-            state_part = th.addmm(biases[0], obs_c, w_state.t())  # (B, H_0), once per state
-            q = actions_c.new_empty(n_samples, n_obs)
+            q = first_inputs.new_empty(n_samples, n_obs)
+            if fused:  # the first layer on the rows' [s, a, 1]: its bias is the weights' last column
+                w_first = th.cat([weights[0], biases[0].unsqueeze(1)], dim=1)
+            else:
+                obs_c, actions_c = obs.to(dtype), actions.to(dtype).contiguous()
+                w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:].contiguous()
+                state_part = th.addmm(biases[0], obs_c, w_state.t())  # (B, H_0), once per state
+            kept = []  # every block's hidden activations, for the backward
             for start in range(0, n_samples, block_samples):
                 block = slice(start, start + block_samples)
-                h = hidden[0][block]
-                th.mm(actions_c[block].flatten(0, 1), w_action.t(), out=h.flatten(0, 1))
-                h.add_(state_part).relu_()
-                h = h.flatten(0, 1)
-                for layer in range(1, len(weights) - 1):
-                    out = hidden[layer][block].flatten(0, 1)
-                    th.mm(h, weights[layer].t(), out=out).add_(biases[layer]).relu_()
-                    h = out
+                if fused:
+                    # bf16 on oneDNN: matmul, bias and ReLU in one kernel (an elementwise bf16 pass
+                    # costs about as much as the matmul itself here)
+                    h = _linear_relu(first_inputs[block].flatten(0, 1), w_first, None)
+                    kept.append(h)
+                    for layer in range(1, len(weights) - 1):
+                        h = _linear_relu(h, weights[layer], biases[layer])
+                        kept.append(h)
+                else:  # into the caller's workspace
+                    h = hidden[0][block]
+                    th.mm(actions_c[block].flatten(0, 1), w_action.t(), out=h.flatten(0, 1))
+                    h.add_(state_part).relu_()
+                    h = h.flatten(0, 1)
+                    kept.append(h)
+                    for layer in range(1, len(weights) - 1):
+                        out = hidden[layer][block].flatten(0, 1)
+                        th.mm(h, weights[layer].t(), out=out).add_(biases[layer]).relu_()
+                        h = out
+                        kept.append(h)
                 th.addmm(biases[-1], h, weights[-1].t(), out=q[block].reshape(-1, 1))
-        ctx.save_for_backward(obs, actions_c, first_inputs, *hidden, *weights)
-        ctx.block_samples, ctx.n_hidden, ctx.param_dtype = block_samples, len(hidden), param_dtype
+        ctx.save_for_backward(obs, actions, first_inputs, *kept, *weights)
+        ctx.block_samples, ctx.param_dtype = block_samples, param_dtype
+        ctx.n_hidden, ctx.n_kept = len(weights) - 1, len(kept)  # kept: block by block, layer by layer
         return q.to(param_dtype)
 
     @staticmethod
     def backward(ctx, grad_q):  # type: ignore[no-untyped-def, override]
         obs, actions, inputs, *rest = ctx.saved_tensors
-        hidden, weights = rest[: ctx.n_hidden], rest[ctx.n_hidden :]
+        kept, weights = rest[: ctx.n_kept], rest[ctx.n_kept :]
         param_dtype, dtype = ctx.param_dtype, weights[0].dtype
         n_samples, n_obs, _ = actions.shape
         state_dim = obs.shape[1]
@@ -174,8 +212,8 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
-        buffers = [actions.new_empty(rows, w.shape[1]) for w in weights[1:]]
-        ones_row = actions.new_ones(1, rows) if dtype == param_dtype else None  # fp32 bias gradients
+        buffers = [inputs.new_empty(rows, w.shape[1]) for w in weights[1:]]
+        ones_row = inputs.new_ones(1, rows) if dtype == param_dtype else None  # fp32 bias gradients
 
         def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
             if dtype == param_dtype:
@@ -183,11 +221,11 @@ class _BlockedMLPQ(th.autograd.Function):
             else:
                 total.add_(a @ b)
 
-        for start in range(0, n_samples, ctx.block_samples):
+        for index, start in enumerate(range(0, n_samples, ctx.block_samples)):
             block = slice(start, start + ctx.block_samples)
             g = grad_q[block].reshape(-1, 1)
             for layer in range(len(weights) - 1, 0, -1):
-                h_prev = hidden[layer - 1][block].flatten(0, 1)
+                h_prev = kept[index * ctx.n_hidden + layer - 1]  # (rows, H_(l-1))
                 accumulate(grad_w[layer], g.t(), h_prev)
                 if ones_row is not None:  # fp32: a (1, rows) @ g matmul beats g.sum(0) here
                     grad_b[layer].unsqueeze(0).addmm_(ones_row[:, : g.shape[0]], g)

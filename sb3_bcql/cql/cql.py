@@ -24,13 +24,30 @@ from torch.nn import functional as F
 
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
-from sb3_bcql.cql.blocked_critic import blocked_q_values, cache_sized_block_rows, supports_blocked_critic
+from sb3_bcql.cql.blocked_critic import (
+    blocked_q_values,
+    cache_sized_block_rows,
+    fused_linear_relu_available,
+    supports_blocked_critic,
+)
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
 
 #: ``compile=True`` raises ``torch._dynamo.config.recompile_limit`` to at least this (see ``_setup_model``)
 MIN_RECOMPILE_LIMIT = 64
+
+
+def default_block_rows(critic: th.nn.Module, device: th.device, use_bf16: bool, compiled: bool) -> int:
+    """``critic_block_rows=None``'s choice (see :class:`CQL`): cache-sized blocks on CPU, in bf16 only
+    where oneDNN fuses each layer and ``compile`` is off; ``0`` (SB3's forward) otherwise."""
+    if device.type != "cpu":
+        return 0
+    if not use_bf16:
+        return cache_sized_block_rows(critic)
+    if fused_linear_relu_available(device) and not compiled:
+        return cache_sized_block_rows(critic, dtype=th.bfloat16)
+    return 0
 
 
 class CQL(OfflineAlgorithm):
@@ -84,19 +101,20 @@ class CQL(OfflineAlgorithm):
     :param reward_scale: rewards are trained on as ``reward * reward_scale + reward_bias``
     :param reward_bias: see ``reward_scale``
     :param use_bf16: run the network forwards under bf16 autocast (fast on CPUs with AMX and on
-        GPUs; losses and optimiser states stay fp32). Off by default
+        GPUs; losses and optimiser states stay fp32; on CPU the blocked critic of
+        ``critic_block_rows`` computes in bf16 as well). Off by default
     :param compile: ``torch.compile`` the actor and critic forwards (opt-in; the first steps compile).
         Raises ``torch._dynamo.config.recompile_limit`` to at least 64: each model adds compiled variants
         of the same SB3 forwards, and past the limit (8) PyTorch would silently run them eagerly
     :param critic_block_rows: the critics' evaluation on the data and the ``3N`` sampled actions (the
         bulk of a step) runs in blocks of about this many rows, with a hand-written backward that
-        keeps each block's activations in cache and computes the first layer's state part once per
-        state (:mod:`sb3_bcql.cql.blocked_critic`; the same values and gradients up to float
-        rounding). ``None`` (default): for fp32 on CPU, where it measured fastest, blocks of about
-        2 MiB of activations per layer (2048 rows at 256 units, 8192 at 64); SB3's forward
-        and autograd under ``use_bf16`` (autocast was faster there) and on other devices (where
-        ``compile`` is the fast path). ``0``: always SB3's forward. Critics other than Linear+ReLU
-        MLPs always take SB3's forward
+        keeps each block's activations in cache (:mod:`sb3_bcql.cql.blocked_critic`; the same values
+        and gradients up to float rounding; in bf16 each layer's matmul, bias and ReLU are one oneDNN
+        kernel). ``None`` (default): on CPU, where it measured fastest, blocks of about 2 MiB of
+        activations per layer (fp32: 2048 rows at 256 units, 8192 at 64; bf16: twice as many), except
+        for bf16 with ``compile``, whose compiled SB3 forward was as fast; SB3's forward and autograd
+        on other devices (where ``compile`` is the fast path). ``0``: always SB3's forward. Critics
+        other than Linear+ReLU MLPs always take SB3's forward
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
         stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never). With the
         default fused Adam, the steps in between are guarded on the device without a host sync (a
@@ -250,8 +268,7 @@ class CQL(OfflineAlgorithm):
         if not supports_blocked_critic(self.critic):
             block_rows = 0
         elif block_rows is None:
-            on_cpu_fp32 = self.device.type == "cpu" and not self.use_bf16
-            block_rows = cache_sized_block_rows(self.critic) if on_cpu_fp32 else 0
+            block_rows = default_block_rows(self.critic, self.device, self.use_bf16, self.compile)
         self._block_rows = block_rows
         self._critic_workspace: dict = {}
         optimizers = (self.actor.optimizer, self.critic.optimizer, self.ent_coef_optimizer, self.cql_alpha_optimizer)
