@@ -17,17 +17,23 @@ told never to hand freed memory back to the OS (``MALLOC_MMAP_THRESHOLD_``,
 the kernel's page faults and zeroing on their next use are a large part of a bf16 step. Results go
 to ``throughput_keep_freed_memory.md``.
 
+``--isolate`` runs each of our modes in a fresh process of its own, interleaved with a d3rlpy of its
+own (its ratios are taken against that one). In one process the modes shape one another's heap:
+glibc's mmap and trim thresholds follow the process's allocation history, and with them how many
+page faults each step pays. Results go to ``throughput_isolated.md``.
+
 ``--device cuda`` measures the same modes on a GPU (results to ``throughput_cuda.md``; d3rlpy on the
 same GPU; CUDA synchronised around every timed round; our models check finiteness every 1000 steps,
 the device-side guard in between, so that no step waits for the host).
 
 Run: ``python benchmarks/bench_throughput.py [--steps 60] [--rounds 5] [--threads 2] [--keep-freed-memory]
-[--device cuda]``.
+[--isolate] [--device cuda]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
 import subprocess
@@ -161,6 +167,63 @@ def interleaved_rates(
     return rates
 
 
+#: our modes: the keyword arguments of :func:`ours` (``block_rows`` 4096 = ``cache_sized_block_rows(critic,
+#: dtype=th.bfloat16)`` at 256 units, the bf16 eager default)
+MODES = {
+    "fp32 eager (default)": dict(bf16=False, compiled=False),
+    "fp32 eager, SB3 critic forward": dict(bf16=False, compiled=False, block_rows=0),
+    "fp32 compile": dict(bf16=False, compiled=True),
+    "bf16 eager": dict(bf16=True, compiled=False),
+    "bf16 eager, SB3 critic forward (autocast)": dict(bf16=True, compiled=False, block_rows=0),
+    "bf16 compile": dict(bf16=True, compiled=True),
+    "bf16 compile, blocked critic": dict(bf16=True, compiled=True, block_rows=4096),
+}
+PEER = "d3rlpy CQL"
+
+
+def measure(modes: list[str], layers: int, args: argparse.Namespace) -> dict[str, list[float]]:
+    """Steps/s per round of d3rlpy and of ``modes``, interleaved in this process."""
+    dataset = make_dataset(pathlib.Path(tempfile.mkdtemp()))
+    steps = {PEER: d3rlpy_step(dataset, 256, layers, args.device)}
+    for name in modes:
+        steps[name] = ours(dataset, 256, layers, device=args.device, **MODES[name])
+    return interleaved_rates(steps, args.rounds, args.steps, args.warmup, args.device)
+
+
+def measure_isolated(layers: int, args: argparse.Namespace) -> dict[str, dict[str, list[float]]]:
+    """Each mode in a fresh process of its own, with d3rlpy beside it: the modes' allocations do not
+    shape one another's heap (glibc's dynamic mmap/trim thresholds follow a process's history)."""
+    results = {}
+    for name in MODES:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = pathlib.Path(tmp) / "rates.json"
+            command = [sys.executable, __file__, "--_child-mode", name, "--_child-out", str(out)]
+            command += ["--hidden-layers", str(layers), "--rounds", str(args.rounds), "--steps", str(args.steps)]
+            command += ["--warmup", str(args.warmup), "--threads", str(args.threads), "--device", args.device]
+            subprocess.run(command, check=True)
+            results[name] = json.loads(out.read_text())
+    return results
+
+
+def table_rows(layers: int, rates: dict, peers: dict, gemm: float) -> list[str]:
+    """Markdown rows; ``peers[name]``: the d3rlpy rates measured beside mode ``name``."""
+    flops = cql_step_flops(256, layers)
+    rows = []
+    for name, values in rates.items():
+        peer = np.asarray(peers[name])
+        median = float(np.median(values))
+        fraction = median * flops / (gemm * 1e9)
+        # within a round the steps run back to back: the round's ratio cancels the machine's slower drift
+        round_ratios = np.asarray(values) / peer
+        rows.append(
+            f"| {layers}x256 | {name} | {median:.1f} | {max(values):.1f} | {median / np.median(peer):.2f}x | "
+            f"{np.median(round_ratios):.2f}x ({round_ratios.min():.2f}-{round_ratios.max():.2f}) | "
+            f"{100 * fraction:.0f}% |"
+        )
+    rows.append(f"| {layers}x256 | (fp32 GEMM {gemm:.0f} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | | | |")
+    return rows
+
+
 def main() -> None:
     sys.path.insert(0, str(pathlib.Path(__file__).parent))
     from common import write_results
@@ -172,7 +235,10 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=15, help="untimed steps first (compilation)")
     parser.add_argument("--hidden-layers", type=int, nargs="+", default=[2, 3])
     parser.add_argument("--keep-freed-memory", action="store_true", help="glibc keeps freed memory (see above)")
+    parser.add_argument("--isolate", action="store_true", help="one process per mode, each with d3rlpy (see above)")
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
+    parser.add_argument("--_child-mode", help=argparse.SUPPRESS)
+    parser.add_argument("--_child-out", help=argparse.SUPPRESS)
     args = parser.parse_args()
     device = args.device
     if device.startswith("cuda") and not th.cuda.is_available():
@@ -184,53 +250,46 @@ def main() -> None:
             env = {**os.environ, **KEEP_FREED_MEMORY}
             raise SystemExit(subprocess.call([sys.executable, *sys.argv], env=env))
         results_name += "_keep_freed_memory"
+    if args.isolate:
+        results_name += "_isolated"
     th.set_num_threads(args.threads)
     import logging
 
     logging.getLogger("d3rlpy").setLevel(logging.ERROR)
-    dataset = make_dataset(pathlib.Path(tempfile.mkdtemp()))
+    if args._child_mode:  # one mode of --isolate
+        rates = measure([args._child_mode], args.hidden_layers[0], args)
+        pathlib.Path(args._child_out).write_text(json.dumps(rates))
+        return
     rows, data = [], {}
     for layers in args.hidden_layers:
-        hidden = 256
-        bf16_rows = 4096  # = cache_sized_block_rows(critic, dtype=th.bfloat16) at 256 units, the bf16 eager default
-        steps = {
-            "d3rlpy CQL": d3rlpy_step(dataset, hidden, layers, device),
-            "fp32 eager (default)": ours(dataset, hidden, layers, bf16=False, compiled=False, device=device),
-            "fp32 eager, SB3 critic forward": ours(
-                dataset, hidden, layers, bf16=False, compiled=False, block_rows=0, device=device
-            ),
-            "fp32 compile": ours(dataset, hidden, layers, bf16=False, compiled=True, device=device),
-            "bf16 eager": ours(dataset, hidden, layers, bf16=True, compiled=False, device=device),
-            "bf16 eager, SB3 critic forward (autocast)": ours(
-                dataset, hidden, layers, bf16=True, compiled=False, block_rows=0, device=device
-            ),
-            "bf16 compile": ours(dataset, hidden, layers, bf16=True, compiled=True, device=device),
-            "bf16 compile, blocked critic": ours(
-                dataset, hidden, layers, bf16=True, compiled=True, block_rows=bf16_rows, device=device
-            ),
+        if args.isolate:
+            pairs = measure_isolated(layers, args)
+            rates = {PEER: [r for pair in pairs.values() for r in pair[PEER]]}  # every child's d3rlpy
+            rates.update({name: pair[name] for name, pair in pairs.items()})
+            peers = {PEER: rates[PEER], **{name: pair[PEER] for name, pair in pairs.items()}}
+        else:
+            rates = measure(list(MODES), layers, args)
+            peers = dict.fromkeys(rates, rates[PEER])
+        gemm = gemm_rate(256, device)
+        rows += table_rows(layers, rates, peers, gemm)
+        data[f"{layers}x256"] = {
+            "rates": rates,
+            "peer_rates": peers,
+            "gemm_gflops": gemm,
+            "step_gflop": cql_step_flops(256, layers) / 1e9,
         }
-        rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup, device)
-        gemm = gemm_rate(hidden, device)
-        flops = cql_step_flops(hidden, layers)
-        peer = np.asarray(rates["d3rlpy CQL"])
-        for name, values in rates.items():
-            median = float(np.median(values))
-            fraction = median * flops / (gemm * 1e9)
-            # within a round the modes run back to back: the round's ratio cancels the machine's slower drift
-            round_ratios = np.asarray(values) / peer
-            rows.append(
-                f"| {layers}x{hidden} | {name} | {median:.1f} | {max(values):.1f} | {median / np.median(peer):.2f}x | "
-                f"{np.median(round_ratios):.2f}x ({round_ratios.min():.2f}-{round_ratios.max():.2f}) | "
-                f"{100 * fraction:.0f}% |"
-            )
-        data[f"{layers}x{hidden}"] = {"rates": rates, "gemm_gflops": gemm, "step_gflop": flops / 1e9}
-        rows.append(f"| {layers}x{hidden} | (fp32 GEMM {gemm:.0f} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | | | |")
     table = "\n".join(
         [
             f"HalfCheetah shapes (obs {OBS}, act {ACT}), batch {BATCH}, {N} sampled actions per kind, 2 critics, "
             f"{args.threads} threads; {args.rounds} interleaved rounds of {args.steps} steps after {args.warmup} "
             "warm-up steps; batch sampling included. Ceiling fractions use the medians. The rounds' ratios "
             "compare each mode with the d3rlpy steps of the same round, which cancels most of the machine's drift. "
+            + (
+                "Each mode ran in a process of its own beside its own d3rlpy, against which its ratios are "
+                "taken (the d3rlpy row pools all of them). "
+                if args.isolate
+                else "All modes ran in one process. "
+            )
             + (f"Device {device} (ours with finite_check_freq=1000). " if device != "cpu" else "")
             + (
                 "glibc malloc keeps freed memory (" + ", ".join(f"{k}={v}" for k, v in KEEP_FREED_MEMORY.items()) + ")."
