@@ -205,14 +205,15 @@ def measure_isolated(layers: int, args: argparse.Namespace) -> dict[str, dict[st
     return results
 
 
-def table_rows(layers: int, rates: dict, peers: dict, gemm: float) -> list[str]:
-    """Markdown rows; ``peers[name]``: the d3rlpy rates measured beside mode ``name``."""
+def table_rows(layers: int, rates: dict, peers: dict, gemms: dict) -> list[str]:
+    """Markdown rows; ``peers[name]``: the d3rlpy rates measured beside mode ``name``, ``gemms[name]``
+    the fp32 GEMM rate (GFLOP/s) measured in the same process."""
     flops = cql_step_flops(256, layers)
     rows = []
     for name, values in rates.items():
         peer = np.asarray(peers[name])
         median = float(np.median(values))
-        fraction = median * flops / (gemm * 1e9)
+        fraction = median * flops / (gemms[name] * 1e9)
         # within a round the steps run back to back: the round's ratio cancels the machine's slower drift
         round_ratios = np.asarray(values) / peer
         rows.append(
@@ -220,7 +221,9 @@ def table_rows(layers: int, rates: dict, peers: dict, gemm: float) -> list[str]:
             f"{np.median(round_ratios):.2f}x ({round_ratios.min():.2f}-{round_ratios.max():.2f}) | "
             f"{100 * fraction:.0f}% |"
         )
-    rows.append(f"| {layers}x256 | (fp32 GEMM {gemm:.0f} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | | | |")
+    low, high = min(gemms.values()), max(gemms.values())
+    gemm = f"{low:.0f}" if round(low) == round(high) else f"{low:.0f}-{high:.0f}"
+    rows.append(f"| {layers}x256 | (fp32 GEMM {gemm} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | | | |")
     return rows
 
 
@@ -256,26 +259,29 @@ def main() -> None:
     import logging
 
     logging.getLogger("d3rlpy").setLevel(logging.ERROR)
-    if args._child_mode:  # one mode of --isolate
+    if args._child_mode:  # one mode of --isolate; the GEMM rate measured here, right after its rounds
         rates = measure([args._child_mode], args.hidden_layers[0], args)
-        pathlib.Path(args._child_out).write_text(json.dumps(rates))
+        gemm = gemm_rate(256, device)
+        pathlib.Path(args._child_out).write_text(json.dumps({"rates": rates, "gemm_gflops": gemm}))
         return
     rows, data = [], {}
     for layers in args.hidden_layers:
         if args.isolate:
-            pairs = measure_isolated(layers, args)
-            rates = {PEER: [r for pair in pairs.values() for r in pair[PEER]]}  # every child's d3rlpy
-            rates.update({name: pair[name] for name, pair in pairs.items()})
-            peers = {PEER: rates[PEER], **{name: pair[PEER] for name, pair in pairs.items()}}
+            children = measure_isolated(layers, args)
+            rates = {PEER: [r for child in children.values() for r in child["rates"][PEER]]}  # every child's d3rlpy
+            rates.update({name: child["rates"][name] for name, child in children.items()})
+            peers = {PEER: rates[PEER], **{name: child["rates"][PEER] for name, child in children.items()}}
+            gemms = {name: child["gemm_gflops"] for name, child in children.items()}
+            gemms[PEER] = float(np.median(list(gemms.values())))
         else:
             rates = measure(list(MODES), layers, args)
             peers = dict.fromkeys(rates, rates[PEER])
-        gemm = gemm_rate(256, device)
-        rows += table_rows(layers, rates, peers, gemm)
+            gemms = dict.fromkeys(rates, gemm_rate(256, device))
+        rows += table_rows(layers, rates, peers, gemms)
         data[f"{layers}x256"] = {
             "rates": rates,
             "peer_rates": peers,
-            "gemm_gflops": gemm,
+            "gemm_gflops": gemms,
             "step_gflop": cql_step_flops(256, layers) / 1e9,
         }
     table = "\n".join(
@@ -286,7 +292,8 @@ def main() -> None:
             "compare each mode with the d3rlpy steps of the same round, which cancels most of the machine's drift. "
             + (
                 "Each mode ran in a process of its own beside its own d3rlpy, against which its ratios are "
-                "taken (the d3rlpy row pools all of them). "
+                "taken (the d3rlpy row pools all of them), and its ceiling fraction uses the GEMM rate measured "
+                "in that process (the d3rlpy row: their median). "
                 if args.isolate
                 else "All modes ran in one process. "
             )
