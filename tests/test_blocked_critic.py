@@ -166,7 +166,7 @@ def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random, tmp_path):
     if fused_linear_relu_available(th.device("cpu")):  # bf16: blocked where oneDNN fuses the layers
         bf16_rows = cache_sized_block_rows(model.critic, dtype=th.bfloat16)
         assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)._block_rows == bf16_rows
-    # bf16 + compile: SB3's forward, compiled (as fast there)
+    # bf16 + compile: SB3's forward, compiled (faster there)
     assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, compile=True, **tiny)._block_rows == 0
     plain = CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=0, **tiny)
     assert plain._block_rows == 0

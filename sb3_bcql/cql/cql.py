@@ -112,7 +112,7 @@ class CQL(OfflineAlgorithm):
         and gradients up to float rounding; in bf16 each layer's matmul, bias and ReLU are one oneDNN
         kernel). ``None`` (default): on CPU, where it measured fastest, blocks of about 2 MiB of
         activations per layer (fp32: 2048 rows at 256 units, 8192 at 64; bf16: twice as many), except
-        for bf16 with ``compile``, whose compiled SB3 forward was as fast; SB3's forward and autograd
+        for bf16 with ``compile``, whose compiled SB3 forward was faster; SB3's forward and autograd
         on other devices (where ``compile`` is the fast path). ``0``: always SB3's forward. Critics
         other than Linear+ReLU MLPs always take SB3's forward
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
