@@ -128,6 +128,23 @@ def test_bf16_on_onednn_takes_the_fused_kernels():
     assert all(p.grad is not None and p.grad.abs().max() > 0 for p in critic.parameters())
 
 
+def test_bf16_takes_autocast_where_the_private_onednn_op_fails(monkeypatch, pendulum_random):
+    def changed_op(*args):
+        raise TypeError("mkldnn::_linear_pointwise() takes other arguments")  # as a future PyTorch might
+
+    monkeypatch.setattr(blocked_critic, "_linear_relu", changed_op)
+    blocked_critic._fused_linear_relu_works.cache_clear()
+    try:
+        assert not fused_linear_relu_available(th.device("cpu"))
+        tiny = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
+        model = CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)
+        assert model._block_rows == 0  # SB3's forward under autocast
+        model.learn(2)
+        assert model._n_updates == 2
+    finally:
+        blocked_critic._fused_linear_relu_works.cache_clear()  # probed again, with the real op, by later tests
+
+
 def test_workspace_is_reused_and_an_overwritten_one_is_refused():
     critic = make_critic([16, 16])
     obs, actions, weights = inputs()

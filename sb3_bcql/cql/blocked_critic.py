@@ -25,6 +25,8 @@ float rounding (``tests/test_blocked_critic.py``).
 
 from __future__ import annotations
 
+import functools
+
 import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -120,8 +122,24 @@ def _buffers(
 
 def fused_linear_relu_available(device: th.device) -> bool:
     """Whether oneDNN's fused ``relu(x W^T + b)`` (PyTorch's ``mkldnn::_linear_pointwise``, the op
-    ``torch.compile`` itself emits on CPU) runs on ``device``: a CPU build with oneDNN."""
-    return device.type == "cpu" and th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")
+    ``torch.compile`` itself emits on CPU) runs on ``device``: a CPU build with oneDNN whose op takes
+    the arguments used here and gives the right values (checked once, on a tiny bf16 input: the op is
+    private to PyTorch and may change)."""
+    return device.type == "cpu" and _fused_linear_relu_works()
+
+
+@functools.cache
+def _fused_linear_relu_works() -> bool:
+    if not (th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")):
+        return False
+    x = th.tensor([[1.0, -2.0], [0.5, 3.0]], dtype=th.bfloat16)
+    weight = th.tensor([[1.0, 1.0], [2.0, -1.0], [-1.0, 0.0]], dtype=th.bfloat16)
+    bias = th.tensor([0.5, 0.0, -1.0], dtype=th.bfloat16)
+    try:
+        out = _linear_relu(x, weight, bias)
+    except (RuntimeError, TypeError):
+        return False
+    return out.shape == (2, 3) and th.equal(out, th.relu(x.float() @ weight.float().t() + bias.float()).to(out.dtype))
 
 
 def _linear_relu(x: th.Tensor, weight: th.Tensor, bias: th.Tensor | None) -> th.Tensor:
