@@ -100,8 +100,9 @@ def make_dataset(root: pathlib.Path, steps: int = 20_000):
         )
         for i in range(steps // 1000)
     ]
+    env = gym.make("HalfCheetah-v5")
     return minari.create_dataset_from_buffers(
-        "bench/halfcheetah/throughput-v0", episodes, env=gym.make("HalfCheetah-v5"),
+        "bench/halfcheetah/throughput-v0", episodes, env=env, eval_env=env,  # eval_env: Minari warns if unset
         author="bench", author_email="bench@localhost", code_permalink="bench", algorithm_name="synthetic",
         description="synthetic", data_format="hdf5",
     )  # fmt: skip
