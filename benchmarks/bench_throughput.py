@@ -182,9 +182,8 @@ MODES = {
 PEER = "d3rlpy CQL"
 
 
-def measure(modes: list[str], layers: int, args: argparse.Namespace) -> dict[str, list[float]]:
-    """Steps/s per round of d3rlpy and of ``modes``, interleaved in this process."""
-    dataset = make_dataset(pathlib.Path(tempfile.mkdtemp()))
+def measure(dataset, modes: list[str], layers: int, args: argparse.Namespace) -> dict[str, list[float]]:  # type: ignore[no-untyped-def]
+    """Steps/s per round of d3rlpy and of ``modes`` on ``dataset``, interleaved in this process."""
     steps = {PEER: d3rlpy_step(dataset, 256, layers, args.device)}
     for name in modes:
         steps[name] = ours(dataset, 256, layers, device=args.device, **MODES[name])
@@ -261,10 +260,12 @@ def main() -> None:
 
     logging.getLogger("d3rlpy").setLevel(logging.ERROR)
     if args._child_mode:  # one mode of --isolate; the GEMM rate measured here, right after its rounds
-        rates = measure([args._child_mode], args.hidden_layers[0], args)
+        dataset = make_dataset(pathlib.Path(tempfile.mkdtemp()))
+        rates = measure(dataset, [args._child_mode], args.hidden_layers[0], args)
         gemm = gemm_rate(256, device)
         pathlib.Path(args._child_out).write_text(json.dumps({"rates": rates, "gemm_gflops": gemm}))
         return
+    dataset = None if args.isolate else make_dataset(pathlib.Path(tempfile.mkdtemp()))  # one for every shape
     rows, data = [], {}
     for layers in args.hidden_layers:
         if args.isolate:
@@ -275,7 +276,7 @@ def main() -> None:
             gemms = {name: child["gemm_gflops"] for name, child in children.items()}
             gemms[PEER] = float(np.median(list(gemms.values())))
         else:
-            rates = measure(list(MODES), layers, args)
+            rates = measure(dataset, list(MODES), layers, args)
             peers = dict.fromkeys(rates, rates[PEER])
             gemms = dict.fromkeys(rates, gemm_rate(256, device))
         rows += table_rows(layers, rates, peers, gemms)

@@ -92,8 +92,10 @@ def blocked_q_values(
     values = []
     for index, q_net in enumerate(critic.q_networks):
         linears = list(q_net)[::2]  # a list slice: slicing the Sequential would build a new module each step
-        shapes = [(actions.shape[0], actions.shape[1], layer.out_features) for layer in linears[:-1]]
-        hidden = None if fused else _buffers(workspace, index, shapes, compute_dtype, actions.device)
+        hidden = None  # the fused kernels allocate their outputs
+        if not fused:
+            shapes = [(actions.shape[0], actions.shape[1], layer.out_features) for layer in linears[:-1]]
+            hidden = _buffers(workspace, index, shapes, compute_dtype, actions.device)
         params = [p for layer in linears for p in (layer.weight, layer.bias)]
         values.append(_BlockedMLPQ.apply(obs, actions, first_inputs, block_samples, dtype, hidden, *params))
     return th.stack(values)

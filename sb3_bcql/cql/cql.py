@@ -8,7 +8,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.type_aliases import (
     GymEnv,
     ReplayBufferSamples,
@@ -38,7 +38,7 @@ SelfCQL = TypeVar("SelfCQL", bound="CQL")
 MIN_RECOMPILE_LIMIT = 64
 
 
-def default_block_rows(critic: th.nn.Module, device: th.device, use_bf16: bool, compiled: bool) -> int:
+def default_block_rows(critic: ContinuousCritic, device: th.device, use_bf16: bool, compiled: bool) -> int:
     """``critic_block_rows=None``'s choice (see :class:`CQL`): cache-sized blocks on CPU, in bf16 only
     where oneDNN fuses each layer and ``compile`` is off; ``0`` (SB3's forward) otherwise."""
     if device.type != "cpu":
