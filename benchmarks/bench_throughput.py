@@ -3,13 +3,12 @@
 Shapes: observations 17, actions 6, batch 256, 10 sampled actions per kind, two critics, hidden
 layers 2x256 and 3x256. Our modes: fp32 eager (the default: blocked critic evaluation), fp32 eager
 with SB3's critic forward (``critic_block_rows=0``, for comparison), fp32 + ``torch.compile``, bf16
-eager (its default: the blocked critic in bf16, fused oneDNN layers), bf16 with SB3's critic forward
-under autocast, bf16 + compile (compiled SB3 forward, its default) and bf16 + compile with the
-blocked critic. Every measurement includes sampling the
-batch from the buffer. The modes are measured in interleaved rounds (the median reported), so that
-noise on this shared machine hits them alike. Also reports the fraction of the fp32 matmul ceiling
-each reaches: the FLOPs of a CQL step (counted below) divided by the step time and by the fp32 GEMM
-rate measured in this run.
+eager (its default: the blocked critic in bf16), bf16 with SB3's critic forward under autocast,
+bf16 + compile (the blocked critic, its default) and bf16 + compile with SB3's critic forward
+compiled. Every measurement includes sampling the batch from the buffer. The modes are measured
+in interleaved rounds (the median reported), so that noise on this shared machine hits them alike.
+Also reports the fraction of the fp32 matmul ceiling each reaches: the FLOPs of a CQL step
+(counted below) divided by the step time and by the fp32 GEMM rate measured in this run.
 
 ``--keep-freed-memory`` re-runs the whole benchmark (d3rlpy included) in a child process with glibc
 told never to hand freed memory back to the OS (``MALLOC_MMAP_THRESHOLD_``,
@@ -168,8 +167,7 @@ def interleaved_rates(
     return rates
 
 
-#: our modes: the keyword arguments of :func:`ours` (``block_rows`` 4096 = ``cache_sized_block_rows(critic,
-#: dtype=th.bfloat16)`` at 256 units, the bf16 eager default)
+#: our modes: the keyword arguments of :func:`ours` (``block_rows=None``: the default blocked critic)
 MODES = {
     "fp32 eager (default)": dict(bf16=False, compiled=False),
     "fp32 eager, SB3 critic forward": dict(bf16=False, compiled=False, block_rows=0),
@@ -177,7 +175,7 @@ MODES = {
     "bf16 eager": dict(bf16=True, compiled=False),
     "bf16 eager, SB3 critic forward (autocast)": dict(bf16=True, compiled=False, block_rows=0),
     "bf16 compile": dict(bf16=True, compiled=True),
-    "bf16 compile, blocked critic": dict(bf16=True, compiled=True, block_rows=4096),
+    "bf16 compile, SB3 critic forward (compiled)": dict(bf16=True, compiled=True, block_rows=0),
 }
 PEER = "d3rlpy CQL"
 

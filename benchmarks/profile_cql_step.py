@@ -33,7 +33,7 @@ def main() -> None:
     modes = (
         ("fp32 eager (default: blocked critic)", False, None),
         ("fp32 eager, SB3 critic forward", False, 0),
-        ("bf16 eager (default: blocked critic, fused oneDNN layers)", True, None),
+        ("bf16 eager (default: blocked critic)", True, None),
         ("bf16 eager, SB3 critic forward (autocast)", True, 0),
     )
     for label, bf16, block_rows in modes:

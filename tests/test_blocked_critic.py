@@ -11,13 +11,13 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from sb3_bcql import CQL
-from sb3_bcql.cql import blocked_critic
 from sb3_bcql.cql.blocked_critic import (
     _BlockedMLPQ,
+    _relu_,
+    _relu_backward_,
     blocked_q_values,
     cache_sized_block_rows,
     first_layer_inputs,
-    fused_linear_relu_available,
     supports_blocked_critic,
 )
 
@@ -80,17 +80,14 @@ def test_gradients_pass_gradcheck_in_float64():
 
     def q(obs, actions, *params):
         hidden = [th.empty(N_SAMPLES, N_OBS, width, dtype=th.float64) for width in (6, 4)]
+        scratch = [th.empty(2 * N_OBS, width, dtype=th.float64) for width in (6, 4)]
         first_inputs = first_layer_inputs(obs.detach(), actions.detach(), th.float64)
-        return _BlockedMLPQ.apply(obs, actions, first_inputs, 2, None, hidden, *params)
+        return _BlockedMLPQ.apply(obs, actions, first_inputs, 2, None, hidden, scratch, *params)
 
     assert th.autograd.gradcheck(q, (obs, actions, *params))
 
 
-@pytest.mark.parametrize("fused", [True, False])  # oneDNN's matmul + bias + ReLU kernels, or matmul then in place
-def test_bf16_errs_no_more_than_sb3_under_autocast(fused, monkeypatch):
-    if fused and not fused_linear_relu_available(th.device("cpu")):
-        pytest.skip("this PyTorch build has no oneDNN")
-    monkeypatch.setattr(blocked_critic, "fused_linear_relu_available", lambda device: fused)
+def test_bf16_errs_no_more_than_sb3_under_autocast():
     critic = make_critic([64, 64])
     obs, actions, weights = inputs()
     fp32 = blocked_q_values(critic, obs, actions, 3 * N_OBS)
@@ -112,37 +109,36 @@ def test_bf16_errs_no_more_than_sb3_under_autocast(fused, monkeypatch):
         assert error(ours, exact) <= 1.25 * error(theirs, exact) + 0.01
 
 
-def test_bf16_on_onednn_takes_the_fused_kernels():
-    if not fused_linear_relu_available(th.device("cpu")):
-        pytest.skip("this PyTorch build has no oneDNN")
+@pytest.mark.parametrize("dtype", [th.bfloat16, th.float16])
+def test_16_bit_relu_on_the_bits_is_relu(dtype):
+    finfo = th.finfo(dtype)
+    special = [0.0, -0.0, finfo.tiny, -finfo.tiny, finfo.tiny / 4, -finfo.tiny / 4, finfo.max, -finfo.max]
+    special += [float("inf"), float("-inf"), 1.0, -1.0]
+    values = th.cat([th.tensor(special), th.randn(1000) * 10]).to(dtype)
+    relu = _relu_(values.clone())
+    assert relu.dtype == dtype and th.equal(relu, th.relu(values.float()).to(dtype))
+    assert not th.signbit(relu).any()  # -0 becomes +0
+    grad = th.randn(values.shape).to(dtype)
+    expected = th.where(relu.float() > 0, grad.float(), 0.0).to(dtype)
+    assert th.equal(_relu_backward_(grad.clone(), relu), expected)
+    assert (expected == 0).any() and (expected != 0).any()
+
+
+def test_bf16_takes_no_fresh_memory_per_call():
     critic = make_critic([16, 16])
     obs, actions, weights = inputs()
     workspace: dict = {}
-    with th.profiler.profile(activities=[th.profiler.ProfilerActivity.CPU]) as prof:
+    for call in range(2):
         values = blocked_q_values(critic, obs, actions, 2 * N_OBS, th.bfloat16, workspace)
         (values * weights).sum().backward()
-    calls = {event.key: event.count for event in prof.key_averages()}
-    blocks = -(-N_SAMPLES // 2)
-    assert calls.get("mkldnn::_linear_pointwise") == 2 * 2 * blocks  # critics x hidden layers x blocks
-    assert workspace == {}  # the fused kernels allocate their outputs
+        pointers = {key: [t.data_ptr() for t in tensors] for key, tensors in workspace.items()}
+        if call == 0:
+            first = pointers
+            # per critic: its activations (K, B, H) and the backward's scratch (rows, H), in bf16
+            assert len(workspace) == 2 * 2
+            assert all(t.dtype == th.bfloat16 for tensors in workspace.values() for t in tensors)
+    assert pointers == first
     assert all(p.grad is not None and p.grad.abs().max() > 0 for p in critic.parameters())
-
-
-def test_bf16_takes_autocast_where_the_private_onednn_op_fails(monkeypatch, pendulum_random):
-    def changed_op(*args):
-        raise TypeError("mkldnn::_linear_pointwise() takes other arguments")  # as a future PyTorch might
-
-    monkeypatch.setattr(blocked_critic, "_linear_relu", changed_op)
-    blocked_critic._fused_linear_relu_works.cache_clear()
-    try:
-        assert not fused_linear_relu_available(th.device("cpu"))
-        tiny = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
-        model = CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)
-        assert model._block_rows == 0  # SB3's forward under autocast
-        model.learn(2)
-        assert model._n_updates == 2
-    finally:
-        blocked_critic._fused_linear_relu_works.cache_clear()  # probed again, with the real op, by later tests
 
 
 def test_workspace_is_reused_and_an_overwritten_one_is_refused():
@@ -151,7 +147,7 @@ def test_workspace_is_reused_and_an_overwritten_one_is_refused():
     workspace: dict = {}
     first = blocked_q_values(critic, obs, actions, 2 * N_OBS, workspace=workspace)
     buffers = [t.data_ptr() for pair in workspace.values() for t in pair]
-    assert len(buffers) == 2 * 2  # two critics, two hidden layers
+    assert len(buffers) == 2 * 2 * 2  # two critics, two hidden layers, activations and scratch
     (first * weights).sum().backward()
     second = blocked_q_values(critic, obs, actions, 2 * N_OBS, workspace=workspace)
     assert [t.data_ptr() for pair in workspace.values() for t in pair] == buffers
@@ -180,11 +176,9 @@ def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random, tmp_path):
     tiny = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **tiny)
     assert model._block_rows == cache_sized_block_rows(model.critic) > 0
-    if fused_linear_relu_available(th.device("cpu")):  # bf16: blocked where oneDNN fuses the layers
-        bf16_rows = cache_sized_block_rows(model.critic, dtype=th.bfloat16)
-        assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)._block_rows == bf16_rows
-    # bf16 + compile: SB3's forward, compiled (faster there)
-    assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, compile=True, **tiny)._block_rows == 0
+    bf16_rows = cache_sized_block_rows(model.critic, dtype=th.bfloat16)
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)._block_rows == bf16_rows
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, compile=True, **tiny)._block_rows == bf16_rows
     plain = CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=0, **tiny)
     assert plain._block_rows == 0
     plain.save(tmp_path / "plain")

@@ -15,17 +15,17 @@ Two more savings use the structure of SB3's critic ``Q(s, a) = MLP([s, a])``:
 - the first layer's weight and bias gradients come from one matmul per block with the rows'
   inputs ``[s, a, 1]``, and the input gradient (the data and sampled actions need none) is skipped.
 
-In bf16 on a CPU every layer's matmul, bias and ReLU run as one oneDNN kernel (the op that
-``torch.compile`` emits for ``relu(linear(x))``), the first layer on the rows' ``[s, a, 1]``:
-there a separate elementwise bf16 pass over a block costs about as much as its matmul.
+In bf16, where PyTorch's elementwise CPU kernels are slow (an elementwise pass over a block costs
+about as much as its matmul), the first layer is one matmul on the rows' ``[s, a, 1]``, the bias
+adds ride in the matmuls (``addmm``) and the ReLU and its backward run on the activations' bits
+read as int16, where they are integer comparisons (:func:`_relu_`). Every activation is written
+into the caller's workspace: nothing large is allocated per step.
 
 The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to
 float rounding (``tests/test_blocked_critic.py``).
 """
 
 from __future__ import annotations
-
-import functools
 
 import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
@@ -76,28 +76,28 @@ def blocked_q_values(
     :param block_rows: about this many rows (whole samples of ``B`` rows, at least one) per block
     :param dtype: the matmuls' dtype (``th.bfloat16`` for the bf16 mode); ``None``: the weights'.
         Weight gradients are accumulated in the weights' dtype
-    :param workspace: a dict kept by the caller between calls (unused by the fused bf16 kernels,
-        which allocate their outputs): the activations are written into the
-        tensors it holds instead of freshly allocated ones (a fresh 8 MB tensor costs the kernel's
-        page faults and zeroing on first touch, several percent of the step here). Writing into a
+    :param workspace: a dict kept by the caller between calls: the activations (and the backward's
+        scratch gradients) are written into the tensors it holds instead of freshly allocated ones.
+        A fresh 2-8 MB tensor costs page faults and zeroing on first touch whenever the allocator
+        has handed the memory back to the OS, up to a sixth of a bf16 step here. Writing into a
         buffer still saved for an earlier call's backward bumps its version counter, so that
         backward then raises instead of using overwritten values
     :return: ``(n_critics, K, B)`` Q-values in the weights' dtype
     """
     obs = obs.reshape(obs.shape[0], -1)
-    block_samples = max(1, block_rows // obs.shape[0])
+    n_samples, n_obs, _ = actions.shape
+    block_samples = max(1, block_rows // n_obs)
     compute_dtype = dtype or critic.q_networks[0][0].weight.dtype
     first_inputs = first_layer_inputs(obs.detach(), actions.detach(), compute_dtype)  # for every critic
-    fused = compute_dtype == th.bfloat16 and fused_linear_relu_available(obs.device)  # no workspace then
     values = []
     for index, q_net in enumerate(critic.q_networks):
         linears = list(q_net)[::2]  # a list slice: slicing the Sequential would build a new module each step
-        hidden = None  # the fused kernels allocate their outputs
-        if not fused:
-            shapes = [(actions.shape[0], actions.shape[1], layer.out_features) for layer in linears[:-1]]
-            hidden = _buffers(workspace, index, shapes, compute_dtype, actions.device)
+        widths = [layer.out_features for layer in linears[:-1]]
+        hidden = _buffers(workspace, index, [(n_samples, n_obs, w) for w in widths], compute_dtype, obs.device)
+        rows = min(block_samples, n_samples) * n_obs
+        scratch = _buffers(workspace, ("grad", index), [(rows, w) for w in widths], compute_dtype, obs.device)
         params = [p for layer in linears for p in (layer.weight, layer.bias)]
-        values.append(_BlockedMLPQ.apply(obs, actions, first_inputs, block_samples, dtype, hidden, *params))
+        values.append(_BlockedMLPQ.apply(obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params))
     return th.stack(values)
 
 
@@ -110,10 +110,11 @@ def first_layer_inputs(obs: th.Tensor, actions: th.Tensor, dtype: th.dtype) -> t
 
 
 def _buffers(
-    workspace: dict | None, index: int, shapes: list[tuple[int, ...]], dtype: th.dtype, device: th.device
+    workspace: dict | None, key: object, shapes: list[tuple[int, ...]], dtype: th.dtype, device: th.device
 ) -> list[th.Tensor]:
-    """The hidden activations' storage of Q-network ``index``: from ``workspace`` when it fits."""
-    key = (index, dtype, device)
+    """Tensors of ``shapes`` for ``key`` (a Q-network's activations or scratch): from ``workspace`` when
+    they fit."""
+    key = (key, dtype, device)
     buffers = None if workspace is None else workspace.get(key)
     if buffers is None or [tuple(b.shape) for b in buffers] != shapes:
         buffers = [th.empty(shape, dtype=dtype, device=device) for shape in shapes]
@@ -122,97 +123,82 @@ def _buffers(
     return buffers
 
 
-def fused_linear_relu_available(device: th.device) -> bool:
-    """Whether oneDNN's fused ``relu(x W^T + b)`` (PyTorch's ``mkldnn::_linear_pointwise``, the op
-    ``torch.compile`` itself emits on CPU) runs on ``device``: a CPU build with oneDNN whose op takes
-    the arguments used here and gives the right values (checked once, on a tiny bf16 input: the op is
-    private to PyTorch and may change)."""
-    return device.type == "cpu" and _fused_linear_relu_works()
+def _relu_(x: th.Tensor) -> th.Tensor:
+    """``relu`` in place. In a 16-bit float dtype it clamps the tensor's bits, read as int16, at 0: a
+    float with its sign bit set (a negative number, ``-0``, ``-inf``) becomes ``+0``, any other stays.
+    The same as ``relu`` for every number; six times as fast as PyTorch's bf16 kernel on this CPU.
+    (A NaN with its sign bit set would become 0; the data are checked finite when loaded.)"""
+    if x.element_size() == 2 and x.is_floating_point():
+        x.view(th.int16).clamp_min_(0)
+        return x
+    return x.relu_()
 
 
-@functools.cache
-def _fused_linear_relu_works() -> bool:
-    if not (th.backends.mkldnn.is_available() and hasattr(th.ops.mkldnn, "_linear_pointwise")):
-        return False
-    x = th.tensor([[1.0, -2.0], [0.5, 3.0]], dtype=th.bfloat16)
-    weight = th.tensor([[1.0, 1.0], [2.0, -1.0], [-1.0, 0.0]], dtype=th.bfloat16)
-    bias = th.tensor([0.5, 0.0, -1.0], dtype=th.bfloat16)
-    try:
-        out = _linear_relu(x, weight, bias)
-    except (RuntimeError, TypeError):
-        return False
-    return out.shape == (2, 3) and th.equal(out, th.relu(x.float() @ weight.float().t() + bias.float()).to(out.dtype))
-
-
-def _linear_relu(x: th.Tensor, weight: th.Tensor, bias: th.Tensor | None) -> th.Tensor:
-    """``relu(x @ weight.T + bias)`` in one oneDNN kernel (see :func:`fused_linear_relu_available`)."""
-    return th.ops.mkldnn._linear_pointwise(x, weight, bias, "relu", [None], "")
+def _relu_backward_(grad: th.Tensor, output: th.Tensor) -> th.Tensor:
+    """``grad *= [output > 0]`` in place, for ``output = relu(.)``. In a 16-bit float dtype the test runs
+    on the bits as int16 (a float is ``> 0`` exactly when its bits are, for any number): three times
+    as fast as PyTorch's bf16 kernel on this CPU."""
+    bits, output_bits = grad, output
+    if grad.element_size() == 2 and grad.is_floating_point():
+        bits, output_bits = grad.view(th.int16), output.view(th.int16)
+    th.ops.aten.threshold_backward.grad_input(bits, output_bits, 0, grad_input=bits)
+    return grad
 
 
 class _BlockedMLPQ(th.autograd.Function):
     """One Q-network ``Linear, ReLU, ..., Linear(., 1)`` on ``[s_b, a_kb]`` for all ``k, b``.
 
-    ``hidden``: the workspace tensors ``(K, B, H_l)`` the activations are written into, or ``None``
-    for the fused oneDNN kernels (bf16 on CPU).
+    ``hidden``: the tensors ``(K, B, H_l)`` the activations are written into; ``scratch``: ``(rows, H_l)``
+    tensors for the backward's gradients at the hidden layers, one block at a time.
 
-    Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))`` (in bf16 on oneDNN
-    ``relu([W_s, W_a, b_0] [s, a, 1])``),
-    ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``; the ``h_l`` are kept for the
-    backward. Backward, per block: ``g_L = dq``; for ``l = L..1``: ``dW_l += g_l^T h_(l-1)``,
+    Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))`` (in 16-bit dtypes
+    ``relu([W_s, W_a, b_0] [s, a, 1])``, one matmul: there an elementwise pass costs more than the
+    first layer's small matmul), ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``.
+    Backward, per block: ``g_L = dq``; for ``l = L..1``: ``dW_l += g_l^T h_(l-1)``,
     ``db_l += sum g_l``, ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then
     ``[dW_s, dW_a, db_0] += g_0^T [s, a, 1]``, ``da = g_0 W_a`` and (for ``ds = G W_s``)
     ``G += sum_k g_0`` per state.
     """
 
     @staticmethod
-    def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, *params):  # type: ignore[no-untyped-def, override]
+    def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params):  # type: ignore[no-untyped-def, override]
         param_dtype = params[0].dtype
         dtype = dtype or param_dtype
         n_samples, n_obs, _ = actions.shape
         state_dim = obs.shape[1]
-        fused = hidden is None
+        by_state = dtype.itemsize > 2  # the first layer's state part once per state (see the class docstring)
         with th.autocast(obs.device.type, enabled=False):
             weights = [p.to(dtype) for p in params[0::2]]
             biases = [p.to(dtype) for p in params[1::2]]
             q = first_inputs.new_empty(n_samples, n_obs)
-            if fused:  # the first layer on the rows' [s, a, 1]: its bias is the weights' last column
-                w_first = th.cat([weights[0], biases[0].unsqueeze(1)], dim=1)
-            else:
-                obs_c, actions_c = obs.to(dtype), actions.to(dtype).contiguous()
+            if by_state:
+                actions_c = actions.to(dtype).contiguous()
                 w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:].contiguous()
-                state_part = th.addmm(biases[0], obs_c, w_state.t())  # (B, H_0), once per state
-            kept = []  # every block's hidden activations, for the backward
+                state_part = th.addmm(biases[0], obs.to(dtype), w_state.t())  # (B, H_0)
+            else:  # the bias as the weights' last column, for the rows' [s, a, 1]
+                w_first = th.cat([weights[0], biases[0].unsqueeze(1)], dim=1)
             for start in range(0, n_samples, block_samples):
                 block = slice(start, start + block_samples)
-                if fused:
-                    # bf16 on oneDNN: matmul, bias and ReLU in one kernel (an elementwise bf16 pass
-                    # costs about as much as the matmul itself here)
-                    h = _linear_relu(first_inputs[block].flatten(0, 1), w_first, None)
-                    kept.append(h)
-                    for layer in range(1, len(weights) - 1):
-                        h = _linear_relu(h, weights[layer], biases[layer])
-                        kept.append(h)
-                else:  # into the caller's workspace
-                    h = hidden[0][block]
+                h = hidden[0][block]
+                if by_state:
                     th.mm(actions_c[block].flatten(0, 1), w_action.t(), out=h.flatten(0, 1))
-                    h.add_(state_part).relu_()
-                    h = h.flatten(0, 1)
-                    kept.append(h)
-                    for layer in range(1, len(weights) - 1):
-                        out = hidden[layer][block].flatten(0, 1)
-                        th.mm(h, weights[layer].t(), out=out).add_(biases[layer]).relu_()
-                        h = out
-                        kept.append(h)
+                    h.add_(state_part)
+                else:
+                    th.mm(first_inputs[block].flatten(0, 1), w_first.t(), out=h.flatten(0, 1))
+                h = _relu_(h).flatten(0, 1)
+                for layer in range(1, len(weights) - 1):
+                    out = hidden[layer][block].flatten(0, 1)
+                    h = _relu_(th.addmm(biases[layer], h, weights[layer].t(), out=out))
                 th.addmm(biases[-1], h, weights[-1].t(), out=q[block].reshape(-1, 1))
-        ctx.save_for_backward(obs, actions, first_inputs, *kept, *weights)
-        ctx.block_samples, ctx.param_dtype = block_samples, param_dtype
-        ctx.n_hidden, ctx.n_kept = len(weights) - 1, len(kept)  # kept: block by block, layer by layer
+        ctx.save_for_backward(obs, actions, first_inputs, *hidden, *weights)
+        ctx.block_samples, ctx.param_dtype, ctx.scratch = block_samples, param_dtype, scratch
         return q.to(param_dtype)
 
     @staticmethod
     def backward(ctx, grad_q):  # type: ignore[no-untyped-def, override]
         obs, actions, inputs, *rest = ctx.saved_tensors
-        kept, weights = rest[: ctx.n_kept], rest[ctx.n_kept :]
+        n_hidden = (len(rest) - 1) // 2  # the hidden activations, then the weights of all layers
+        hidden, weights = rest[:n_hidden], rest[n_hidden:]
         param_dtype, dtype = ctx.param_dtype, weights[0].dtype
         n_samples, n_obs, _ = actions.shape
         state_dim = obs.shape[1]
@@ -232,7 +218,6 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
-        buffers = [inputs.new_empty(rows, w.shape[1]) for w in weights[1:]]
         ones_row = inputs.new_ones(1, rows) if dtype == param_dtype else None  # fp32 bias gradients
 
         def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
@@ -241,19 +226,19 @@ class _BlockedMLPQ(th.autograd.Function):
             else:
                 total.add_(a @ b)
 
-        for index, start in enumerate(range(0, n_samples, ctx.block_samples)):
+        for start in range(0, n_samples, ctx.block_samples):
             block = slice(start, start + ctx.block_samples)
             g = grad_q[block].reshape(-1, 1)
             for layer in range(len(weights) - 1, 0, -1):
-                h_prev = kept[index * ctx.n_hidden + layer - 1]  # (rows, H_(l-1))
+                h_prev = hidden[layer - 1][block].flatten(0, 1)  # (rows, H_(l-1))
                 accumulate(grad_w[layer], g.t(), h_prev)
                 if ones_row is not None:  # fp32: a (1, rows) @ g matmul beats g.sum(0) here
                     grad_b[layer].unsqueeze(0).addmm_(ones_row[:, : g.shape[0]], g)
                 else:  # bf16: the reverse (bf16 matrix-vector products are slow)
                     grad_b[layer].add_(g.sum(0))
-                g_prev = buffers[layer - 1][: h_prev.shape[0]]
+                g_prev = ctx.scratch[layer - 1][: h_prev.shape[0]]
                 th.mm(g, weights[layer], out=g_prev)
-                th.ops.aten.threshold_backward.grad_input(g_prev, h_prev, 0, grad_input=g_prev)
+                _relu_backward_(g_prev, h_prev)
                 g = g_prev
             # g: gradient at the first layer's pre-activation, rows (k, b) of this block
             accumulate(grad_first_t, inputs[block].flatten(0, 1).t(), g)
@@ -265,4 +250,4 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_w[0], grad_b[0] = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
         grad_obs = None if grad_state_part is None else grad_state_part @ w_state.to(param_dtype)
         grads = [g for pair in zip(grad_w, grad_b, strict=True) for g in pair]
-        return grad_obs, grad_actions, None, None, None, None, *grads
+        return grad_obs, grad_actions, None, None, None, None, None, *grads

@@ -27,7 +27,6 @@ from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.cql.blocked_critic import (
     blocked_q_values,
     cache_sized_block_rows,
-    fused_linear_relu_available,
     supports_blocked_critic,
 )
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian
@@ -38,16 +37,12 @@ SelfCQL = TypeVar("SelfCQL", bound="CQL")
 MIN_RECOMPILE_LIMIT = 64
 
 
-def default_block_rows(critic: ContinuousCritic, device: th.device, use_bf16: bool, compiled: bool) -> int:
-    """``critic_block_rows=None``'s choice (see :class:`CQL`): cache-sized blocks on CPU, in bf16 only
-    where oneDNN fuses each layer and ``compile`` is off; ``0`` (SB3's forward) otherwise."""
+def default_block_rows(critic: ContinuousCritic, device: th.device, use_bf16: bool) -> int:
+    """``critic_block_rows=None``'s choice (see :class:`CQL`): blocks of about 2 MiB of activations
+    per layer on CPU (in the compute dtype), ``0`` (SB3's forward) on other devices."""
     if device.type != "cpu":
         return 0
-    if not use_bf16:
-        return cache_sized_block_rows(critic)
-    if fused_linear_relu_available(device) and not compiled:
-        return cache_sized_block_rows(critic, dtype=th.bfloat16)
-    return 0
+    return cache_sized_block_rows(critic, dtype=th.bfloat16 if use_bf16 else th.float32)
 
 
 class CQL(OfflineAlgorithm):
@@ -108,13 +103,13 @@ class CQL(OfflineAlgorithm):
         of the same SB3 forwards, and past the limit (8) PyTorch would silently run them eagerly
     :param critic_block_rows: the critics' evaluation on the data and the ``3N`` sampled actions (the
         bulk of a step) runs in blocks of about this many rows, with a hand-written backward that
-        keeps each block's activations in cache (:mod:`sb3_bcql.cql.blocked_critic`; the same values
-        and gradients up to float rounding; in bf16 each layer's matmul, bias and ReLU are one oneDNN
-        kernel). ``None`` (default): on CPU, where it measured fastest, blocks of about 2 MiB of
-        activations per layer (fp32: 2048 rows at 256 units, 8192 at 64; bf16: twice as many), except
-        for bf16 with ``compile``, whose compiled SB3 forward was faster; SB3's forward and autograd
-        on other devices (where ``compile`` is the fast path). ``0``: always SB3's forward. Critics
-        other than Linear+ReLU MLPs always take SB3's forward
+        keeps each block's activations in cache and writes them into memory kept between steps
+        (:mod:`sb3_bcql.cql.blocked_critic`; the same values and gradients up to float rounding).
+        ``None`` (default): on CPU, where it measured fastest in fp32 and bf16, with or without
+        ``compile``, blocks of about 2 MiB of activations per layer (fp32: 2048 rows at 256 units,
+        8192 at 64; bf16: twice as many); SB3's forward and autograd on other devices (where
+        ``compile`` is the fast path). ``0``: always SB3's forward. Critics other than Linear+ReLU
+        MLPs always take SB3's forward
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
         stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never). With the
         default fused Adam, the steps in between are guarded on the device without a host sync (a
@@ -268,9 +263,11 @@ class CQL(OfflineAlgorithm):
         if not supports_blocked_critic(self.critic):
             block_rows = 0
         elif block_rows is None:
-            block_rows = default_block_rows(self.critic, self.device, self.use_bf16, self.compile)
+            block_rows = default_block_rows(self.critic, self.device, self.use_bf16)
         self._block_rows = block_rows
         self._critic_workspace: dict = {}
+        # what the actor's optimiser steps: the actor loss backpropagates into these only
+        self._actor_parameters = [p for group in self.actor.optimizer.param_groups for p in group["params"]]
         optimizers = (self.actor.optimizer, self.critic.optimizer, self.ent_coef_optimizer, self.cql_alpha_optimizer)
         self._guard_updates(optimizers)
 
@@ -403,7 +400,7 @@ class CQL(OfflineAlgorithm):
 
         self._check_finite(actor_loss=actor_loss)
         self.actor.optimizer.zero_grad()
-        actor_loss.backward()
+        actor_loss.backward(inputs=self._actor_parameters)  # not into the critics: their gradients go unused
         self.actor.optimizer.step()
 
         self._n_updates += 1
@@ -463,6 +460,7 @@ class CQL(OfflineAlgorithm):
             "_cql_alpha_tensor",
             "_block_rows",
             "_critic_workspace",
+            "_actor_parameters",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
