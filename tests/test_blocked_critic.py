@@ -176,7 +176,7 @@ def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random, tmp_path):
     tiny = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **tiny)
     assert model._block_rows == cache_sized_block_rows(model.critic) > 0
-    bf16_rows = cache_sized_block_rows(model.critic, dtype=th.bfloat16)
+    bf16_rows = cache_sized_block_rows(model.critic, cache_bytes=2**22, dtype=th.bfloat16)  # 4 MiB in bf16
     assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)._block_rows == bf16_rows
     assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, compile=True, **tiny)._block_rows == bf16_rows
     plain = CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=0, **tiny)

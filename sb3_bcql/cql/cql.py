@@ -38,11 +38,13 @@ MIN_RECOMPILE_LIMIT = 64
 
 
 def default_block_rows(critic: ContinuousCritic, device: th.device, use_bf16: bool) -> int:
-    """``critic_block_rows=None``'s choice (see :class:`CQL`): blocks of about 2 MiB of activations
-    per layer on CPU (in the compute dtype), ``0`` (SB3's forward) on other devices."""
+    """``critic_block_rows=None``'s choice (see :class:`CQL`): on CPU blocks of about 2 MiB of fp32
+    activations per layer, or 4 MiB of bf16 ones; ``0`` (SB3's forward) on other devices."""
     if device.type != "cpu":
         return 0
-    return cache_sized_block_rows(critic, dtype=th.bfloat16 if use_bf16 else th.float32)
+    if use_bf16:  # fewer, larger blocks: measured faster in bf16, where each op costs less
+        return cache_sized_block_rows(critic, cache_bytes=2**22, dtype=th.bfloat16)
+    return cache_sized_block_rows(critic)
 
 
 class CQL(OfflineAlgorithm):
@@ -102,12 +104,14 @@ class CQL(OfflineAlgorithm):
         Raises ``torch._dynamo.config.recompile_limit`` to at least 64: each model adds compiled variants
         of the same SB3 forwards, and past the limit (8) PyTorch would silently run them eagerly
     :param critic_block_rows: the critics' evaluation on the data and the ``3N`` sampled actions (the
-        bulk of a step) runs in blocks of about this many rows, with a hand-written backward that
-        keeps each block's activations in cache and writes them into memory kept between steps
-        (:mod:`sb3_bcql.cql.blocked_critic`; the same values and gradients up to float rounding).
+        bulk of a step) runs in blocks of about this many rows, with a hand-written backward; each
+        block's bias, ReLU and ReLU backward run on data its matmul has just written, and every
+        activation goes into memory kept between steps (:mod:`sb3_bcql.cql.blocked_critic`; the same
+        values and gradients up to float rounding).
         ``None`` (default): on CPU, where it measured fastest in fp32 and bf16, with or without
-        ``compile``, blocks of about 2 MiB of activations per layer (fp32: 2048 rows at 256 units,
-        8192 at 64; bf16: twice as many); SB3's forward and autograd on other devices (where
+        ``compile``, blocks of about 2 MiB of fp32 activations per layer (2048 rows at 256 units, 8192
+        at 64) or 4 MiB of bf16 ones (8192 rows at 256 units: one block at batch 256 and ``N = 10``,
+        measured 1-5% faster per step than 4096); SB3's forward and autograd on other devices (where
         ``compile`` is the fast path). ``0``: always SB3's forward. Critics other than Linear+ReLU
         MLPs always take SB3's forward
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
