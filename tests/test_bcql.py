@@ -8,7 +8,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.logger import KVWriter, Logger
 
-from sb3_bcql import BCQL, CQL, GaussianNoiseGenerator
+from sb3_bcql import BCQL, CQL, BoundaryStateGenerator, GaussianNoiseGenerator
 
 matplotlib.use("Agg")
 
@@ -61,6 +61,28 @@ def test_generator_raises_reference_entropy_and_beta_sets_the_distance(pendulum_
     assert strong["mean_distance"] > weak["mean_distance"]
     assert set(strong) >= {"kl", "ref_entropy_generated", "ref_entropy_data", "policy_entropy_generated",
                            "policy_entropy_data", "discriminator_accuracy"}  # fmt: skip
+
+
+def test_generator_trains_on_fused_adam_as_on_plain_adam():
+    states = th.randn(512, 3, generator=th.Generator().manual_seed(0))
+
+    def reference(s):  # an entropy that grows with |s_0|
+        return th.zeros(s.shape[0], 2), s[:, :1].abs().expand(-1, 2) - 1.0
+
+    def trained(fused):
+        th.manual_seed(0)
+        generator = BoundaryStateGenerator(3, net_arch=[16, 16], learning_rate=1e-3, seed=0)
+        assert generator.generator_optimizer.defaults["fused"] and generator.discriminator_optimizer.defaults["fused"]
+        if not fused:
+            generator.generator_optimizer = th.optim.Adam(generator.generator.parameters(), lr=1e-3)
+            generator.discriminator_optimizer = th.optim.Adam(generator.discriminator.parameters(), lr=1e-3)
+        start = flat(generator)
+        generator.fit(states, reference, n_steps=30, batch_size=64)
+        return start, flat(generator)
+
+    (start, fused), (_, plain) = trained(True), trained(False)
+    assert (fused - start).abs().max() > 1e-3  # it trained (measured: 0.030-0.032, seeds 0-2)
+    assert (fused - plain).abs().max().item() < 1e-6  # measured: 1.5e-8 to 3.0e-8, float rounding
 
 
 def test_boundary_weight_zero_is_cql_exactly(pendulum_random):

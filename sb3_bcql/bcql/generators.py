@@ -169,7 +169,7 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         from the data and less confident reference)
     :param noise_dim: dimension of ``z``
     :param net_arch: hidden layers of the generator and of the discriminator
-    :param learning_rate: Adam learning rate of both
+    :param learning_rate: learning rate of both (Adam, PyTorch's fused implementation)
     :param entropy_estimator: ``"sampled"`` (reparameterised tanh-Gaussian estimate) or ``"gaussian"``
         (closed-form pre-tanh entropy)
     :param entropy_samples: actions per state of the sampled estimator
@@ -202,8 +202,10 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         nn.init.zeros_(self.generator[-1].weight)  # G starts as the identity on s
         nn.init.zeros_(self.generator[-1].bias)
         self.discriminator = mlp(obs_dim, 1, hidden)
-        self.generator_optimizer = th.optim.Adam(self.generator.parameters(), lr=learning_rate)
-        self.discriminator_optimizer = th.optim.Adam(self.discriminator.parameters(), lr=learning_rate)
+        self._generator_parameters = list(self.generator.parameters())
+        # PyTorch's fused Adam, as CQL's optimisers (the same update up to float rounding, fewer kernels)
+        self.generator_optimizer = th.optim.Adam(self.generator.parameters(), lr=learning_rate, fused=True)
+        self.discriminator_optimizer = th.optim.Adam(self.discriminator.parameters(), lr=learning_rate, fused=True)
 
     def _generate(self, origin_states: th.Tensor) -> th.Tensor:
         z = self.noise((origin_states.shape[0], self.noise_dim), origin_states)
@@ -261,7 +263,7 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
             adversarial = F.binary_cross_entropy_with_logits(gen_logits, th.ones_like(gen_logits))
             g_loss = adversarial - self.entropy_weight * entropy.mean()
             self.generator_optimizer.zero_grad()
-            g_loss.backward()
+            g_loss.backward(inputs=self._generator_parameters)  # not into D: its gradients go unused
             self.generator_optimizer.step()
 
             if step % log_interval == 0 or step == n_steps:
