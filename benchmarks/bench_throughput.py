@@ -12,9 +12,10 @@ Also reports the fraction of the fp32 matmul ceiling each reaches: the FLOPs of 
 
 ``--keep-freed-memory`` re-runs the whole benchmark (d3rlpy included) in a child process with glibc
 told never to hand freed memory back to the OS (``MALLOC_MMAP_THRESHOLD_``,
-``MALLOC_TRIM_THRESHOLD_``): PyTorch's CPU allocator frees its large activations every step, and
-the kernel's page faults and zeroing on their next use are a large part of a bf16 step. Results go
-to ``throughput_keep_freed_memory.md``.
+``MALLOC_TRIM_THRESHOLD_``): under autograd PyTorch's CPU allocator frees the large activations
+every step, and the kernel's page faults and zeroing on their next use can be a large part of a
+bf16 step (d3rlpy, SB3's forward; our blocked critic writes into memory it keeps). Results go to
+``throughput_keep_freed_memory.md``.
 
 ``--isolate`` runs each of our modes in a fresh process of its own, interleaved with a d3rlpy of its
 own (its ratios are taken against that one). In one process the modes shape one another's heap:
