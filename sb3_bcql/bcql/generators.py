@@ -23,7 +23,7 @@ from torch import nn
 from torch.nn import functional as F
 from tqdm.auto import tqdm
 
-from sb3_bcql.cql.policies import sample_squashed_gaussian
+from sb3_bcql.cql.policies import sample_squashed_gaussian, stepped_parameters
 
 #: a frozen reference policy as the generator sees it: states → (pre-tanh mean, log std)
 ReferenceFn = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
@@ -202,7 +202,6 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         nn.init.zeros_(self.generator[-1].weight)  # G starts as the identity on s
         nn.init.zeros_(self.generator[-1].bias)
         self.discriminator = mlp(obs_dim, 1, hidden)
-        self._generator_parameters = list(self.generator.parameters())
         # PyTorch's fused Adam, as CQL's optimisers (the same update up to float rounding, fewer kernels)
         self.generator_optimizer = th.optim.Adam(self.generator.parameters(), lr=learning_rate, fused=True)
         self.discriminator_optimizer = th.optim.Adam(self.discriminator.parameters(), lr=learning_rate, fused=True)
@@ -263,7 +262,7 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
             adversarial = F.binary_cross_entropy_with_logits(gen_logits, th.ones_like(gen_logits))
             g_loss = adversarial - self.entropy_weight * entropy.mean()
             self.generator_optimizer.zero_grad()
-            g_loss.backward(inputs=self._generator_parameters)  # not into D: its gradients go unused
+            g_loss.backward(inputs=stepped_parameters(self.generator_optimizer))  # not into D: unused there
             self.generator_optimizer.step()
 
             if step % log_interval == 0 or step == n_steps:

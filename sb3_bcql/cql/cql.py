@@ -24,12 +24,8 @@ from torch.nn import functional as F
 
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
-from sb3_bcql.cql.blocked_critic import (
-    blocked_q_values,
-    cache_sized_block_rows,
-    supports_blocked_critic,
-)
-from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian
+from sb3_bcql.cql.blocked_critic import blocked_q_values, cache_sized_block_rows, supports_blocked_critic
+from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian, stepped_parameters
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
 
@@ -270,8 +266,6 @@ class CQL(OfflineAlgorithm):
             block_rows = default_block_rows(self.critic, self.device, self.use_bf16)
         self._block_rows = block_rows
         self._critic_workspace: dict = {}
-        # what the actor's optimiser steps: the actor loss backpropagates into these only
-        self._actor_parameters = [p for group in self.actor.optimizer.param_groups for p in group["params"]]
         optimizers = (self.actor.optimizer, self.critic.optimizer, self.ent_coef_optimizer, self.cql_alpha_optimizer)
         self._guard_updates(optimizers)
 
@@ -404,7 +398,8 @@ class CQL(OfflineAlgorithm):
 
         self._check_finite(actor_loss=actor_loss)
         self.actor.optimizer.zero_grad()
-        actor_loss.backward(inputs=self._actor_parameters)  # not into the critics: their gradients go unused
+        # into the actor's parameters only: the critics' gradients of this loss would go unused
+        actor_loss.backward(inputs=stepped_parameters(self.actor.optimizer))
         self.actor.optimizer.step()
 
         self._n_updates += 1
@@ -464,7 +459,6 @@ class CQL(OfflineAlgorithm):
             "_cql_alpha_tensor",
             "_block_rows",
             "_critic_workspace",
-            "_actor_parameters",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -45,6 +45,12 @@ def fused_adam_kwargs(optimizer_class: type[th.optim.Optimizer] | None, optimize
     return kwargs
 
 
+def stepped_parameters(optimizer: th.optim.Optimizer) -> list[th.Tensor]:
+    """The parameters ``optimizer`` updates: a loss that only it steps need backpropagate into these
+    (``loss.backward(inputs=...)``), not into the other networks its graph passes through."""
+    return [p for group in optimizer.param_groups for p in group["params"]]
+
+
 def sample_squashed_gaussian(mean: th.Tensor, log_std: th.Tensor, n_samples: int) -> tuple[th.Tensor, th.Tensor]:
     """Draw ``n_samples`` tanh-squashed Gaussian actions per row from one set of parameters.
 
@@ -68,4 +74,11 @@ def sample_squashed_gaussian(mean: th.Tensor, log_std: th.Tensor, n_samples: int
 
 MlpPolicy = CQLPolicy
 
-__all__ = ["BasePolicy", "CQLPolicy", "MlpPolicy", "fused_adam_kwargs", "sample_squashed_gaussian"]
+__all__ = [
+    "BasePolicy",
+    "CQLPolicy",
+    "MlpPolicy",
+    "fused_adam_kwargs",
+    "sample_squashed_gaussian",
+    "stepped_parameters",
+]
