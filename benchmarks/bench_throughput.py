@@ -116,7 +116,7 @@ def ours(dataset, hidden: int, layers: int, bf16: bool, compiled: bool, block_ro
     model = CQL(
         "MlpPolicy", None, dataset=dataset, batch_size=BATCH, cql_n_actions=N, seed=0, device=device,
         policy_kwargs=dict(net_arch=[hidden] * layers), use_bf16=bf16, compile=compiled,
-        critic_block_rows=block_rows, finite_check_freq=1 if device == "cpu" else 1000,
+        critic_block_rows=block_rows,
     )  # fmt: skip
     model.set_logger(Logger(folder=None, output_formats=[]))
     return lambda: model.train(1, BATCH)
@@ -298,7 +298,7 @@ def main() -> None:
                 if args.isolate
                 else "All modes ran in one process. "
             )
-            + (f"Device {device} (ours with finite_check_freq=1000). " if device != "cpu" else "")
+            + (f"Device {device} (ours with the default finite_check_freq: 1000 there). " if device != "cpu" else "")
             + (
                 "glibc malloc keeps freed memory (" + ", ".join(f"{k}={v}" for k, v in KEEP_FREED_MEMORY.items()) + ")."
                 if args.keep_freed_memory

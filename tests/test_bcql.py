@@ -6,6 +6,7 @@ import matplotlib
 import numpy as np
 import pytest
 import torch as th
+from host_syncs import HostSyncs
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_bcql import BCQL, CQL, BoundaryStateGenerator, GaussianNoiseGenerator
@@ -98,6 +99,16 @@ def test_boundary_term_changes_the_actor_only_through_its_loss(pendulum_random):
     bcql = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=3, boundary_weight=1.0, **QUICK, **NETS).learn(10)
     assert not th.equal(flat(cql.actor), flat(bcql.actor))
     assert "train/boundary_entropy" in bcql._metric_sums
+
+
+def test_boundary_term_reads_nothing_back_to_the_host(pendulum_random):
+    model = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=0, finite_check_freq=0, **QUICK, **NETS)
+    model.fit_boundary_generator()
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    with HostSyncs() as syncs:
+        model.train(3, 64)
+    assert syncs.calls == []
+    assert "train/boundary_entropy" in model._metric_sums  # the boundary term ran
 
 
 def test_fit_before_learn(pendulum_random):

@@ -8,12 +8,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from host_syncs import HostSyncs
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import Logger
 from torch.distributions import Normal
 
 from sb3_bcql import CQL, NonFiniteLossError
+from sb3_bcql.common.offline import DEVICE_CHECK_FREQ
 from sb3_bcql.cql.cql import MIN_RECOMPILE_LIMIT
+from sb3_bcql.cql.policies import UncheckedSquashedDiagGaussian
 
 TINY = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
 
@@ -158,6 +161,39 @@ def test_guard_skips_updates_between_checks_without_a_sync(pendulum_random, rais
         assert th.equal(before, now)  # steps 4 and 5 were skipped on the device
     assert float(model.critic.optimizer.state_dict()["state"][0]["step"]) == 3
     assert th.isfinite(flat(model.critic_target)).all()
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"use_bf16": True}, {"critic_block_rows": 0}, {"cql_lagrange": True, "cql_max_target_backup": True}],
+)
+def test_gradient_steps_read_nothing_back_between_checks(pendulum_random, options):
+    # on a GPU each read-back waits for the device; the steps between finite checks must make none
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=4, backup_entropy=True, **TINY, **options)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    model.train(1, 16)  # step 1: checked
+    with HostSyncs() as unchecked:
+        model.train(3, 16)  # steps 2-4
+    assert unchecked.calls == []
+    with HostSyncs() as checked:
+        model.train(1, 16)  # step 5, checked: the device guard's flag, the critic stage's losses, the actor's
+    assert len(checked.calls) == 3 and all(call.startswith("__bool__ at") for call in checked.calls)
+    # without the override, torch.distributions validates the actor's Gaussian with bool() every step
+    assert isinstance(model.actor.action_dist, UncheckedSquashedDiagGaussian)
+
+
+def test_finite_check_freq_default_depends_on_the_device(pendulum_random):
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
+    assert model.finite_check_freq is None and model._check_every == 1  # CPU: a check costs nothing
+    model.device = th.device("meta")  # what _guard_updates would see on a GPU
+    model._guard_updates([model.critic.optimizer, model.actor.optimizer])
+    assert model._check_every == DEVICE_CHECK_FREQ
+    unfused = dict(TINY, policy_kwargs=dict(net_arch=[16, 16], optimizer_kwargs=dict(foreach=False)))
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, **unfused)
+    model.device = th.device("meta")
+    model._guard_updates([model.critic.optimizer, model.actor.optimizer])
+    assert model._check_every == 1  # unguarded between checks: every step stays checked
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=7, **TINY)._check_every == 7
 
 
 def test_no_device_guard_for_unfused_optimizers(pendulum_random):

@@ -43,6 +43,8 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
 #: added to the per-dimension std of the observations when normalising (as CORL does)
 OBS_STD_EPS = 1e-3
+#: ``finite_check_freq=None``'s period off the CPU, where a check waits for the device: the default log interval
+DEVICE_CHECK_FREQ = 1000
 
 
 @dataclass
@@ -110,11 +112,13 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     :param gamma: discount factor
     :param finite_check_freq: check every ``finite_check_freq`` gradient steps that the losses are
         finite, and stop with :class:`NonFiniteLossError` before the optimiser step if not (one host
-        sync per check: free on a CPU; on a GPU pass e.g. the log interval). In between, when the
+        sync per check: free on a CPU, a wait for the device on a GPU). In between, when the
         optimisers are fused Adam (the default), the steps are guarded on the device without a sync:
         from the first non-finite loss on every update is skipped, so NaN never reaches the weights,
         and the next check (or log dump, or the end of ``learn()``) raises, naming that step. With
         other optimisers only the checked steps are guarded. ``0`` disables checks and guards.
+        ``None`` (default): every step on CPU, and on other devices every ``DEVICE_CHECK_FREQ`` (1000,
+        ``learn()``'s default log interval) steps when the optimisers are guarded, else every step
     :param policy_kwargs: additional arguments passed to the policy on creation
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: 0 no output, 1 info messages, 2 debug messages
@@ -141,7 +145,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         batch_size: int = 256,
         tau: float = 0.005,
         gamma: float = 0.99,
-        finite_check_freq: int = 1,
+        finite_check_freq: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -160,7 +164,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             raise ValueError(f"`gamma` must be in [0, 1], got {gamma}.")
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"`tau` must be in (0, 1], got {tau}.")
-        if finite_check_freq < 0:
+        if finite_check_freq is not None and finite_check_freq < 0:
             raise ValueError(f"`finite_check_freq` must be >= 0, got {finite_check_freq}.")
         self.dataset, self.dataset_id, self.ref_scores, self.eval_env_id = None, None, None, None
         if dataset is not None:
@@ -212,6 +216,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self._convert_train_freq()
         self._metric_sums, self._metric_counts = {}, {}
         self._nonfinite: _NonFiniteGuard | None = None  # set up by subclasses with _guard_updates
+        # finite_check_freq resolved (None: by _guard_updates, for the device and the optimisers)
+        self._check_every: int = 1 if self.finite_check_freq is None else self.finite_check_freq
         self.rng_state = th.get_rng_state()
         self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
         self._restore_rng_on_learn = False
@@ -270,6 +276,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             "_metric_sums",
             "_metric_counts",
             "_nonfinite",
+            "_check_every",
         ]
 
     # ------------------------------------------------------------------ the offline loop
@@ -391,10 +398,13 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         Possible when every one is fused Adam: PyTorch's fused kernel leaves the parameters and the
         optimiser state untouched when its ``found_inf`` tensor is 1, the flag AMP's ``GradScaler``
         sets. Here it is one flag for all, raised for good at the first non-finite loss.
+        Also resolves ``finite_check_freq=None`` (see the class docstring).
         """
         optimizers = [optimizer for optimizer in optimizers if optimizer is not None]
         fused = all(isinstance(o, th.optim.Adam) and o.defaults.get("fused") for o in optimizers)
-        if self.finite_check_freq == 0 or not fused:
+        if self.finite_check_freq is None:
+            self._check_every = DEVICE_CHECK_FREQ if fused and self.device.type != "cpu" else 1
+        if self._check_every == 0 or not fused:
             return
         self._nonfinite = _NonFiniteGuard(
             skip=th.zeros((), device=self.device), step=th.full((), -1, dtype=th.long, device=self.device)
@@ -406,9 +416,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         """Before the optimiser steps of ``losses``: raise :class:`NonFiniteLossError` naming the step
         and the loss if one is not finite (every ``finite_check_freq`` steps, a host sync); in between,
         with guarded optimisers, record it on the device, which skips the updates (no sync)."""
-        if self.finite_check_freq == 0:
+        if self._check_every == 0:
             return
-        check_now = self._n_updates % self.finite_check_freq == 0
+        check_now = self._n_updates % self._check_every == 0
         if not check_now and self._nonfinite is None:
             return
         values = th.stack([loss.detach().float().reshape(()) for loss in losses.values()])

@@ -114,7 +114,9 @@ class CQL(OfflineAlgorithm):
         stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never). With the
         default fused Adam, the steps in between are guarded on the device without a host sync (a
         non-finite loss skips every update from its step on; the next check raises, naming it), so
-        on a GPU a larger value (e.g. the log interval) loses nothing
+        on a GPU a larger value loses nothing. ``None`` (default): every step on CPU, every 1000 (the
+        log interval) on other devices when the optimisers are fused Adam. With it the gradient steps
+        between checks and log dumps read nothing back to the host (``tests/test_cql.py``)
     :param policy_kwargs: additional arguments passed to the policy on creation
         (``net_arch``, ``n_critics``, ``activation_fn``, ``optimizer_class``, ``optimizer_kwargs``, ...).
         Adam, the default, runs fused (``fused=True``) unless ``optimizer_kwargs`` say otherwise
@@ -157,7 +159,7 @@ class CQL(OfflineAlgorithm):
         use_bf16: bool = False,
         compile: bool = False,
         critic_block_rows: int | None = None,
-        finite_check_freq: int = 1,
+        finite_check_freq: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,

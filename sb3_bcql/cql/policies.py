@@ -5,8 +5,11 @@ from __future__ import annotations
 import math
 
 import torch as th
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.sac.policies import SACPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.sac.policies import Actor, SACPolicy
+from torch.distributions import Normal
 
 from sb3_bcql.common.policies import NormalizedObservationMixin
 
@@ -28,12 +31,39 @@ class CQLPolicy(NormalizedObservationMixin, SACPolicy):
     kernel per parameter and step instead of about a dozen; the same update up to float rounding).
     ``optimizer_kwargs`` that name ``fused`` or ``foreach``, and other optimiser classes, are passed on
     unchanged.
+
+    The actor's squashed Gaussian is :class:`UncheckedSquashedDiagGaussian` (no per-step argument
+    validation, which reads tensors back to the host); with ``use_sde=True`` it is SB3's.
     """
 
     def __init__(self, *args, **kwargs):
         kwargs["optimizer_kwargs"] = fused_adam_kwargs(kwargs.get("optimizer_class"), kwargs.get("optimizer_kwargs"))
         super().__init__(*args, **kwargs)
         self._build_normalizer(self.observation_space)  # type: ignore[arg-type]
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> Actor:
+        actor = super().make_actor(features_extractor)
+        if type(actor.action_dist) is SquashedDiagGaussianDistribution:
+            dist = actor.action_dist
+            actor.action_dist = UncheckedSquashedDiagGaussian(dist.action_dim, dist.epsilon)  # type: ignore[assignment]
+        return actor
+
+
+class UncheckedSquashedDiagGaussian(SquashedDiagGaussianDistribution):
+    """SB3's ``SquashedDiagGaussianDistribution`` with ``torch.distributions``' argument validation off.
+
+    The validation checks the mean and the std of every new distribution, and every sample given to
+    ``log_prob``, with a ``bool()`` of a device tensor: on a GPU each check waits for the device,
+    four to six times per CQL step. The values are the same; a non-finite mean or std is caught by
+    the finite check of the losses instead (``finite_check_freq``).
+    """
+
+    def proba_distribution(  # type: ignore[override]
+        self, mean_actions: th.Tensor, log_std: th.Tensor
+    ) -> UncheckedSquashedDiagGaussian:
+        action_std = th.ones_like(mean_actions) * log_std.exp()
+        self.distribution = Normal(mean_actions, action_std, validate_args=False)
+        return self
 
 
 def fused_adam_kwargs(optimizer_class: type[th.optim.Optimizer] | None, optimizer_kwargs: dict | None) -> dict:
@@ -78,6 +108,7 @@ __all__ = [
     "BasePolicy",
     "CQLPolicy",
     "MlpPolicy",
+    "UncheckedSquashedDiagGaussian",
     "fused_adam_kwargs",
     "sample_squashed_gaussian",
     "stepped_parameters",
