@@ -8,7 +8,9 @@ bf16 + compile (the blocked critic, its default) and bf16 + compile with SB3's c
 compiled. Every measurement includes sampling the batch from the buffer. The modes are measured
 in interleaved rounds (the median reported), so that noise on this shared machine hits them alike.
 Also reports the fraction of the fp32 matmul ceiling each reaches: the FLOPs of a CQL step
-(counted below) divided by the step time and by the fp32 GEMM rate measured in this run.
+(counted below) divided by the step time and by the fp32 GEMM rate, the median over the rounds of
+that fraction. The GEMM (the step's dominant shape) is timed in every round beside the steps, so
+that each round's fraction uses the GEMM rate of its own moment.
 
 ``--keep-freed-memory`` re-runs the whole benchmark (d3rlpy included) in a child process with glibc
 told never to hand freed memory back to the OS (``MALLOC_MMAP_THRESHOLD_``,
@@ -24,7 +26,7 @@ page faults each step pays. Results go to ``throughput_isolated.md``.
 
 ``--device cuda`` measures the same modes on a GPU (results to ``throughput_cuda.md``; d3rlpy on the
 same GPU; CUDA synchronised around every timed round; our models check finiteness every 1000 steps,
-the device-side guard in between, so that no step waits for the host).
+their default there, with the device-side guard in between, so that no step waits for the host).
 
 Run: ``python benchmarks/bench_throughput.py [--steps 60] [--rounds 5] [--threads 2] [--keep-freed-memory]
 [--isolate] [--device cuda]``.
@@ -68,18 +70,16 @@ def synchronize(device: str) -> None:
         th.cuda.synchronize()
 
 
-def gemm_rate(hidden: int, device: str = "cpu") -> float:
-    """fp32 GFLOP/s of the step's dominant GEMM shape, measured now."""
+def gemm_step(hidden: int, device: str = "cpu"):  # type: ignore[no-untyped-def]
+    """One fp32 matmul of the step's dominant shape (all ``(1 + 3N) * B`` rows by a hidden layer),
+    timed in the rounds like a step, and its GFLOP."""
     a = th.randn((1 + 3 * N) * BATCH, hidden, device=device)
     b = th.randn(hidden, hidden, device=device)
-    for _ in range(5):
+
+    def step() -> None:
         a @ b
-    synchronize(device)
-    reps, start = 50, time.perf_counter()
-    for _ in range(reps):
-        a @ b
-    synchronize(device)
-    return 2 * a.shape[0] * hidden * hidden * reps / (time.perf_counter() - start) / 1e9
+
+    return step, 2 * a.shape[0] * hidden * hidden / 1e9
 
 
 def make_dataset(root: pathlib.Path, steps: int = 20_000):
@@ -179,14 +179,19 @@ MODES = {
     "bf16 compile, SB3 critic forward (compiled)": dict(bf16=True, compiled=True, block_rows=0),
 }
 PEER = "d3rlpy CQL"
+GEMM = "fp32 GEMM"
 
 
-def measure(dataset, modes: list[str], layers: int, args: argparse.Namespace) -> dict[str, list[float]]:  # type: ignore[no-untyped-def]
-    """Steps/s per round of d3rlpy and of ``modes`` on ``dataset``, interleaved in this process."""
+def measure(dataset, modes: list[str], layers: int, args: argparse.Namespace) -> tuple[dict, list[float]]:  # type: ignore[no-untyped-def]
+    """Steps/s per round of d3rlpy and of ``modes`` on ``dataset``, interleaved in this process, and
+    the fp32 GEMM rate (GFLOP/s) of each round."""
+    gemm, gemm_gflop = gemm_step(256, args.device)
     steps = {PEER: d3rlpy_step(dataset, 256, layers, args.device)}
     for name in modes:
         steps[name] = ours(dataset, 256, layers, device=args.device, **MODES[name])
-    return interleaved_rates(steps, args.rounds, args.steps, args.warmup, args.device)
+    steps[GEMM] = gemm
+    rates = interleaved_rates(steps, args.rounds, args.steps, args.warmup, args.device)
+    return rates, [rate * gemm_gflop for rate in rates.pop(GEMM)]
 
 
 def measure_isolated(layers: int, args: argparse.Namespace) -> dict[str, dict[str, list[float]]]:
@@ -205,14 +210,14 @@ def measure_isolated(layers: int, args: argparse.Namespace) -> dict[str, dict[st
 
 
 def table_rows(layers: int, rates: dict, peers: dict, gemms: dict) -> list[str]:
-    """Markdown rows; ``peers[name]``: the d3rlpy rates measured beside mode ``name``, ``gemms[name]``
-    the fp32 GEMM rate (GFLOP/s) measured in the same process."""
+    """Markdown rows; ``peers[name]``: the d3rlpy rates measured in the rounds of mode ``name``,
+    ``gemms[name]``: the fp32 GEMM rates (GFLOP/s) of the same rounds."""
     flops = cql_step_flops(256, layers)
     rows = []
     for name, values in rates.items():
         peer = np.asarray(peers[name])
         median = float(np.median(values))
-        fraction = median * flops / (gemms[name] * 1e9)
+        fraction = float(np.median(np.asarray(values) * flops / (np.asarray(gemms[name]) * 1e9)))
         # within a round the steps run back to back: the round's ratio cancels the machine's slower drift
         round_ratios = np.asarray(values) / peer
         rows.append(
@@ -220,9 +225,12 @@ def table_rows(layers: int, rates: dict, peers: dict, gemms: dict) -> list[str]:
             f"{np.median(round_ratios):.2f}x ({round_ratios.min():.2f}-{round_ratios.max():.2f}) | "
             f"{100 * fraction:.0f}% |"
         )
-    low, high = min(gemms.values()), max(gemms.values())
-    gemm = f"{low:.0f}" if round(low) == round(high) else f"{low:.0f}-{high:.0f}"
-    rows.append(f"| {layers}x256 | (fp32 GEMM {gemm} GFLOP/s; step {flops / 1e9:.1f} GFLOP) | | | | | |")
+    every_round = gemms[PEER]  # the d3rlpy row's rounds are every round
+    low, median, high = min(every_round), float(np.median(every_round)), max(every_round)
+    rows.append(
+        f"| {layers}x256 | (fp32 GEMM {median:.0f} GFLOP/s, rounds {low:.0f}-{high:.0f}; "
+        f"step {flops / 1e9:.1f} GFLOP) | | | | | |"
+    )
     return rows
 
 
@@ -258,10 +266,9 @@ def main() -> None:
     import logging
 
     logging.getLogger("d3rlpy").setLevel(logging.ERROR)
-    if args._child_mode:  # one mode of --isolate; the GEMM rate measured here, right after its rounds
+    if args._child_mode:  # one mode of --isolate
         dataset = make_dataset(pathlib.Path(tempfile.mkdtemp()))
-        rates = measure(dataset, [args._child_mode], args.hidden_layers[0], args)
-        gemm = gemm_rate(256, device)
+        rates, gemm = measure(dataset, [args._child_mode], args.hidden_layers[0], args)
         pathlib.Path(args._child_out).write_text(json.dumps({"rates": rates, "gemm_gflops": gemm}))
         return
     dataset = None if args.isolate else make_dataset(pathlib.Path(tempfile.mkdtemp()))  # one for every shape
@@ -273,11 +280,11 @@ def main() -> None:
             rates.update({name: child["rates"][name] for name, child in children.items()})
             peers = {PEER: rates[PEER], **{name: child["rates"][PEER] for name, child in children.items()}}
             gemms = {name: child["gemm_gflops"] for name, child in children.items()}
-            gemms[PEER] = float(np.median(list(gemms.values())))
+            gemms[PEER] = [g for child in children.values() for g in child["gemm_gflops"]]  # as rates[PEER]
         else:
-            rates = measure(dataset, list(MODES), layers, args)
+            rates, gemm = measure(dataset, list(MODES), layers, args)
             peers = dict.fromkeys(rates, rates[PEER])
-            gemms = dict.fromkeys(rates, gemm_rate(256, device))
+            gemms = dict.fromkeys(rates, gemm)
         rows += table_rows(layers, rates, peers, gemms)
         data[f"{layers}x256"] = {
             "rates": rates,
@@ -289,12 +296,12 @@ def main() -> None:
         [
             f"HalfCheetah shapes (obs {OBS}, act {ACT}), batch {BATCH}, {N} sampled actions per kind, 2 critics, "
             f"{args.threads} threads; {args.rounds} interleaved rounds of {args.steps} steps after {args.warmup} "
-            "warm-up steps; batch sampling included. Ceiling fractions use the medians. The rounds' ratios "
-            "compare each mode with the d3rlpy steps of the same round, which cancels most of the machine's drift. "
+            "warm-up steps; batch sampling included. The rounds' ratios compare each mode with the d3rlpy steps "
+            "of the same round, which cancels most of the machine's drift; so do the ceiling fractions, the "
+            "median over the rounds of steps/s x step FLOP / the fp32 GEMM rate timed in the same round. "
             + (
-                "Each mode ran in a process of its own beside its own d3rlpy, against which its ratios are "
-                "taken (the d3rlpy row pools all of them), and its ceiling fraction uses the GEMM rate measured "
-                "in that process (the d3rlpy row: their median). "
+                "Each mode ran in a process of its own beside its own d3rlpy and GEMM, against which its ratios "
+                "and fractions are taken (the d3rlpy row pools all of them). "
                 if args.isolate
                 else "All modes ran in one process. "
             )
