@@ -54,8 +54,9 @@ class UncheckedSquashedDiagGaussian(SquashedDiagGaussianDistribution):
 
     The validation checks the mean and the std of every new distribution, and every sample given to
     ``log_prob``, with a ``bool()`` of a device tensor: on a GPU each check waits for the device,
-    four to six times per CQL step. The values are the same; a non-finite mean or std is caught by
-    the finite check of the losses instead (``finite_check_freq``).
+    six times per CQL step (counted on CPU: mean and std of two distributions, two samples). The
+    values are the same; a non-finite mean or std is caught by the finite check of the losses instead
+    (``finite_check_freq``).
     """
 
     def proba_distribution(  # type: ignore[override]
