@@ -10,9 +10,11 @@ import minari
 import numpy as np
 import pytest
 from conftest import PENDULUM_REF
+from stable_baselines3 import SAC
 
 from sb3_bcql.common.data import load_transitions
 from sb3_bcql.datasets import build_datasets, default_dataset_id, env_short_name
+from sb3_bcql.datasets.builder import BEHAVIOR_CACHE
 
 
 def test_names():
@@ -55,6 +57,34 @@ def test_sac_levels(minari_root):
     low, high = medium.storage.metadata["ref_min_score"], medium.storage.metadata["ref_max_score"]
     assert low < -500  # a random policy on Pendulum scores around -1200
     assert np.isfinite(high)
+
+
+def test_a_later_build_reuses_the_behaviour_learner(minari_root, monkeypatch):
+    recipe = dict(
+        n_steps=200, sac_timesteps=500, eval_episodes=1, sac_kwargs=dict(policy_kwargs=dict(net_arch=[16, 16])),
+        progress=False,
+    )  # fmt: skip
+    first = build_datasets("Pendulum-v1", ["medium"], namespace="reuse", **recipe)["medium"]
+    kept = [p.name for p in (minari_root / BEHAVIOR_CACHE).iterdir() if p.name.startswith("Pendulum-v1-sac500-")]
+    assert len(kept) == 1 and not kept[0].endswith(".partial")
+    assert not any(BEHAVIOR_CACHE in dataset_id for dataset_id in minari.list_local_datasets())  # Minari skips it
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("SAC trained again")
+
+    monkeypatch.setattr(SAC, "learn", no_training)
+    later = build_datasets("Pendulum-v1", ["medium-replay", "expert"], namespace="reuse", **recipe)
+    for dataset in later.values():  # the same behaviour learner: the same returns and checkpoint
+        assert dataset.storage.metadata["ref_min_score"] == first.storage.metadata["ref_min_score"]
+        assert dataset.storage.metadata["ref_max_score"] == first.storage.metadata["ref_max_score"]
+    description = first.storage.metadata["description"]
+    checkpoint = int(description.split("medium checkpoint at step ")[1].split()[0])
+    assert later["medium-replay"].total_steps == checkpoint and later["expert"].total_steps == 200
+    assert later["expert"].storage.metadata["description"].endswith(description.split("built by sb3_bcql.")[1])
+    with pytest.raises(AssertionError, match="SAC trained again"):  # another recipe: another learner
+        build_datasets("Pendulum-v1", ["medium"], namespace="reuse-other", **{**recipe, "sac_timesteps": 400})
+    with pytest.raises(AssertionError, match="SAC trained again"):
+        build_datasets("Pendulum-v1", ["medium"], namespace="reuse-fresh", reuse_behavior=False, **recipe)
 
 
 def test_builds_are_reproducible(minari_root):

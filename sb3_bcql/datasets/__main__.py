@@ -46,6 +46,11 @@ def main(argv: list[str] | None = None) -> None:
         help="expert return for the normalised score",
     )
     build.add_argument("--overwrite", action="store_true", help="replace datasets that exist")
+    build.add_argument(
+        "--no-reuse-behavior",
+        action="store_true",
+        help="train the SAC behaviour learner afresh and keep nothing (default: keep it and reuse it)",
+    )
     build.add_argument("--quiet", action="store_true", help="no progress bars")
 
     imp = sub.add_parser("import-d4rl", help="convert a D4RL-format hdf5 file into a Minari dataset")
@@ -71,6 +76,7 @@ def main(argv: list[str] | None = None) -> None:
             behavior_policy=args.behavior_policy,
             ref_scores=_ref(args),
             overwrite=args.overwrite,
+            reuse_behavior=not args.no_reuse_behavior,
             progress=not args.quiet,
         )
         for dataset in built.values():

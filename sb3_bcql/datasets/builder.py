@@ -11,6 +11,9 @@ The recipes follow D4RL's MuJoCo datasets, with SB3's SAC as the behaviour learn
 
 from __future__ import annotations
 
+import copy
+import hashlib
+import json
 import pathlib
 import re
 import shutil
@@ -44,6 +47,9 @@ D4RL_REF_SCORES = {
 KNOWN_MAX_RETURNS = {"invertedpendulum": 1000.0}
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+#: the folder under ``MINARI_DATASETS_PATH`` that keeps trained behaviour learners (hidden: Minari skips it)
+BEHAVIOR_CACHE = ".sb3_bcql_behavior"
 
 
 def env_short_name(env_id: str) -> str:
@@ -226,7 +232,7 @@ def train_behavior(
     random_ret = random_return(eval_env, seed, eval_episodes)
     eval_freq = eval_freq or max(sac_timesteps // 20, 1)
     kwargs = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
-    kwargs.update(sac_kwargs or {})
+    kwargs.update(copy.deepcopy(sac_kwargs or {}))  # SAC adds keys to policy_kwargs: keep the caller's intact
     agent = SAC("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
     checkpoints = _CheckpointReturns(eval_env, eval_freq, eval_episodes, seed + 20_000)
     agent.learn(sac_timesteps, callback=checkpoints, progress_bar=progress)
@@ -244,6 +250,59 @@ def train_behavior(
         medium_step=step,
         replay=agent.replay_buffer,
         log=[(s, r) for s, r, _ in checkpoints.checkpoints],
+    )
+
+
+def behavior_cache_dir(
+    env_id: str, sac_timesteps: int, seed: int, eval_episodes: int, sac_kwargs: dict | None
+) -> pathlib.Path:
+    """The folder that keeps the behaviour learner of one recipe, under ``MINARI_DATASETS_PATH``: its
+    name holds everything that changes the training (a hash of ``sac_kwargs`` and ``eval_episodes``)."""
+    recipe = repr((eval_episodes, sorted((sac_kwargs or {}).items())))
+    digest = hashlib.sha256(recipe.encode()).hexdigest()[:12]
+    name = f"{env_id}-sac{sac_timesteps}-seed{seed}-{digest}"
+    return pathlib.Path(minari.storage.get_dataset_path()) / BEHAVIOR_CACHE / name
+
+
+def save_behavior(behavior: BehaviorAgents, folder: pathlib.Path) -> None:
+    """Keep ``behavior`` in ``folder``: the expert and the medium checkpoint as SB3 saves, SAC's replay
+    buffer, the returns. Written to a temporary folder first, so that an interrupted save leaves nothing
+    :func:`load_behavior` would take."""
+    assert behavior.medium is not None and behavior.replay is not None
+    partial = folder.with_name(folder.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    behavior.expert.save(partial / "expert")
+    behavior.medium.save(partial / "medium")
+    behavior.expert.save_replay_buffer(partial / "replay")
+    returns = dict(
+        random_return=behavior.random_return,
+        expert_return=behavior.expert_return,
+        medium_return=behavior.medium_return,
+        medium_step=behavior.medium_step,
+        log=behavior.log,
+    )
+    (partial / "returns.json").write_text(json.dumps(returns))
+    shutil.rmtree(folder, ignore_errors=True)
+    partial.rename(folder)
+
+
+def load_behavior(folder: pathlib.Path) -> BehaviorAgents | None:
+    """The behaviour learner :func:`save_behavior` kept in ``folder``, or ``None`` if there is none."""
+    if not (folder / "returns.json").exists():
+        return None
+    returns = json.loads((folder / "returns.json").read_text())
+    expert = SAC.load(folder / "expert", device="cpu")
+    expert.load_replay_buffer(folder / "replay")
+    return BehaviorAgents(
+        expert=expert,
+        random_return=returns["random_return"],
+        expert_return=returns["expert_return"],
+        medium=SAC.load(folder / "medium", device="cpu"),
+        medium_return=returns["medium_return"],
+        medium_step=returns["medium_step"],
+        replay=expert.replay_buffer,
+        log=[(step, ret) for step, ret in returns["log"]],
     )
 
 
@@ -278,6 +337,7 @@ def build_datasets(
     sac_kwargs: dict | None = None,
     eval_episodes: int = 5,
     overwrite: bool = False,
+    reuse_behavior: bool = True,
     progress: bool = True,
 ) -> dict[str, MinariDataset]:
     """Build D4RL-style Minari datasets for a Box-action Gymnasium env, under ``MINARI_DATASETS_PATH``.
@@ -298,6 +358,11 @@ def build_datasets(
     :param sac_kwargs: extra arguments for SB3's ``SAC``
     :param eval_episodes: episodes per return measurement
     :param overwrite: replace datasets that already exist (otherwise they are an error)
+    :param reuse_behavior: keep the trained SAC behaviour learner (the expert, the medium checkpoint,
+        SAC's replay buffer and the returns; about 110 MB for Hopper at 1M steps, mostly the buffer)
+        under ``MINARI_DATASETS_PATH/.sb3_bcql_behavior/`` and take it from there when a later call has
+        the same recipe (env, ``sac_timesteps``, ``seed``, ``eval_episodes``, ``sac_kwargs``): building
+        more levels later skips the SAC training. ``False``: train afresh and keep nothing
     :param progress: show progress bars
     :return: the built datasets by level
     """
@@ -327,14 +392,21 @@ def build_datasets(
     )
     behavior = None
     if needs_sac:
-        behavior = train_behavior(
-            env_id,
-            sac_timesteps,
-            seed,
-            eval_episodes=eval_episodes,
-            sac_kwargs=sac_kwargs,
-            progress=progress,
-        )
+        cache = behavior_cache_dir(env_id, sac_timesteps, seed, eval_episodes, sac_kwargs)
+        behavior = load_behavior(cache) if reuse_behavior else None
+        if behavior is not None and progress:
+            print(f"Reusing the SAC behaviour learner kept in {cache}")
+        if behavior is None:
+            behavior = train_behavior(
+                env_id,
+                sac_timesteps,
+                seed,
+                eval_episodes=eval_episodes,
+                sac_kwargs=sac_kwargs,
+                progress=progress,
+            )
+            if reuse_behavior:
+                save_behavior(behavior, cache)
     expert = behavior.expert if behavior is not None else None
     if behavior_policy is not None:
         expert = behavior_policy if isinstance(behavior_policy, BaseAlgorithm) else load_agent(behavior_policy)
@@ -357,11 +429,11 @@ def build_datasets(
     def rollout(policy: PolicyFn, steps: int, offset: int, desc: str) -> list[EpisodeBuffer]:
         return collect_episodes(env, policy, steps, seed=seed + offset, desc=desc, progress=progress)
 
-    cache: dict[str, list[EpisodeBuffer]] = {}
+    collected: dict[str, list[EpisodeBuffer]] = {}
 
     def episodes_of(level: str) -> list[EpisodeBuffer]:
-        if level in cache:
-            return cache[level]
+        if level in collected:
+            return collected[level]
         if level == "random":
             eps = rollout(random_policy(env, seed + 1), n_steps, 1, "random")
         elif level == "expert":
@@ -376,7 +448,7 @@ def build_datasets(
         else:  # medium-expert
             eps = [*episodes_of("medium"), *episodes_of("expert")]
             eps = [_renumber(e, i) for i, e in enumerate(eps)]
-        cache[level] = eps
+        collected[level] = eps
         return eps
 
     built = {}
