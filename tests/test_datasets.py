@@ -14,7 +14,7 @@ from stable_baselines3 import SAC
 
 from sb3_bcql.common.data import load_transitions
 from sb3_bcql.datasets import build_datasets, default_dataset_id, env_short_name
-from sb3_bcql.datasets.builder import BEHAVIOR_CACHE
+from sb3_bcql.datasets.builder import BEHAVIOR_CACHE, load_behavior
 
 
 def test_names():
@@ -85,6 +85,11 @@ def test_a_later_build_reuses_the_behaviour_learner(minari_root, monkeypatch):
         build_datasets("Pendulum-v1", ["medium"], namespace="reuse-other", **{**recipe, "sac_timesteps": 400})
     with pytest.raises(AssertionError, match="SAC trained again"):
         build_datasets("Pendulum-v1", ["medium"], namespace="reuse-fresh", reuse_behavior=False, **recipe)
+    monkeypatch.undo()
+    (minari_root / BEHAVIOR_CACHE / kept[0] / "expert.zip").write_bytes(b"damaged")
+    with pytest.warns(UserWarning, match="could not be loaded"):  # a damaged save is trained again, then replaced
+        build_datasets("Pendulum-v1", ["medium"], namespace="reuse-damaged", **recipe)
+    assert load_behavior(minari_root / BEHAVIOR_CACHE / kept[0]) is not None
 
 
 def test_builds_are_reproducible(minari_root):

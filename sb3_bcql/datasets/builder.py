@@ -291,14 +291,20 @@ def load_behavior(folder: pathlib.Path) -> BehaviorAgents | None:
     """The behaviour learner :func:`save_behavior` kept in ``folder``, or ``None`` if there is none."""
     if not (folder / "returns.json").exists():
         return None
-    returns = json.loads((folder / "returns.json").read_text())
-    expert = SAC.load(folder / "expert", device="cpu")
-    expert.load_replay_buffer(folder / "replay")
+    try:
+        returns = json.loads((folder / "returns.json").read_text())
+        expert = SAC.load(folder / "expert", device="cpu")
+        expert.load_replay_buffer(folder / "replay")
+        medium = SAC.load(folder / "medium", device="cpu")
+    except Exception as error:  # noqa: BLE001 - a damaged or incompatible save: train again
+        message = f"The behaviour learner kept in {folder} could not be loaded ({error}); training it again."
+        warnings.warn(message, stacklevel=3)
+        return None
     return BehaviorAgents(
         expert=expert,
         random_return=returns["random_return"],
         expert_return=returns["expert_return"],
-        medium=SAC.load(folder / "medium", device="cpu"),
+        medium=medium,
         medium_return=returns["medium_return"],
         medium_step=returns["medium_step"],
         replay=expert.replay_buffer,
@@ -357,7 +363,8 @@ def build_datasets(
         return for InvertedPendulum, measured random and expert (SAC) returns otherwise
     :param sac_kwargs: extra arguments for SB3's ``SAC``
     :param eval_episodes: episodes per return measurement
-    :param overwrite: replace datasets that already exist (otherwise they are an error)
+    :param overwrite: replace datasets that already exist (otherwise they are an error); a kept
+        behaviour learner is still reused (see ``reuse_behavior``)
     :param reuse_behavior: keep the trained SAC behaviour learner (the expert, the medium checkpoint,
         SAC's replay buffer and the returns; about 110 MB for Hopper at 1M steps, mostly the buffer)
         under ``MINARI_DATASETS_PATH/.sb3_bcql_behavior/`` and take it from there when a later call has
