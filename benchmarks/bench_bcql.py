@@ -3,9 +3,10 @@
 HalfCheetah shapes (obs 17, act 6), 2x256 networks, batch 256, 10 sampled actions; BCQL with
 lambda = 1 and the sampled entropy estimate (1 action per boundary state). The reference policy
 is an (untrained) CQL of the same shapes: its weights do not change the cost. Interleaved rounds,
-best kept; batch sampling included. Then ``K`` generator steps (``BoundaryStateGenerator``, 2x256).
+the median and the best reported; batch sampling included. Then ``K`` generator steps
+(``BoundaryStateGenerator``, 2x256).
 
-Run: ``python benchmarks/bench_bcql.py [--steps 60] [--rounds 3] [--generator-steps 5000]``.
+Run: ``python benchmarks/bench_bcql.py [--steps 60] [--rounds 7] [--generator-steps 5000]``.
 """
 
 from __future__ import annotations
