@@ -50,6 +50,8 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 #: the folder under ``MINARI_DATASETS_PATH`` that keeps trained behaviour learners (hidden: Minari skips it)
 BEHAVIOR_CACHE = ".sb3_bcql_behavior"
+#: the ``BehaviorAgents`` fields kept as JSON beside the saved agents
+KEPT_RETURNS = ("random_return", "expert_return", "medium_return", "medium_step", "log")
 
 
 def env_short_name(env_id: str) -> str:
@@ -275,13 +277,7 @@ def save_behavior(behavior: BehaviorAgents, folder: pathlib.Path) -> None:
     behavior.expert.save(partial / "expert")
     behavior.medium.save(partial / "medium")
     behavior.expert.save_replay_buffer(partial / "replay")
-    returns = dict(
-        random_return=behavior.random_return,
-        expert_return=behavior.expert_return,
-        medium_return=behavior.medium_return,
-        medium_step=behavior.medium_step,
-        log=behavior.log,
-    )
+    returns = {name: getattr(behavior, name) for name in KEPT_RETURNS}
     (partial / "returns.json").write_text(json.dumps(returns))
     shutil.rmtree(folder, ignore_errors=True)
     partial.rename(folder)
@@ -296,20 +292,12 @@ def load_behavior(folder: pathlib.Path) -> BehaviorAgents | None:
         expert = SAC.load(folder / "expert", device="cpu")
         expert.load_replay_buffer(folder / "replay")
         medium = SAC.load(folder / "medium", device="cpu")
+        returns["log"] = [(step, ret) for step, ret in returns["log"]]  # JSON gave lists
+        return BehaviorAgents(expert=expert, medium=medium, replay=expert.replay_buffer, **returns)
     except Exception as error:  # noqa: BLE001 - a damaged or incompatible save: train again
         message = f"The behaviour learner kept in {folder} could not be loaded ({error}); training it again."
         warnings.warn(message, stacklevel=3)
         return None
-    return BehaviorAgents(
-        expert=expert,
-        random_return=returns["random_return"],
-        expert_return=returns["expert_return"],
-        medium=medium,
-        medium_return=returns["medium_return"],
-        medium_step=returns["medium_step"],
-        replay=expert.replay_buffer,
-        log=[(step, ret) for step, ret in returns["log"]],
-    )
 
 
 def load_agent(path: str | pathlib.Path) -> BaseAlgorithm:
