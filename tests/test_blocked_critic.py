@@ -15,6 +15,7 @@ from sb3_bcql.cql.blocked_critic import (
     _BlockedMLPQ,
     _relu_,
     _relu_backward_,
+    activation_row_width,
     blocked_q_values,
     cache_sized_block_rows,
     first_layer_inputs,
@@ -87,12 +88,13 @@ def test_gradients_pass_gradcheck_in_float64():
     assert th.autograd.gradcheck(q, (obs, actions, *params))
 
 
-def test_bf16_errs_no_more_than_sb3_under_autocast():
-    critic = make_critic([64, 64])
+@pytest.mark.parametrize(("net_arch", "block_rows"), [([64, 64], 3 * N_OBS), ([16, 8, 12], 2 * N_OBS), ([16], 1000)])
+def test_bf16_errs_no_more_than_sb3_under_autocast(net_arch, block_rows):
+    critic = make_critic(net_arch)
     obs, actions, weights = inputs()
-    fp32 = blocked_q_values(critic, obs, actions, 3 * N_OBS)
+    fp32 = blocked_q_values(critic, obs, actions, block_rows)
     fp32_grads = gradients(critic, obs, actions, fp32, weights)
-    bf16 = blocked_q_values(critic, obs, actions, 3 * N_OBS, th.bfloat16)
+    bf16 = blocked_q_values(critic, obs, actions, block_rows, th.bfloat16)
     bf16_grads = gradients(critic, obs, actions, bf16, weights)
     with th.autocast("cpu", dtype=th.bfloat16):
         autocast = sb3_values(critic, obs, actions).float()
@@ -122,6 +124,23 @@ def test_16_bit_relu_on_the_bits_is_relu(dtype):
     expected = th.where(relu.float() > 0, grad.float(), 0.0).to(dtype)
     assert th.equal(_relu_backward_(grad.clone(), relu), expected)
     assert (expected == 0).any() and (expected != 0).any()
+
+
+def test_bf16_rows_end_in_the_bias_column_and_padding():
+    """In bf16 a hidden row is [h, 1, 0, ...], a multiple of 32 values; the forward writes only h."""
+    assert [activation_row_width(w, th.bfloat16) for w in (8, 31, 32, 256)] == [32, 32, 64, 288]
+    assert activation_row_width(256, th.float32) == 256
+    critic = make_critic([16, 40])
+    obs, actions, weights = inputs()
+    workspace: dict = {}
+    for _ in range(2):  # the second call writes into the first call's buffers
+        values = blocked_q_values(critic, obs, actions, 2 * N_OBS, th.bfloat16, workspace)
+        (values * weights).sum().backward()
+    activations = [t for (key, _, _), tensors in workspace.items() if key in (0, 1) for t in tensors]
+    assert [t.shape[-1] for t in activations] == [32, 64] * 2
+    for hidden, width in zip(activations, [16, 40] * 2, strict=True):
+        assert (hidden[..., width] == 1).all() and (hidden[..., width + 1 :] == 0).all()
+        assert (hidden[..., :width] > 0).any() and (hidden[..., :width] >= 0).all()
 
 
 def test_bf16_takes_no_fresh_memory_per_call():

@@ -16,10 +16,17 @@ Two more savings use the structure of SB3's critic ``Q(s, a) = MLP([s, a])``:
   inputs ``[s, a, 1]``, and the input gradient (the data and sampled actions need none) is skipped.
 
 In bf16, where PyTorch's elementwise CPU kernels are slow (an elementwise pass over a block costs
-about as much as its matmul), the first layer is one matmul on the rows' ``[s, a, 1]``, the bias
-adds ride in the matmuls (``addmm``) and the ReLU and its backward run on the activations' bits
-read as int16, where they are integer comparisons (:func:`_relu_`). Every activation is written
-into the caller's workspace: nothing large is allocated per step.
+about as much as its matmul), the biases ride in the matmuls: every layer's input rows end in a
+column of ones, ``[s, a, 1]`` for the first layer and ``[h, 1, 0, ...]`` for the others, so one
+matmul with ``[W, b]`` gives a layer's output and one with the rows gives its weight and bias
+gradients together (no bias copy, no bias-gradient sum). The hidden activations' rows are padded
+with zeros to a multiple of 32 values (288 at 256 units), the width AMX's bf16 tiles take (in a
+one-off script rows of 288 ran faster than rows of 257). Against ``addmm`` with a separate bias
+and a bias-gradient sum, two critics' forward and backward on 7936 rows of HalfCheetah shapes ran
+1.01x-1.05x faster (2x256 and 3x256 hidden, medians of 31 paired rounds, four runs). The ReLU and its
+backward run on the activations' bits read as int16, where they are integer comparisons
+(:func:`_relu_`). Every activation is written into the caller's workspace: nothing large is
+allocated per step.
 
 The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to
 float rounding (``tests/test_blocked_critic.py``).
@@ -94,7 +101,8 @@ def blocked_q_values(
     for index, q_net in enumerate(critic.q_networks):
         linears = list(q_net)[::2]  # a list slice: slicing the Sequential would build a new module each step
         widths = [layer.out_features for layer in linears[:-1]]
-        hidden = _buffers(workspace, index, [(n_samples, n_obs, w) for w in widths], compute_dtype, obs.device)
+        stored = [activation_row_width(w, compute_dtype) for w in widths]
+        hidden = _buffers(workspace, index, [(n_samples, n_obs, w) for w in stored], compute_dtype, obs.device, widths)
         rows = min(block_samples, n_samples) * n_obs
         scratch = _buffers(workspace, ("grad", index), [(rows, w) for w in widths], compute_dtype, obs.device)
         params = [p for layer in linears for p in (layer.weight, layer.bias)]
@@ -110,18 +118,43 @@ def first_layer_inputs(obs: th.Tensor, actions: th.Tensor, dtype: th.dtype) -> t
     return th.cat([obs.to(dtype).expand(n_samples, -1, -1), actions.to(dtype), ones], dim=2)
 
 
+def activation_row_width(width: int, dtype: th.dtype) -> int:
+    """How many values a row of a hidden layer of ``width`` units takes in the activations: ``width`` in
+    fp32; in 16-bit dtypes the ``width`` values, a 1 (for the next layer's bias) and zeros up to a
+    multiple of 32 (see the module docstring)."""
+    if dtype.itemsize > 2:
+        return width
+    return -(-(width + 1) // 32) * 32
+
+
 def _buffers(
-    workspace: dict | None, key: object, shapes: list[tuple[int, ...]], dtype: th.dtype, device: th.device
+    workspace: dict | None,
+    key: object,
+    shapes: list[tuple[int, ...]],
+    dtype: th.dtype,
+    device: th.device,
+    widths: list[int] | None = None,
 ) -> list[th.Tensor]:
     """Tensors of ``shapes`` for ``key`` (a Q-network's activations or scratch): from ``workspace`` when
-    they fit."""
+    they fit. With ``widths``, a new tensor wider than its width gets a column of ones at ``width`` and
+    zeros after it, which the forward never overwrites."""
     key = (key, dtype, device)
     buffers = None if workspace is None else workspace.get(key)
     if buffers is None or [tuple(b.shape) for b in buffers] != shapes:
         buffers = [th.empty(shape, dtype=dtype, device=device) for shape in shapes]
+        for buffer, width in zip(buffers, widths, strict=True) if widths is not None else ():
+            if buffer.shape[-1] > width:
+                buffer[..., width:] = 0
+                buffer[..., width] = 1
         if workspace is not None:
             workspace[key] = buffers
     return buffers
+
+
+def _with_bias_column(weight: th.Tensor, bias: th.Tensor, row_width: int) -> th.Tensor:
+    """``[W, b, 0, ...]``, ``row_width`` columns: the layer on input rows ``[h, 1, 0, ...]`` in one matmul."""
+    padding = weight.new_zeros(weight.shape[0], row_width - weight.shape[1] - 1)
+    return th.cat([weight, bias.unsqueeze(1), padding], dim=1)
 
 
 def _relu_(x: th.Tensor) -> th.Tensor:
@@ -150,16 +183,17 @@ def _relu_backward_(grad: th.Tensor, output: th.Tensor) -> th.Tensor:
 class _BlockedMLPQ(th.autograd.Function):
     """One Q-network ``Linear, ReLU, ..., Linear(., 1)`` on ``[s_b, a_kb]`` for all ``k, b``.
 
-    ``hidden``: the tensors ``(K, B, H_l)`` the activations are written into; ``scratch``: ``(rows, H_l)``
-    tensors for the backward's gradients at the hidden layers, one block at a time.
+    ``hidden``: the tensors ``(K, B, R_l)`` the activations are written into (``R_l``: see
+    :func:`activation_row_width`); ``scratch``: ``(rows, H_l)`` tensors for the backward's gradients at
+    the hidden layers, one block at a time.
 
-    Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))`` (in 16-bit dtypes
-    ``relu([W_s, W_a, b_0] [s, a, 1])``, one matmul: there an elementwise pass costs more than the
-    first layer's small matmul), ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``.
+    Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))``,
+    ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``. In 16-bit dtypes every layer is one
+    matmul with ``[W_l, b_l, 0]`` on rows that end in ``[1, 0, ...]``: ``[s, a, 1]`` for the first.
     Backward, per block: ``g_L = dq``; for ``l = L..1``: ``dW_l += g_l^T h_(l-1)``,
-    ``db_l += sum g_l``, ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then
-    ``[dW_s, dW_a, db_0] += g_0^T [s, a, 1]``, ``da = g_0 W_a`` and (for ``ds = G W_s``)
-    ``G += sum_k g_0`` per state.
+    ``db_l += sum g_l`` (16-bit: both in ``[dW_l, db_l, 0] += g_l^T [h_(l-1), 1, 0]``),
+    ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then ``[dW_s, dW_a, db_0] += g_0^T [s, a, 1]``,
+    ``da = g_0 W_a`` and (for ``ds = G W_s``) ``G += sum_k g_0`` per state.
     """
 
     @staticmethod
@@ -168,32 +202,40 @@ class _BlockedMLPQ(th.autograd.Function):
         dtype = dtype or param_dtype
         n_samples, n_obs, _ = actions.shape
         state_dim = obs.shape[1]
-        by_state = dtype.itemsize > 2  # the first layer's state part once per state (see the class docstring)
+        by_state = dtype.itemsize > 2  # fp32: the first layer's state part once per state, separate biases
         with th.autocast(obs.device.type, enabled=False):
             weights = [p.to(dtype) for p in params[0::2]]
             biases = [p.to(dtype) for p in params[1::2]]
+            widths = [w.shape[0] for w in weights[:-1]]
             q = first_inputs.new_empty(n_samples, n_obs)
             if by_state:
                 actions_c = actions.to(dtype).contiguous()
                 w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:].contiguous()
                 state_part = th.addmm(biases[0], obs.to(dtype), w_state.t())  # (B, H_0)
-            else:  # the bias as the weights' last column, for the rows' [s, a, 1]
-                w_first = th.cat([weights[0], biases[0].unsqueeze(1)], dim=1)
+            else:  # [W, b, 0]: the bias in the matmul, for input rows [x, 1, 0]
+                row_widths = [first_inputs.shape[2], *(h.shape[-1] for h in hidden)]
+                weights = [_with_bias_column(w, b, r) for w, b, r in zip(weights, biases, row_widths, strict=True)]
             for start in range(0, n_samples, block_samples):
                 block = slice(start, start + block_samples)
-                h = hidden[0][block]
                 if by_state:
+                    h = hidden[0][block]
                     th.mm(actions_c[block].flatten(0, 1), w_action.t(), out=h.flatten(0, 1))
-                    h.add_(state_part)
-                else:
-                    th.mm(first_inputs[block].flatten(0, 1), w_first.t(), out=h.flatten(0, 1))
-                h = _relu_(h).flatten(0, 1)
-                for layer in range(1, len(weights) - 1):
-                    out = hidden[layer][block].flatten(0, 1)
-                    h = _relu_(th.addmm(biases[layer], h, weights[layer].t(), out=out))
-                th.addmm(biases[-1], h, weights[-1].t(), out=q[block].reshape(-1, 1))
+                    h = _relu_(h.add_(state_part)).flatten(0, 1)
+                    for layer in range(1, len(weights) - 1):
+                        out = hidden[layer][block].flatten(0, 1)
+                        h = _relu_(th.addmm(biases[layer], h, weights[layer].t(), out=out))
+                    th.addmm(biases[-1], h, weights[-1].t(), out=q[block].reshape(-1, 1))
+                else:  # relu on whole rows: the trailing 1 and 0s stay
+                    h = hidden[0][block].flatten(0, 1)
+                    th.mm(first_inputs[block].flatten(0, 1), weights[0].t(), out=h[:, : widths[0]])
+                    h = _relu_(h)
+                    for layer in range(1, len(weights) - 1):
+                        out = hidden[layer][block].flatten(0, 1)
+                        th.mm(h, weights[layer].t(), out=out[:, : widths[layer]])
+                        h = _relu_(out)
+                    th.mm(h, weights[-1].t(), out=q[block].reshape(-1, 1))
         ctx.save_for_backward(obs, actions, first_inputs, *hidden, *weights)
-        ctx.block_samples, ctx.param_dtype, ctx.scratch = block_samples, param_dtype, scratch
+        ctx.block_samples, ctx.param_dtype, ctx.scratch, ctx.widths = block_samples, param_dtype, scratch, widths
         return q.to(param_dtype)
 
     @staticmethod
@@ -201,18 +243,19 @@ class _BlockedMLPQ(th.autograd.Function):
         obs, actions, inputs, *rest = ctx.saved_tensors
         n_hidden = (len(rest) - 1) // 2  # the hidden activations, then the weights of all layers
         hidden, weights = rest[:n_hidden], rest[n_hidden:]
-        param_dtype, dtype = ctx.param_dtype, weights[0].dtype
+        param_dtype, dtype, widths = ctx.param_dtype, weights[0].dtype, ctx.widths
+        by_state = dtype.itemsize > 2
         n_samples, n_obs, _ = actions.shape
-        state_dim = obs.shape[1]
+        state_dim, action_dim = obs.shape[1], actions.shape[2]
         need_obs, need_actions = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
-        w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:]
+        w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim : state_dim + action_dim]
 
         def zeros(*shape: int) -> th.Tensor:
             return th.zeros(shape, dtype=param_dtype, device=obs.device)
 
-        # layers 1..L; the first layer's gradients are gathered in grad_first_t
+        # layers 1..L: in 16-bit [dW_l, db_l, 0] together, the shape of the weights with their bias column
         grad_w = [None, *(zeros(*w.shape) for w in weights[1:])]
-        grad_b = [None, *(zeros(w.shape[0]) for w in weights[1:])]
+        grad_b = [None, *(zeros(w.shape[0]) for w in weights[1:])] if by_state else None
         # the first layer's inputs [s, a, 1] by row: one matmul per block gives dW_s, dW_a and db_0
         # (accumulated transposed, (S + A + 1, H): twice as fast as (H, S + A + 1) here)
         grad_first_t = zeros(inputs.shape[2], weights[0].shape[0])
@@ -220,7 +263,7 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
-        ones_row = inputs.new_ones(1, rows) if dtype == param_dtype else None  # fp32 bias gradients
+        ones_row = inputs.new_ones(1, rows) if by_state else None  # fp32 bias gradients
 
         def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
             if dtype == param_dtype:
@@ -232,15 +275,14 @@ class _BlockedMLPQ(th.autograd.Function):
             block = slice(start, start + ctx.block_samples)
             g = grad_q[block].reshape(-1, 1)
             for layer in range(len(weights) - 1, 0, -1):
-                h_prev = hidden[layer - 1][block].flatten(0, 1)  # (rows, H_(l-1))
+                h_prev = hidden[layer - 1][block].flatten(0, 1)  # (rows, R_(l-1)): 16-bit rows end in [1, 0, ...]
                 accumulate(grad_w[layer], g.t(), h_prev)
                 if ones_row is not None:  # fp32: a (1, rows) @ g matmul beats g.sum(0) here
                     grad_b[layer].unsqueeze(0).addmm_(ones_row[:, : g.shape[0]], g)
-                else:  # bf16: the reverse (bf16 matrix-vector products are slow)
-                    grad_b[layer].add_(g.sum(0))
+                width = widths[layer - 1]
                 g_prev = ctx.scratch[layer - 1][: h_prev.shape[0]]
-                th.mm(g, weights[layer], out=g_prev)
-                _relu_backward_(g_prev, h_prev)
+                th.mm(g, weights[layer][:, :width], out=g_prev)
+                _relu_backward_(g_prev, h_prev[:, :width])
                 g = g_prev
             # g: gradient at the first layer's pre-activation, rows (k, b) of this block
             accumulate(grad_first_t, inputs[block].flatten(0, 1).t(), g)
@@ -249,7 +291,13 @@ class _BlockedMLPQ(th.autograd.Function):
             if grad_actions is not None:
                 grad_actions[block] = (g @ w_action).view(-1, n_obs, w_action.shape[1])
 
-        grad_w[0], grad_b[0] = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
+        grad_w[0], grad_b0 = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
+        if by_state:
+            grad_b = [grad_b0, *grad_b[1:]]
+        else:  # [dW, db, 0] of each layer after the first, on the units of the layer before it
+            aug = grad_w[1:]
+            grad_b = [grad_b0, *(g[:, width].clone() for g, width in zip(aug, widths, strict=True))]
+            grad_w = [grad_w[0], *(g[:, :width].contiguous() for g, width in zip(aug, widths, strict=True))]
         grad_obs = None if grad_state_part is None else grad_state_part @ w_state.to(param_dtype)
         grads = [g for pair in zip(grad_w, grad_b, strict=True) for g in pair]
         return grad_obs, grad_actions, None, None, None, None, None, *grads
