@@ -12,6 +12,7 @@ from host_syncs import HostSyncs
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import Logger
 from torch.distributions import Normal
+from torch.nn import functional as F
 
 from sb3_bcql import CQL, NonFiniteLossError
 from sb3_bcql.common.offline import DEVICE_CHECK_FREQ
@@ -218,6 +219,7 @@ def test_lagrange_and_max_backup_log_their_terms(pendulum_random, tmp_path):
 def test_bf16_matches_fp32_up_to_rounding(pendulum_random):
     fp32 = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
     bf16 = CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **TINY)
+    initial = {name: p.detach().clone() for name, p in fp32.critic.named_parameters()}
     batch = fp32.replay_buffer.sample(64)
     losses = {}
     for name, model in (("fp32", fp32), ("bf16", bf16)):
@@ -227,6 +229,13 @@ def test_bf16_matches_fp32_up_to_rounding(pendulum_random):
         model.train(1, 64)
         losses[name] = model._metric_sums["train/critic_loss"].item()
     assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.03)
+    # the critics' first Adam update, about +-lr per weight, points the same way in bf16 (the blocked critic's
+    # bf16 backward) as in fp32: measured cosines 0.75 (first layers' weights, whose smallest gradients flip
+    # sign under rounding) to 1.0 (the other layers)
+    for (name, p32), p16 in zip(fp32.critic.named_parameters(), bf16.critic.parameters(), strict=True):
+        step32, step16 = (p32 - initial[name]).flatten(), (p16 - initial[name]).flatten()
+        assert step16.abs().max() > 0
+        assert F.cosine_similarity(step32, step16, dim=0) > 0.6, name
 
 
 def test_compile_gives_the_updates_of_eager(pendulum_random):
