@@ -62,7 +62,8 @@ def cache_sized_block_rows(critic: ContinuousCritic, cache_bytes: int = 2**21, d
     ``cache_bytes`` (2 MiB, a core's L2 cache here): in fp32 2048 rows at 256 units, 8192 at 64; in
     bf16 twice as many. Measured for two 2x256 critics' forward and backward on 7936 rows of
     HalfCheetah shapes: in fp32 2048 and 4096 rows ran alike, 8192 2% and 1024 14% slower; in bf16
-    8192 rows (one block, 4 MiB) ran 16% faster than 4096 and 22% than 2048 (CQL's bf16 default)."""
+    8192 rows (one block, 4 MiB) ran 16% faster than 4096 and 22% than 2048 (CQL's bf16 default); with
+    the bias-column rows of 288 values, 6% faster than 4096 and 17% than 2048 (15 paired rounds)."""
     widest = max(layer.out_features for q_net in critic.q_networks for layer in list(q_net)[:-1:2])
     element_bytes = th.empty((), dtype=dtype).element_size()
     return max(1, cache_bytes // (element_bytes * widest))
