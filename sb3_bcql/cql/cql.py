@@ -98,7 +98,7 @@ class CQL(OfflineAlgorithm):
         ``critic_block_rows`` computes in bf16 as well). Off by default
     :param compile: ``torch.compile`` the actor and critic forwards (opt-in; the first steps compile).
         Meant for GPUs: on CPU, at 256 rows per pass, compiled code measured no faster than eager
-        (``benchmarks/bench_throughput.py``, fp32: 1-11% slower than the default on 2x256 in six runs).
+        (``benchmarks/bench_throughput.py``, fp32: 1-10% slower than the default on 2x256 in seven runs).
         Raises ``torch._dynamo.config.recompile_limit`` to at least 64: each model adds compiled variants
         of the same SB3 forwards, and past the limit (8) PyTorch would silently run them eagerly
     :param critic_block_rows: the critics' evaluation on the data and the ``3N`` sampled actions (the
