@@ -23,10 +23,10 @@ gradients together (no bias copy, no bias-gradient sum). The hidden activations'
 with zeros to a multiple of 32 values (288 at 256 units), the width AMX's bf16 tiles take (in a
 one-off script rows of 288 ran faster than rows of 257). Against ``addmm`` with a separate bias
 and a bias-gradient sum, two critics' forward and backward on 7936 rows of HalfCheetah shapes ran
-1.01x-1.05x faster (2x256 and 3x256 hidden, medians of 31 paired rounds, four runs). The ReLU and its
-backward run on the activations' bits read as int16, where they are integer comparisons
-(:func:`_relu_`). Every activation is written into the caller's workspace: nothing large is
-allocated per step.
+1.01x-1.05x faster (2x256 and 3x256 hidden, medians of 31 paired rounds, four runs of a one-off
+script). The ReLU and its backward run on the activations' bits read as int16, where they are
+integer comparisons (:func:`_relu_`). Every activation is written into the caller's workspace:
+nothing large is allocated per step.
 
 The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to
 float rounding (``tests/test_blocked_critic.py``).
@@ -63,7 +63,8 @@ def cache_sized_block_rows(critic: ContinuousCritic, cache_bytes: int = 2**21, d
     bf16 twice as many. Measured for two 2x256 critics' forward and backward on 7936 rows of
     HalfCheetah shapes: in fp32 2048 and 4096 rows ran alike, 8192 2% and 1024 14% slower; in bf16
     8192 rows (one block, 4 MiB) ran 16% faster than 4096 and 22% than 2048 (CQL's bf16 default); with
-    the bias-column rows of 288 values, 6% faster than 4096 and 17% than 2048 (15 paired rounds)."""
+    the bias-column rows of 288 values, 6% faster than 4096 and 17% than 2048 (15 paired rounds of a
+    one-off script)."""
     widest = max(layer.out_features for q_net in critic.q_networks for layer in list(q_net)[:-1:2])
     element_bytes = th.empty((), dtype=dtype).element_size()
     return max(1, cache_bytes // (element_bytes * widest))
@@ -143,7 +144,7 @@ def _buffers(
     buffers = None if workspace is None else workspace.get(key)
     if buffers is None or [tuple(b.shape) for b in buffers] != shapes:
         buffers = [th.empty(shape, dtype=dtype, device=device) for shape in shapes]
-        for buffer, width in zip(buffers, widths, strict=True) if widths is not None else ():
+        for buffer, width in zip(buffers, widths or [shape[-1] for shape in shapes], strict=True):
             if buffer.shape[-1] > width:
                 buffer[..., width:] = 0
                 buffer[..., width] = 1
@@ -292,13 +293,10 @@ class _BlockedMLPQ(th.autograd.Function):
             if grad_actions is not None:
                 grad_actions[block] = (g @ w_action).view(-1, n_obs, w_action.shape[1])
 
-        grad_w[0], grad_b0 = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
-        if by_state:
-            grad_b = [grad_b0, *grad_b[1:]]
-        else:  # [dW, db, 0] of each layer after the first, on the units of the layer before it
-            aug = grad_w[1:]
-            grad_b = [grad_b0, *(g[:, width].clone() for g, width in zip(aug, widths, strict=True))]
-            grad_w = [grad_w[0], *(g[:, :width].contiguous() for g, width in zip(aug, widths, strict=True))]
+        if not by_state:  # [dW, db, 0] of each layer after the first, on the units of the layer before it
+            grad_b = [None, *(g[:, width].clone() for g, width in zip(grad_w[1:], widths, strict=True))]
+            grad_w = [None, *(g[:, :width].contiguous() for g, width in zip(grad_w[1:], widths, strict=True))]
+        grad_w[0], grad_b[0] = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
         grad_obs = None if grad_state_part is None else grad_state_part @ w_state.to(param_dtype)
         grads = [g for pair in zip(grad_w, grad_b, strict=True) for g in pair]
         return grad_obs, grad_actions, None, None, None, None, None, *grads
