@@ -62,7 +62,9 @@ def run_ours(algo: str, dataset_id: str, args, seed: int, env_id: str, ref, refe
     return model, curve, time.perf_counter() - start
 
 
-def run_d3rlpy(dataset_id: str, args, seed: int, env_id: str, ref):  # type: ignore[no-untyped-def]
+def run_d3rlpy(dataset_id: str, args, seed: int, env_id: str, ref, normalize: bool = False):  # type: ignore[no-untyped-def]
+    """d3rlpy's CQL at its defaults; ``normalize``: with its ``StandardObservationScaler`` on the data's
+    observation mean and std (ours normalises by default, d3rlpy does not)."""
     import d3rlpy
     from d3rlpy.models.encoders import VectorEncoderFactory
 
@@ -73,8 +75,12 @@ def run_d3rlpy(dataset_id: str, args, seed: int, env_id: str, ref):  # type: ign
         data.step_observations, data.actions, data.rewards, data.terminations, timeouts=data.truncations
     )
     d3rlpy.seed(seed)
+    scaler = None
+    if normalize:
+        observations = np.asarray(data.step_observations)
+        scaler = d3rlpy.preprocessing.StandardObservationScaler(mean=observations.mean(0), std=observations.std(0))
     algo = d3rlpy.algos.CQLConfig(
-        batch_size=256, n_action_samples=10,
+        batch_size=256, n_action_samples=10, observation_scaler=scaler,
         actor_encoder_factory=VectorEncoderFactory(args.hidden),
         critic_encoder_factory=VectorEncoderFactory(args.hidden),
     ).create(device="cpu:0")  # fmt: skip
@@ -85,7 +91,7 @@ def run_d3rlpy(dataset_id: str, args, seed: int, env_id: str, ref):  # type: ign
             algo.update(mdp.sample_transition_batch(256))
         step += args.eval_every
         curve.append((step, evaluate(D3rlpyPolicy(algo), env_id, ref, args.eval_episodes, 1000 + seed)))
-        print(f"  d3rlpy seed {seed} step {step}: {curve[-1][1]:.1f}", flush=True)
+        print(f"  d3rlpy{'-norm' if normalize else ''} seed {seed} step {step}: {curve[-1][1]:.1f}", flush=True)
     return curve, time.perf_counter() - start
 
 
@@ -103,7 +109,13 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=5)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
-    parser.add_argument("--algos", nargs="+", default=["cql", "bcql", "d3rlpy"])
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=["cql", "bcql", "d3rlpy"],
+        choices=["cql", "bcql", "d3rlpy", "d3rlpy-norm"],
+        help="d3rlpy-norm: d3rlpy's CQL with observation normalisation",
+    )
     parser.add_argument("--generator-steps", type=int, default=5000)
     parser.add_argument("--boundary-weight", type=float, default=1.0)
     parser.add_argument("--beta", type=float, default=1.0, help="beta_G of the generator")
@@ -138,8 +150,8 @@ def main() -> None:
     for seed in args.seeds:
         cql_model = None
         for algo in args.algos:
-            if algo == "d3rlpy":
-                curve, seconds = run_d3rlpy(dataset_id, args, seed, args.env, ref)
+            if algo in ("d3rlpy", "d3rlpy-norm"):
+                curve, seconds = run_d3rlpy(dataset_id, args, seed, args.env, ref, normalize=algo == "d3rlpy-norm")
             elif algo == "bcql":
                 reference = cql_model if cql_model is not None else "cql"
                 _, curve, seconds = run_ours("bcql", dataset_id, args, seed, args.env, ref, reference)
@@ -185,7 +197,8 @@ def main() -> None:
             f"batch 256, 10 sampled actions, seeds {args.seeds}, {args.eval_episodes} evaluation episodes every "
             f"{args.eval_every} "
             f"steps. Each library at its defaults otherwise (ours: fixed alpha 5, observation normalisation; "
-            f"d3rlpy: conservative weight 5 with its Lagrange alpha, no normalisation). BCQL: lambda "
+            f"d3rlpy: conservative weight 5 with its Lagrange alpha, no normalisation; "
+            f"d3rlpy-norm: the same with its StandardObservationScaler on the data's mean and std). BCQL: lambda "
             f"{args.boundary_weight}, beta_G {args.beta}, K {args.generator_steps}, "
             "reference = the CQL of the same seed.",
             "",
