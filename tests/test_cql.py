@@ -257,6 +257,42 @@ def test_compile_gives_the_updates_of_eager(pendulum_random):
     assert th._dynamo.config.recompile_limit >= MIN_RECOMPILE_LIMIT
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(compile=True, compile_mode="fast"), "`compile_mode` must be None or one of"),
+        (dict(compile_mode="reduce-overhead"), "needs `compile=True`"),
+    ],
+)
+def test_bad_compile_mode_is_refused_before_any_work(pendulum_random, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        CQL("MlpPolicy", None, dataset=pendulum_random, **kwargs, **TINY)
+
+
+def test_compile_mode_reaches_torch_compile_and_keeps_the_updates(pendulum_random, monkeypatch):
+    modes = []
+    compile_ = th.compile
+
+    def recording_compile(fn, *args, **kwargs):
+        modes.append(kwargs.get("mode"))
+        return compile_(fn, *args, **kwargs)
+
+    monkeypatch.setattr(th, "compile", recording_compile)
+    options = {"eager": dict(), "reduce-overhead": dict(compile=True, compile_mode="reduce-overhead")}
+    models = {name: CQL("MlpPolicy", None, dataset=pendulum_random, **o, **TINY) for name, o in options.items()}
+    assert modes == ["reduce-overhead"] * 3  # the critic, the target critic and the actor
+    # CUDA graphs are recorded on GPUs only: on CPU the mode compiles as the default does
+    assert not models["reduce-overhead"]._cuda_graphs
+    batch = models["eager"].replay_buffer.sample(16)
+    for model in models.values():
+        model.replay_buffer.sample = lambda *_a, **_k: batch
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        th.manual_seed(0)
+        model.train(2, 16)
+    # measured: 1.2e-10, as for the default mode
+    assert (flat(models["eager"].policy) - flat(models["reduce-overhead"].policy)).abs().max().item() < 1e-6
+
+
 def test_net_arch_and_critics_from_policy_kwargs(pendulum_random):
     model = CQL(
         "MlpPolicy",

@@ -121,6 +121,7 @@ def train_cql(model: BCQL, n_steps: int, progress: bool = False) -> CQLPolicy:
         # the speed options: the same results up to float rounding, at the model's speed
         use_bf16=model.use_bf16,
         compile=model.compile,
+        compile_mode=getattr(model, "compile_mode", None),
         critic_block_rows=model.critic_block_rows,
         finite_check_freq=model.finite_check_freq,
         seed=None if model.seed is None else model.seed + 1,

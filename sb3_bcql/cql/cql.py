@@ -31,6 +31,10 @@ SelfCQL = TypeVar("SelfCQL", bound="CQL")
 
 #: ``compile=True`` raises ``torch._dynamo.config.recompile_limit`` to at least this (see ``_setup_model``)
 MIN_RECOMPILE_LIMIT = 64
+#: the values ``compile_mode`` takes (``torch.compile``'s ``mode``)
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
+#: the compile modes that record CUDA graphs on a GPU
+CUDA_GRAPH_COMPILE_MODES = ("reduce-overhead", "max-autotune")
 
 
 def default_block_rows(critic: ContinuousCritic, device: th.device, use_bf16: bool) -> int:
@@ -101,6 +105,12 @@ class CQL(OfflineAlgorithm):
         (``benchmarks/bench_throughput.py``, fp32: 1-10% slower than the default on 2x256 in seven runs).
         Raises ``torch._dynamo.config.recompile_limit`` to at least 64: each model adds compiled variants
         of the same SB3 forwards, and past the limit (8) PyTorch would silently run them eagerly
+    :param compile_mode: ``torch.compile``'s ``mode`` with ``compile=True`` (``None``: PyTorch's default).
+        ``"reduce-overhead"`` (and ``"max-autotune"``) record the compiled forwards and their backwards as
+        CUDA graphs on a GPU, replayed each step without per-kernel launches; each gradient step then
+        starts with ``torch.compiler.cudagraph_mark_step_begin()``. The gradient steps read nothing back
+        to the host between finite checks, which CUDA graphs need. On CPU these modes compile as the
+        default does. Not yet measured on a GPU (``benchmarks/bench_throughput.py --device cuda``)
     :param critic_block_rows: the critics' evaluation on the data and the ``3N`` sampled actions (the
         bulk of a step) runs in blocks of about this many rows, with a hand-written backward; each
         block's bias, ReLU and ReLU backward run on data its matmul has just written, and every
@@ -160,6 +170,7 @@ class CQL(OfflineAlgorithm):
         reward_bias: float = 0.0,
         use_bf16: bool = False,
         compile: bool = False,
+        compile_mode: str | None = None,
         critic_block_rows: int | None = None,
         finite_check_freq: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -179,6 +190,10 @@ class CQL(OfflineAlgorithm):
             raise ValueError(f"`target_update_interval` must be >= 1, got {target_update_interval}.")
         if critic_block_rows is not None and critic_block_rows < 0:
             raise ValueError(f"`critic_block_rows` must be >= 0 or None, got {critic_block_rows}.")
+        if compile_mode is not None and compile_mode not in COMPILE_MODES:
+            raise ValueError(f"`compile_mode` must be None or one of {COMPILE_MODES}, got {compile_mode!r}.")
+        if compile_mode is not None and not compile:
+            raise ValueError(f"`compile_mode={compile_mode!r}` needs `compile=True`: pass both, or neither.")
         if isinstance(ent_coef, (int, float)) and ent_coef < 0:
             raise ValueError(f"`ent_coef` must be >= 0 or 'auto', got {ent_coef}.")
         super().__init__(
@@ -214,6 +229,7 @@ class CQL(OfflineAlgorithm):
         self.backup_entropy = backup_entropy
         self.use_bf16 = use_bf16
         self.compile = compile
+        self.compile_mode = compile_mode
         self.critic_block_rows = critic_block_rows
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
@@ -255,14 +271,16 @@ class CQL(OfflineAlgorithm):
         self._critic_forward = self.critic.forward
         self._critic_target_forward = self.critic_target.forward
         self._actor_params = self.actor.get_action_dist_params
+        compile_mode = getattr(self, "compile_mode", None)  # absent from models saved before it existed
+        self._cuda_graphs = self.compile and compile_mode in CUDA_GRAPH_COMPILE_MODES and self.device.type == "cuda"
         if self.compile:
             # Every (architecture, grad mode, autocast dtype) of a model is one more compiled variant of SB3's
             # critic forward, the same function for all models. After `recompile_limit` (8) variants of one
             # function in a process PyTorch runs it eagerly for good, so a third model would silently lose compile.
             th._dynamo.config.recompile_limit = max(th._dynamo.config.recompile_limit, MIN_RECOMPILE_LIMIT)
-            self._critic_forward = th.compile(self.critic.forward)
-            self._critic_target_forward = th.compile(self.critic_target.forward)
-            self._actor_params = th.compile(self.actor.get_action_dist_params)
+            self._critic_forward = th.compile(self.critic.forward, mode=compile_mode)
+            self._critic_target_forward = th.compile(self.critic_target.forward, mode=compile_mode)
+            self._actor_params = th.compile(self.actor.get_action_dist_params, mode=compile_mode)
         block_rows = getattr(self, "critic_block_rows", None)  # absent from models saved before it existed
         if not supports_blocked_critic(self.critic):
             block_rows = 0
@@ -305,6 +323,8 @@ class CQL(OfflineAlgorithm):
         )
         n_obs = obs.shape[0]
         metrics: dict[str, th.Tensor] = {}
+        if self._cuda_graphs:  # the previous step's graph outputs are dead: their memory may be reused
+            th.compiler.cudagraph_mark_step_begin()
 
         # --- the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
         with self._autocast():
@@ -463,6 +483,7 @@ class CQL(OfflineAlgorithm):
             "_cql_alpha_tensor",
             "_block_rows",
             "_critic_workspace",
+            "_cuda_graphs",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
