@@ -59,8 +59,8 @@ class BCQL(CQL):
     :param reference_steps: training steps of a ``"cql"`` or ``"bc"`` reference
     :param reference_learning_rate: learning rate of the ``"bc"`` reference
     :param reference_kwargs: overrides for the ``"cql"`` reference (default: this model's CQL settings,
-        its speed options ``use_bf16``, ``compile``, ``compile_mode`` and ``critic_block_rows`` included). The reference
-        logs to this model's logger under ``reference/`` (``reference/train/critic_loss``, ...)
+        its speed options ``use_bf16``, ``compile``, ``compile_mode`` and ``critic_block_rows`` included).
+        The reference logs to this model's logger under ``reference/`` (``reference/train/critic_loss``, ...)
     :param boundary_weight: ``lambda`` of Eq. 6, the weight of the new policy's entropy at boundary
         states (paper default 1.0; 0 is plain CQL, paper Table 3)
     :param boundary_entropy_estimator: how ``H[pi(.|s_hat)]`` is estimated: ``"sampled"``
