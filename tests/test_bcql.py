@@ -192,6 +192,28 @@ def test_cql_reference_logs_under_its_own_prefix(pendulum_random):
     assert "train/critic_loss" in own_dump and not any(key.startswith("reference/train/") for key in own_dump)
 
 
+def test_cql_reference_takes_the_models_speed_options(pendulum_random, monkeypatch):
+    from sb3_bcql.bcql import reference
+
+    made = []
+
+    class RecordingCQL(CQL):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(reference, "CQL", RecordingCQL)
+    speed = dict(use_bf16=True, compile=True, compile_mode="reduce-overhead", critic_block_rows=64)
+    model = BCQL(
+        "MlpPolicy", None, dataset=pendulum_random, reference_policy="cql", reference_steps=2, generator_steps=2,
+        generator_kwargs=dict(net_arch=[16]), seed=0, **speed, **NETS,
+    )  # fmt: skip
+    model.fit_boundary_generator()
+    (ref,) = made
+    assert {name: getattr(ref, name) for name in speed} == speed
+    assert ref._block_rows == 64 and ref.num_timesteps == 2
+
+
 def test_gaussian_noise_generator_is_pluggable(pendulum_random):
     model = BCQL(
         "MlpPolicy", None, dataset=pendulum_random, generator_class=GaussianNoiseGenerator,
