@@ -197,10 +197,19 @@ def main() -> None:
             f"batch 256, 10 sampled actions, seeds {args.seeds}, {args.eval_episodes} evaluation episodes every "
             f"{args.eval_every} "
             f"steps. Each library at its defaults otherwise (ours: fixed alpha 5, observation normalisation; "
-            f"d3rlpy: conservative weight 5 with its Lagrange alpha, no normalisation; "
-            f"d3rlpy-norm: the same with its StandardObservationScaler on the data's mean and std). BCQL: lambda "
-            f"{args.boundary_weight}, beta_G {args.beta}, K {args.generator_steps}, "
-            "reference = the CQL of the same seed.",
+            f"d3rlpy: conservative weight 5 with its Lagrange alpha, no normalisation"
+            + (
+                "; d3rlpy-norm: the same with its StandardObservationScaler on the data's mean and std"
+                if "d3rlpy-norm" in args.algos
+                else ""
+            )
+            + ")."
+            + (
+                f" BCQL: lambda {args.boundary_weight}, beta_G {args.beta}, K {args.generator_steps}, "
+                "reference = the CQL of the same seed."
+                if "bcql" in args.algos
+                else ""
+            ),
             "",
             "| algorithm | final score (mean ± std) | best evaluation (mean ± std) | final per seed | s per run |",
             "|---|---|---|---|---|",
