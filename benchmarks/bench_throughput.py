@@ -247,7 +247,7 @@ def measure_isolated(layers: int, args: argparse.Namespace) -> dict[str, dict[st
     """Each mode in a fresh process of its own, with d3rlpy beside it: the modes' allocations do not
     shape one another's heap (glibc's dynamic mmap/trim thresholds follow a process's history)."""
     results = {}
-    for name in args.modes or CPU_MODES:
+    for name in args.modes:
         with tempfile.TemporaryDirectory() as tmp:
             out = pathlib.Path(tmp) / "rates.json"
             command = [sys.executable, __file__, "--_child-mode", name, "--_child-out", str(out)]
@@ -304,7 +304,7 @@ def main() -> None:
     if device.startswith("cuda") and not th.cuda.is_available():
         raise SystemExit("--device cuda: PyTorch sees no CUDA device here.")
     results_name = "throughput" if device == "cpu" else f"throughput_{device.split(':')[0]}"
-    modes = args.modes or (CPU_MODES if device == "cpu" else CUDA_MODES)
+    args.modes = args.modes or (CPU_MODES if device == "cpu" else CUDA_MODES)  # resolved once, for every path
     if args.keep_freed_memory:
         if any(os.environ.get(key) != value for key, value in KEEP_FREED_MEMORY.items()):
             # malloc reads these at process start: run again as a child with them set
@@ -334,7 +334,7 @@ def main() -> None:
             gemms = {name: child["gemm_gflops"] for name, child in children.items()}
             gemms[PEER] = [g for child in children.values() for g in child["gemm_gflops"]]  # as rates[PEER]
         else:
-            rates, gemm = measure(dataset, modes, layers, args, shape_errors)
+            rates, gemm = measure(dataset, args.modes, layers, args, shape_errors)
             peers = dict.fromkeys(rates, rates[PEER])
             gemms = dict.fromkeys(rates, gemm)
         rows += table_rows(layers, rates, peers, gemms)

@@ -4,7 +4,8 @@
 #   there:  run(command="bash benchmarks/gpu_check.sh", carry=[".whl"], timeout_s=570)
 # Installs the carried wheels, then runs the CUDA throughput benchmark (our CQL's fp32 / bf16 modes, eager,
 # compiled and compiled with CUDA graphs, against d3rlpy's CQL on the same GPU) and puts its results and log
-# in $OUT (7 files: the environment, and per shape the log, the .md and the .json): copy them into benchmarks/results/ here and commit them.
+# in $OUT (7 files: the environment, and per shape the log, the .md and the .json): copy them into
+# benchmarks/results/ here and commit them.
 set -uo pipefail
 OUT=${OUT:-/tmp/gpu_check_out}
 mkdir -p "$OUT"
