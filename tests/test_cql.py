@@ -216,18 +216,22 @@ def test_lagrange_and_max_backup_log_their_terms(pendulum_random, tmp_path):
     assert model.log_cql_alpha.item() != 0.0  # the multiplier moved
 
 
+def train_on_one_batch(*models, steps: int, batch_size: int = 16):
+    """``steps`` gradient steps of each model, all on the first model's one batch, from the same torch seed."""
+    batch = models[0].replay_buffer.sample(batch_size)
+    for model in models:
+        model.replay_buffer.sample = lambda *_a, **_k: batch
+        model.set_logger(Logger(folder=None, output_formats=[]))
+        th.manual_seed(0)
+        model.train(steps, batch_size)
+
+
 def test_bf16_matches_fp32_up_to_rounding(pendulum_random):
     fp32 = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
     bf16 = CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **TINY)
     initial = {name: p.detach().clone() for name, p in fp32.critic.named_parameters()}
-    batch = fp32.replay_buffer.sample(64)
-    losses = {}
-    for name, model in (("fp32", fp32), ("bf16", bf16)):
-        model.replay_buffer.sample = lambda *_a, **_k: batch
-        model.set_logger(Logger(folder=None, output_formats=[]))
-        th.manual_seed(0)
-        model.train(1, 64)
-        losses[name] = model._metric_sums["train/critic_loss"].item()
+    train_on_one_batch(fp32, bf16, steps=1, batch_size=64)
+    losses = {name: model._metric_sums["train/critic_loss"].item() for name, model in (("fp32", fp32), ("bf16", bf16))}
     assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.03)
     # the critics' first Adam update, about +-lr per weight, points the same way in bf16 (the blocked critic's
     # bf16 backward) as in fp32: measured cosines 0.75 (first layers' weights, whose smallest gradients flip
@@ -239,14 +243,8 @@ def test_bf16_matches_fp32_up_to_rounding(pendulum_random):
 
 
 def test_compile_gives_the_updates_of_eager(pendulum_random):
-    models = {flag: CQL("MlpPolicy", None, dataset=pendulum_random, compile=flag, **TINY) for flag in (False, True)}
-    batch = models[False].replay_buffer.sample(16)
-    for model in models.values():
-        model.replay_buffer.sample = lambda *_a, **_k: batch
-        model.set_logger(Logger(folder=None, output_formats=[]))
-        th.manual_seed(0)
-        model.train(2, 16)  # the second step runs the compiled code on updated weights
-    eager, compiled = models[False], models[True]
+    eager, compiled = (CQL("MlpPolicy", None, dataset=pendulum_random, compile=flag, **TINY) for flag in (False, True))
+    train_on_one_batch(eager, compiled, steps=2)  # the second step runs the compiled code on updated weights
     for key in ("train/critic_loss", "train/actor_loss"):
         assert compiled._metric_sums[key].item() == pytest.approx(eager._metric_sums[key].item(), rel=1e-6)
     moved = (flat(eager.policy) - flat(CQL("MlpPolicy", None, dataset=pendulum_random, **TINY).policy)).abs().max()
@@ -283,12 +281,7 @@ def test_compile_mode_reaches_torch_compile_and_keeps_the_updates(pendulum_rando
     assert modes == ["reduce-overhead"] * 3  # the critic, the target critic and the actor
     # CUDA graphs are recorded on GPUs only: on CPU the mode compiles as the default does
     assert not models["reduce-overhead"]._cuda_graphs
-    batch = models["eager"].replay_buffer.sample(16)
-    for model in models.values():
-        model.replay_buffer.sample = lambda *_a, **_k: batch
-        model.set_logger(Logger(folder=None, output_formats=[]))
-        th.manual_seed(0)
-        model.train(2, 16)
+    train_on_one_batch(*models.values(), steps=2)
     # measured: 1.2e-10, as for the default mode
     assert (flat(models["eager"].policy) - flat(models["reduce-overhead"].policy)).abs().max().item() < 1e-6
 
