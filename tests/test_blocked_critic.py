@@ -13,8 +13,10 @@ from torch import nn
 from sb3_bcql import CQL
 from sb3_bcql.cql.blocked_critic import (
     _BlockedMLPQ,
+    _buffers,
     _relu_,
     _relu_backward_,
+    _StackedMLPQ,
     activation_row_width,
     blocked_q_values,
     cache_sized_block_rows,
@@ -88,6 +90,27 @@ def test_gradients_pass_gradcheck_in_float64():
     assert th.autograd.gradcheck(q, (obs, actions, *params))
 
 
+@pytest.mark.parametrize("net_arch", [[5], [6, 4], [3, 4, 2]])
+def test_stacked_16_bit_layout_passes_gradcheck_in_float64(net_arch):
+    """The bf16 path's function (all critics in batched matmuls, biases in bias columns of padded
+    rows, the output layer's weights folded into the matrices after it), run in float64: exact
+    gradients for both critics, the observations and the actions."""
+    critic = make_critic(net_arch).double()
+    obs, actions, _ = inputs(th.float64)
+    params = [p for q_net in critic.q_networks for layer in q_net[::2] for p in (layer.weight, layer.bias)]
+
+    def q(obs, actions, *params):
+        rows = [(2, N_SAMPLES, N_OBS, width + 1 + index) for index, width in enumerate(net_arch)]  # [h, 1, 0, ...]
+        hidden = _buffers(None, "h", rows, th.float64, obs.device, net_arch)
+        scratch = [th.empty(2, 2 * N_OBS, width, dtype=th.float64) for width in net_arch]
+        first_inputs = first_layer_inputs(obs.detach(), actions.detach(), th.float64)
+        return _StackedMLPQ.apply(obs, actions, first_inputs, 2, th.float64, hidden, scratch, *params)
+
+    values = q(obs, actions, *params)
+    th.testing.assert_close(values, sb3_values(critic, obs, actions))
+    assert th.autograd.gradcheck(q, (obs, actions, *params))
+
+
 @pytest.mark.parametrize(("net_arch", "block_rows"), [([64, 64], 3 * N_OBS), ([16, 8, 12], 2 * N_OBS), ([16], 1000)])
 def test_bf16_errs_no_more_than_sb3_under_autocast(net_arch, block_rows):
     critic = make_critic(net_arch)
@@ -136,9 +159,9 @@ def test_bf16_rows_end_in_the_bias_column_and_padding():
     for _ in range(2):  # the second call writes into the first call's buffers
         values = blocked_q_values(critic, obs, actions, 2 * N_OBS, th.bfloat16, workspace)
         (values * weights).sum().backward()
-    activations = [t for (key, _, _), tensors in workspace.items() if key in (0, 1) for t in tensors]
-    assert [t.shape[-1] for t in activations] == [32, 64] * 2
-    for hidden, width in zip(activations, [16, 40] * 2, strict=True):
+    activations = workspace["stacked", th.bfloat16, obs.device]  # both critics, (2, K, B, row width) per layer
+    assert [tuple(t.shape) for t in activations] == [(2, N_SAMPLES, N_OBS, 32), (2, N_SAMPLES, N_OBS, 64)]
+    for hidden, width in zip(activations, [16, 40], strict=True):
         assert (hidden[..., width] == 1).all() and (hidden[..., width + 1 :] == 0).all()
         assert (hidden[..., :width] > 0).any() and (hidden[..., :width] >= 0).all()
 
@@ -153,8 +176,8 @@ def test_bf16_takes_no_fresh_memory_per_call():
         pointers = {key: [t.data_ptr() for t in tensors] for key, tensors in workspace.items()}
         if call == 0:
             first = pointers
-            # per critic: its activations (K, B, H) and the backward's scratch (rows, H), in bf16
-            assert len(workspace) == 2 * 2
+            # the critics' activations (2, K, B, R) and the backward's scratch (2, rows, H), in bf16
+            assert len(workspace) == 2
             assert all(t.dtype == th.bfloat16 for tensors in workspace.values() for t in tensors)
     assert pointers == first
     assert all(p.grad is not None and p.grad.abs().max() > 0 for p in critic.parameters())
@@ -182,6 +205,9 @@ def test_which_critics_are_supported():
     assert not supports_blocked_critic(make_critic([8, 8], activation_fn=nn.Tanh))
     assert not supports_blocked_critic(make_critic([]))  # no hidden layer
     assert not supports_blocked_critic(nn.Linear(3, 1))
+    unequal = make_critic([8, 8])
+    unequal.q_networks[1] = nn.Sequential(nn.Linear(OBS_DIM + ACT_DIM, 4), nn.ReLU(), nn.Linear(4, 1))
+    assert not supports_blocked_critic(unequal)  # the bf16 path stacks the critics' weights
 
 
 def test_default_blocks_hold_about_2_mib_of_activations():

@@ -28,6 +28,20 @@ script). The ReLU and its backward run on the activations' bits read as int16, w
 integer comparisons (:func:`_relu_`). Every activation is written into the caller's workspace:
 nothing large is allocated per step.
 
+Two more bf16 savings (:class:`_StackedMLPQ`):
+
+- all critics go through every layer together, in one batched matmul (``bmm``) of their stacked
+  weights, instead of one matmul per critic. PyTorch's bf16 ``bmm`` over two critics computes the
+  weight gradient ``g^T h`` (7936-long sums) in 1.8 ms where two ``mm`` take 2.6-2.8 ms here, and the
+  elementwise passes are half as many calls;
+- the output layer's backward writes no outer product: the gradient at the last hidden layer is
+  ``(g w_L^T) * [h > 0] = (g * [h > 0]) diag(w_L)``, so one pass writes ``g * [h > 0]`` and ``w_L``
+  scales the small matrices it meets next (the next layer's weights, or the first layer's gradients).
+
+Against one critic at a time with an outer product, two critics' forward and backward on 7936 rows
+of HalfCheetah shapes ran 1.33x faster at 2x256 hidden and 1.21x at 3x256 (the batched matmuls alone
+1.26x and 1.19x; medians of 15 paired rounds of a one-off script).
+
 The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to
 float rounding (``tests/test_blocked_critic.py``).
 """
@@ -43,8 +57,12 @@ from torch import nn
 def supports_blocked_critic(critic: nn.Module) -> bool:
     """Whether ``critic`` is one this module computes: SB3's ``ContinuousCritic`` with flattened
     observations and Q-networks of ``Linear``, ``ReLU``, ..., ``Linear(., 1)`` (at least one hidden
-    layer). Other critics (another activation, a CNN) take SB3's forward."""
+    layer), all of the same shapes (SB3 builds them so). Other critics (another activation, a CNN) take
+    SB3's forward."""
     if not isinstance(critic, ContinuousCritic) or type(critic.features_extractor) is not FlattenExtractor:
+        return False
+    shapes = {tuple(p.shape for p in q_net.parameters()) for q_net in critic.q_networks}
+    if len(shapes) != 1:  # the 16-bit path stacks the critics' weights
         return False
     for q_net in critic.q_networks:
         layers = list(q_net)
@@ -97,17 +115,24 @@ def blocked_q_values(
     obs = obs.reshape(obs.shape[0], -1)
     n_samples, n_obs, _ = actions.shape
     block_samples = max(1, block_rows // n_obs)
+    rows = min(block_samples, n_samples) * n_obs
     compute_dtype = dtype or critic.q_networks[0][0].weight.dtype
     first_inputs = first_layer_inputs(obs.detach(), actions.detach(), compute_dtype)  # for every critic
+    # list slices: slicing a Sequential would build a new module each step
+    linears = [list(q_net)[::2] for q_net in critic.q_networks]
+    widths = [layer.out_features for layer in linears[0][:-1]]
+    if compute_dtype.itemsize == 2:  # all critics at once, in batched matmuls
+        n_critics = len(linears)
+        stored = [(n_critics, n_samples, n_obs, activation_row_width(w, compute_dtype)) for w in widths]
+        hidden = _buffers(workspace, "stacked", stored, compute_dtype, obs.device, widths)
+        scratch = _buffers(workspace, "stacked grad", [(n_critics, rows, w) for w in widths], compute_dtype, obs.device)
+        params = [p for q_linears in linears for layer in q_linears for p in (layer.weight, layer.bias)]
+        return _StackedMLPQ.apply(obs, actions, first_inputs, block_samples, compute_dtype, hidden, scratch, *params)
     values = []
-    for index, q_net in enumerate(critic.q_networks):
-        linears = list(q_net)[::2]  # a list slice: slicing the Sequential would build a new module each step
-        widths = [layer.out_features for layer in linears[:-1]]
-        stored = [activation_row_width(w, compute_dtype) for w in widths]
-        hidden = _buffers(workspace, index, [(n_samples, n_obs, w) for w in stored], compute_dtype, obs.device, widths)
-        rows = min(block_samples, n_samples) * n_obs
+    for index, q_linears in enumerate(linears):
+        hidden = _buffers(workspace, index, [(n_samples, n_obs, w) for w in widths], compute_dtype, obs.device)
         scratch = _buffers(workspace, ("grad", index), [(rows, w) for w in widths], compute_dtype, obs.device)
-        params = [p for layer in linears for p in (layer.weight, layer.bias)]
+        params = [p for layer in q_linears for p in (layer.weight, layer.bias)]
         values.append(_BlockedMLPQ.apply(obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params))
     return th.stack(values)
 
@@ -171,29 +196,39 @@ def _relu_(x: th.Tensor) -> th.Tensor:
     return x.relu_()
 
 
-def _relu_backward_(grad: th.Tensor, output: th.Tensor) -> th.Tensor:
-    """``grad *= [output > 0]`` in place, for ``output = relu(.)``. In a 16-bit float dtype the test runs
-    on the bits as int16 (a float is ``> 0`` exactly when its bits are, for any number): three times
-    as fast as PyTorch's bf16 kernel on this CPU (a 4096 x 256 block in cache: 0.07 against 0.20 ms)."""
-    bits, output_bits = grad, output
+def _relu_backward_(grad: th.Tensor, output: th.Tensor, out: th.Tensor | None = None) -> th.Tensor:
+    """``grad * [output > 0]`` for ``output = relu(.)``, written into ``out`` (default: ``grad``, in place;
+    ``grad`` may broadcast to ``out``). In a 16-bit float dtype the test runs on the bits as int16 (a
+    float is ``> 0`` exactly when its bits are, for any number): three times as fast as PyTorch's bf16
+    kernel on this CPU (a 4096 x 256 block in cache: 0.07 against 0.20 ms)."""
+    out = grad if out is None else out
+    bits, output_bits, out_bits = grad, output, out
     if grad.element_size() == 2 and grad.is_floating_point():
-        bits, output_bits = grad.view(th.int16), output.view(th.int16)
-    th.ops.aten.threshold_backward.grad_input(bits, output_bits, 0, grad_input=bits)
-    return grad
+        bits, output_bits, out_bits = grad.view(th.int16), output.view(th.int16), out.view(th.int16)
+    th.ops.aten.threshold_backward.grad_input(bits, output_bits, 0, grad_input=out_bits)
+    return out
+
+
+def _scale_rows(matrices: th.Tensor, scale: th.Tensor | None) -> th.Tensor:
+    """``diag(scale) M`` for each critic's ``M`` in ``matrices`` ``(C, H, n)``; ``scale``: ``(C, 1, H)`` or None."""
+    return matrices if scale is None else matrices * scale.transpose(1, 2)
+
+
+def _scale_columns(matrices: th.Tensor, scale: th.Tensor | None) -> th.Tensor:
+    """``M diag(scale)`` for each critic's ``M`` in ``matrices`` ``(C, n, H)``; ``scale``: ``(C, 1, H)`` or None."""
+    return matrices if scale is None else matrices * scale
 
 
 class _BlockedMLPQ(th.autograd.Function):
-    """One Q-network ``Linear, ReLU, ..., Linear(., 1)`` on ``[s_b, a_kb]`` for all ``k, b``.
+    """One Q-network ``Linear, ReLU, ..., Linear(., 1)`` on ``[s_b, a_kb]`` for all ``k, b``, in fp32
+    (or any dtype wider than 16 bits).
 
-    ``hidden``: the tensors ``(K, B, R_l)`` the activations are written into (``R_l``: see
-    :func:`activation_row_width`); ``scratch``: ``(rows, H_l)`` tensors for the backward's gradients at
-    the hidden layers, one block at a time.
+    ``hidden``: the tensors ``(K, B, H_l)`` the activations are written into; ``scratch``: ``(rows, H_l)``
+    tensors for the backward's gradients at the hidden layers, one block at a time.
 
     Forward, per block of samples ``k``: ``h_0 = relu(W_a a + (W_s s + b_0))``,
-    ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``. In 16-bit dtypes every layer is one
-    matmul with ``[W_l, b_l, 0]`` on rows that end in ``[1, 0, ...]``: ``[s, a, 1]`` for the first.
-    Backward, per block: ``g_L = dq``; for ``l = L..1``: ``dW_l += g_l^T h_(l-1)``,
-    ``db_l += sum g_l`` (16-bit: both in ``[dW_l, db_l, 0] += g_l^T [h_(l-1), 1, 0]``),
+    ``h_l = relu(W_l h_(l-1) + b_l)``, ``q = W_L h_(L-1) + b_L``.
+    Backward, per block: ``g_L = dq``; for ``l = L..1``: ``dW_l += g_l^T h_(l-1)``, ``db_l += sum g_l``,
     ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then ``[dW_s, dW_a, db_0] += g_0^T [s, a, 1]``,
     ``da = g_0 W_a`` and (for ``ds = G W_s``) ``G += sum_k g_0`` per state.
     """
@@ -202,42 +237,26 @@ class _BlockedMLPQ(th.autograd.Function):
     def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params):  # type: ignore[no-untyped-def, override]
         param_dtype = params[0].dtype
         dtype = dtype or param_dtype
-        n_samples, n_obs, _ = actions.shape
+        n_samples = actions.shape[0]
         state_dim = obs.shape[1]
-        by_state = dtype.itemsize > 2  # fp32: the first layer's state part once per state, separate biases
         with th.autocast(obs.device.type, enabled=False):
             weights = [p.to(dtype) for p in params[0::2]]
             biases = [p.to(dtype) for p in params[1::2]]
-            widths = [w.shape[0] for w in weights[:-1]]
-            q = first_inputs.new_empty(n_samples, n_obs)
-            if by_state:
-                actions_c = actions.to(dtype).contiguous()
-                w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:].contiguous()
-                state_part = th.addmm(biases[0], obs.to(dtype), w_state.t())  # (B, H_0)
-            else:  # [W, b, 0]: the bias in the matmul, for input rows [x, 1, 0]
-                row_widths = [first_inputs.shape[2], *(h.shape[-1] for h in hidden)]
-                weights = [_with_bias_column(w, b, r) for w, b, r in zip(weights, biases, row_widths, strict=True)]
+            q = first_inputs.new_empty(actions.shape[:2])
+            actions_c = actions.to(dtype).contiguous()
+            w_state, w_action = weights[0][:, :state_dim], weights[0][:, state_dim:].contiguous()
+            state_part = th.addmm(biases[0], obs.to(dtype), w_state.t())  # (B, H_0): once per state
             for start in range(0, n_samples, block_samples):
                 block = slice(start, start + block_samples)
-                if by_state:
-                    h = hidden[0][block]
-                    th.mm(actions_c[block].flatten(0, 1), w_action.t(), out=h.flatten(0, 1))
-                    h = _relu_(h.add_(state_part)).flatten(0, 1)
-                    for layer in range(1, len(weights) - 1):
-                        out = hidden[layer][block].flatten(0, 1)
-                        h = _relu_(th.addmm(biases[layer], h, weights[layer].t(), out=out))
-                    th.addmm(biases[-1], h, weights[-1].t(), out=q[block].reshape(-1, 1))
-                else:  # relu on whole rows: the trailing 1 and 0s stay
-                    h = hidden[0][block].flatten(0, 1)
-                    th.mm(first_inputs[block].flatten(0, 1), weights[0].t(), out=h[:, : widths[0]])
-                    h = _relu_(h)
-                    for layer in range(1, len(weights) - 1):
-                        out = hidden[layer][block].flatten(0, 1)
-                        th.mm(h, weights[layer].t(), out=out[:, : widths[layer]])
-                        h = _relu_(out)
-                    th.mm(h, weights[-1].t(), out=q[block].reshape(-1, 1))
+                h = hidden[0][block]
+                th.mm(actions_c[block].flatten(0, 1), w_action.t(), out=h.flatten(0, 1))
+                h = _relu_(h.add_(state_part)).flatten(0, 1)
+                for layer in range(1, len(weights) - 1):
+                    out = hidden[layer][block].flatten(0, 1)
+                    h = _relu_(th.addmm(biases[layer], h, weights[layer].t(), out=out))
+                th.addmm(biases[-1], h, weights[-1].t(), out=q[block].reshape(-1, 1))
         ctx.save_for_backward(obs, actions, first_inputs, *hidden, *weights)
-        ctx.block_samples, ctx.param_dtype, ctx.scratch, ctx.widths = block_samples, param_dtype, scratch, widths
+        ctx.block_samples, ctx.param_dtype, ctx.scratch = block_samples, param_dtype, scratch
         return q.to(param_dtype)
 
     @staticmethod
@@ -245,8 +264,7 @@ class _BlockedMLPQ(th.autograd.Function):
         obs, actions, inputs, *rest = ctx.saved_tensors
         n_hidden = (len(rest) - 1) // 2  # the hidden activations, then the weights of all layers
         hidden, weights = rest[:n_hidden], rest[n_hidden:]
-        param_dtype, dtype, widths = ctx.param_dtype, weights[0].dtype, ctx.widths
-        by_state = dtype.itemsize > 2
+        param_dtype, dtype = ctx.param_dtype, weights[0].dtype
         n_samples, n_obs, _ = actions.shape
         state_dim, action_dim = obs.shape[1], actions.shape[2]
         need_obs, need_actions = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
@@ -255,9 +273,8 @@ class _BlockedMLPQ(th.autograd.Function):
         def zeros(*shape: int) -> th.Tensor:
             return th.zeros(shape, dtype=param_dtype, device=obs.device)
 
-        # layers 1..L: in 16-bit [dW_l, db_l, 0] together, the shape of the weights with their bias column
         grad_w = [None, *(zeros(*w.shape) for w in weights[1:])]
-        grad_b = [None, *(zeros(w.shape[0]) for w in weights[1:])] if by_state else None
+        grad_b = [None, *(zeros(w.shape[0]) for w in weights[1:])]
         # the first layer's inputs [s, a, 1] by row: one matmul per block gives dW_s, dW_a and db_0
         # (accumulated transposed, (S + A + 1, H): twice as fast as (H, S + A + 1) here)
         grad_first_t = zeros(inputs.shape[2], weights[0].shape[0])
@@ -265,7 +282,7 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
-        ones_row = inputs.new_ones(1, rows) if by_state else None  # fp32 bias gradients
+        ones_row = inputs.new_ones(1, rows)  # a (1, rows) @ g matmul beats g.sum(0) here
 
         def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
             if dtype == param_dtype:
@@ -277,14 +294,12 @@ class _BlockedMLPQ(th.autograd.Function):
             block = slice(start, start + ctx.block_samples)
             g = grad_q[block].reshape(-1, 1)
             for layer in range(len(weights) - 1, 0, -1):
-                h_prev = hidden[layer - 1][block].flatten(0, 1)  # (rows, R_(l-1)): 16-bit rows end in [1, 0, ...]
+                h_prev = hidden[layer - 1][block].flatten(0, 1)
                 accumulate(grad_w[layer], g.t(), h_prev)
-                if ones_row is not None:  # fp32: a (1, rows) @ g matmul beats g.sum(0) here
-                    grad_b[layer].unsqueeze(0).addmm_(ones_row[:, : g.shape[0]], g)
-                width = widths[layer - 1]
+                accumulate(grad_b[layer].unsqueeze(0), ones_row[:, : g.shape[0]], g)
                 g_prev = ctx.scratch[layer - 1][: h_prev.shape[0]]
-                th.mm(g, weights[layer][:, :width], out=g_prev)
-                _relu_backward_(g_prev, h_prev[:, :width])
+                th.mm(g, weights[layer], out=g_prev)
+                _relu_backward_(g_prev, h_prev)
                 g = g_prev
             # g: gradient at the first layer's pre-activation, rows (k, b) of this block
             accumulate(grad_first_t, inputs[block].flatten(0, 1).t(), g)
@@ -293,10 +308,125 @@ class _BlockedMLPQ(th.autograd.Function):
             if grad_actions is not None:
                 grad_actions[block] = (g @ w_action).view(-1, n_obs, w_action.shape[1])
 
-        if not by_state:  # [dW, db, 0] of each layer after the first, on the units of the layer before it
-            grad_b = [None, *(g[:, width].clone() for g, width in zip(grad_w[1:], widths, strict=True))]
-            grad_w = [None, *(g[:, :width].contiguous() for g, width in zip(grad_w[1:], widths, strict=True))]
         grad_w[0], grad_b[0] = grad_first_t[:-1].t().contiguous(), grad_first_t[-1].clone()
         grad_obs = None if grad_state_part is None else grad_state_part @ w_state.to(param_dtype)
         grads = [g for pair in zip(grad_w, grad_b, strict=True) for g in pair]
+        return grad_obs, grad_actions, None, None, None, None, None, *grads
+
+
+class _StackedMLPQ(th.autograd.Function):
+    """All ``C`` Q-networks ``Linear, ReLU, ..., Linear(., 1)`` (of the same shapes) on ``[s_b, a_kb]``
+    for all ``k, b``, in a 16-bit dtype: every matmul is one batched matmul over the critics.
+
+    ``hidden``: the tensors ``(C, K, B, R_l)`` the activations are written into, rows ``[h, 1, 0, ...]``
+    (:func:`activation_row_width`); ``scratch``: ``(C, rows, H_l)`` tensors for the backward's gradients
+    at the hidden layers, one block at a time. ``params``: the first critic's ``W_0, b_0, W_1, ...``,
+    then the second's, and so on.
+
+    Forward, per block of samples ``k``, every layer one matmul with ``[W_l, b_l, 0]`` on rows that end
+    in ``[1, 0, ...]`` (``[s, a, 1]`` for the first): ``h_l = relu([W_l, b_l, 0] [h_(l-1), 1, 0])``,
+    ``q = [W_L, b_L, 0] [h_(L-1), 1, 0]``. Backward, per block: ``g_L = dq``; for ``l = L..1``:
+    ``[dW_l, db_l, 0] += g_l^T [h_(l-1), 1, 0]``, ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then
+    ``[dW_s, dW_a, db_0] += g_0^T [s, a, 1]``, ``da = sum_i g_0 W_a`` and ``ds = sum_i G W_s`` with
+    ``G = sum_k g_0`` per state.
+    """
+
+    @staticmethod
+    def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params):  # type: ignore[no-untyped-def, override]
+        n_critics = hidden[0].shape[0]
+        n_layers = len(params) // (2 * n_critics)
+        n_samples, n_obs, _ = actions.shape
+        row_widths = [first_inputs.shape[2], *(h.shape[-1] for h in hidden)]
+        with th.autocast(obs.device.type, enabled=False):
+            # (C, out, R_in) per layer: [W, b, 0] of every critic, for input rows [x, 1, 0]
+            weights = [
+                th.stack(
+                    [
+                        _with_bias_column(
+                            params[2 * (i * n_layers + layer)].to(dtype),
+                            params[2 * (i * n_layers + layer) + 1].to(dtype),
+                            row_widths[layer],
+                        )
+                        for i in range(n_critics)
+                    ]
+                )
+                for layer in range(n_layers)
+            ]
+            widths = [w.shape[1] for w in weights[:-1]]
+            q = first_inputs.new_empty(n_critics, n_samples, n_obs)
+            for start in range(0, n_samples, block_samples):
+                block = slice(start, start + block_samples)
+                x = first_inputs[block].flatten(0, 1).expand(n_critics, -1, -1)  # the same rows for every critic
+                h = hidden[0][:, block].flatten(1, 2)  # (C, rows, R_0); relu on whole rows: the 1 and 0s stay
+                th.bmm(x, weights[0].transpose(1, 2), out=h[..., : widths[0]])
+                h = _relu_(h)
+                for layer in range(1, n_layers - 1):
+                    out = hidden[layer][:, block].flatten(1, 2)
+                    th.bmm(h, weights[layer].transpose(1, 2), out=out[..., : widths[layer]])
+                    h = _relu_(out)
+                q[:, block] = th.bmm(h, weights[-1].transpose(1, 2)).view(n_critics, -1, n_obs)
+        ctx.save_for_backward(obs, actions, first_inputs, *hidden, *weights)
+        ctx.block_samples, ctx.param_dtype, ctx.scratch, ctx.widths = block_samples, params[0].dtype, scratch, widths
+        return q.to(params[0].dtype)
+
+    @staticmethod
+    def backward(ctx, grad_q):  # type: ignore[no-untyped-def, override]
+        obs, actions, inputs, *rest = ctx.saved_tensors
+        n_hidden = (len(rest) - 1) // 2  # the hidden activations, then the weights of all layers
+        hidden, weights = rest[:n_hidden], rest[n_hidden:]
+        param_dtype, dtype, widths = ctx.param_dtype, weights[0].dtype, ctx.widths
+        n_critics = weights[0].shape[0]
+        n_samples, n_obs, _ = actions.shape
+        state_dim, action_dim = obs.shape[1], actions.shape[2]
+        need_obs, need_actions = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+
+        def zeros(*shape: int) -> th.Tensor:
+            return th.zeros(shape, dtype=param_dtype, device=obs.device)
+
+        # layers 1..L: [dW_l, db_l, 0] together, the shape of the weights with their bias column
+        grad_w = [None, *(zeros(*w.shape) for w in weights[1:])]
+        # the first layer's [dW_s, dW_a, db_0], transposed: (C, S + A + 1, H_0)
+        grad_first_t = zeros(n_critics, inputs.shape[2], weights[0].shape[1])
+        grad_state_part = zeros(n_critics, n_obs, weights[0].shape[1]) if need_obs else None
+        grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
+        w_action = weights[0][:, :, state_dim : state_dim + action_dim]
+        grad_q = grad_q.to(dtype)
+        for start in range(0, n_samples, ctx.block_samples):
+            block = slice(start, start + ctx.block_samples)
+            g = grad_q[:, block].reshape(n_critics, -1, 1)
+            scale = None  # (C, 1, H) or None: the gradient at this layer is g * scale, scale on its columns
+            for layer in range(len(weights) - 1, 0, -1):
+                h_prev = hidden[layer - 1][:, block].flatten(1, 2)  # (C, rows, R_(l-1)), rows end in [1, 0, ...]
+                grad_w[layer].add_(_scale_rows(th.bmm(g.transpose(1, 2), h_prev), scale))
+                width = widths[layer - 1]
+                g_prev = ctx.scratch[layer - 1][:, : h_prev.shape[1]]
+                if layer == len(weights) - 1:
+                    # the output layer: g_(L-1) = (g w_L) * [h_(L-1) > 0] = (g * [h_(L-1) > 0]) diag(w_L). One
+                    # pass writes g * [h > 0] (no outer product); w_L scales the small matrices it meets next
+                    _relu_backward_(g.expand(-1, -1, width), h_prev[..., :width], out=g_prev)
+                    scale = weights[layer][:, :, :width]
+                else:
+                    th.bmm(g, _scale_rows(weights[layer][:, :, :width], scale), out=g_prev)
+                    _relu_backward_(g_prev, h_prev[..., :width])
+                    scale = None
+                g = g_prev
+            # g * scale: (C, rows, H_0), the gradient at the first layer's pre-activation, rows (k, b) of this block
+            x_t = inputs[block].flatten(0, 1).t().contiguous()  # (S + A + 1, rows), shared by the critics
+            grad_first_t.add_(_scale_columns(th.bmm(x_t.expand(n_critics, -1, -1), g), scale))
+            if grad_state_part is not None:  # G = sum_k g_0 per state
+                state_sums = g.view(n_critics, -1, n_obs, g.shape[2]).sum(1, dtype=param_dtype)
+                grad_state_part.add_(_scale_columns(state_sums, scale))
+            if grad_actions is not None:
+                da = th.bmm(g, _scale_rows(w_action, scale)).sum(0, dtype=param_dtype)
+                grad_actions[block] = da.view(-1, n_obs, action_dim)
+
+        grads = []
+        for i in range(n_critics):  # [dW, db, 0] of each layer after the first, on the units of the layer before it
+            grads += [grad_first_t[i, :-1].t().contiguous(), grad_first_t[i, -1].clone()]
+            for grad, width in zip(grad_w[1:], widths, strict=True):
+                grads += [grad[i, :, :width].contiguous(), grad[i, :, width].clone()]
+        grad_obs = None
+        if grad_state_part is not None:
+            w_state = weights[0][:, :, :state_dim].to(param_dtype)
+            grad_obs = th.bmm(grad_state_part, w_state).sum(0)
         return grad_obs, grad_actions, None, None, None, None, None, *grads
