@@ -100,9 +100,11 @@ def test_stacked_16_bit_layout_passes_gradcheck_in_float64(net_arch):
     params = [p for q_net in critic.q_networks for layer in q_net[::2] for p in (layer.weight, layer.bias)]
 
     def q(obs, actions, *params):
-        rows = [(2, N_SAMPLES, N_OBS, width + 1 + index) for index, width in enumerate(net_arch)]  # [h, 1, 0, ...]
-        hidden = _buffers(None, "h", rows, th.float64, obs.device, net_arch)
-        scratch = [th.empty(2, 2 * N_OBS, width, dtype=th.float64) for width in net_arch]
+        # blocks of 2 samples: four of 2 * N_OBS rows, the last of N_OBS; rows [h, 1, 0, ...]
+        sizes = [2 * N_OBS] * 4 + [N_OBS]
+        shapes = [(2, rows, width + 1 + index) for rows in sizes for index, width in enumerate(net_arch)]
+        hidden = _buffers(None, "h", shapes, th.float64, obs.device, net_arch * len(sizes))
+        scratch = {rows: [th.empty(2, rows, width, dtype=th.float64) for width in net_arch] for rows in set(sizes)}
         first_inputs = first_layer_inputs(obs.detach(), actions.detach(), th.float64)
         return _StackedMLPQ.apply(obs, actions, first_inputs, 2, th.float64, hidden, scratch, *params)
 
@@ -159,9 +161,13 @@ def test_bf16_rows_end_in_the_bias_column_and_padding():
     for _ in range(2):  # the second call writes into the first call's buffers
         values = blocked_q_values(critic, obs, actions, 2 * N_OBS, th.bfloat16, workspace)
         (values * weights).sum().backward()
-    activations = workspace["stacked", th.bfloat16, obs.device]  # both critics, (2, K, B, row width) per layer
-    assert [tuple(t.shape) for t in activations] == [(2, N_SAMPLES, N_OBS, 32), (2, N_SAMPLES, N_OBS, 64)]
-    for hidden, width in zip(activations, [16, 40], strict=True):
+    # both critics, (2, rows, row width) per block (four of 2 samples, one of 1) and layer
+    activations = workspace["stacked", th.bfloat16, obs.device]
+    assert [tuple(t.shape) for t in activations] == [(2, 2 * N_OBS, 32), (2, 2 * N_OBS, 64)] * 4 + [
+        (2, N_OBS, 32),
+        (2, N_OBS, 64),
+    ]
+    for hidden, width in zip(activations, [16, 40] * 5, strict=True):
         assert (hidden[..., width] == 1).all() and (hidden[..., width + 1 :] == 0).all()
         assert (hidden[..., :width] > 0).any() and (hidden[..., :width] >= 0).all()
 
@@ -176,7 +182,7 @@ def test_bf16_takes_no_fresh_memory_per_call():
         pointers = {key: [t.data_ptr() for t in tensors] for key, tensors in workspace.items()}
         if call == 0:
             first = pointers
-            # the critics' activations (2, K, B, R) and the backward's scratch (2, rows, H), in bf16
+            # the activations (2, rows, R) per block and layer, and the scratch (2, rows, H) per block size, in bf16
             assert len(workspace) == 2
             assert all(t.dtype == th.bfloat16 for tensors in workspace.values() for t in tensors)
     assert pointers == first

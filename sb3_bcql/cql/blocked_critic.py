@@ -123,9 +123,16 @@ def blocked_q_values(
     widths = [layer.out_features for layer in linears[0][:-1]]
     if compute_dtype.itemsize == 2:  # all critics at once, in batched matmuls
         n_critics = len(linears)
-        stored = [(n_critics, n_samples, n_obs, activation_row_width(w, compute_dtype)) for w in widths]
-        hidden = _buffers(workspace, "stacked", stored, compute_dtype, obs.device, widths)
-        scratch = _buffers(workspace, "stacked grad", [(n_critics, rows, w) for w in widths], compute_dtype, obs.device)
+        # one contiguous (C, rows, R) tensor per block and layer: bmm on a slice of a larger buffer (a
+        # batch stride longer than the rows) ran 3.4x slower here for the weight gradient
+        block_sizes = [min(block_samples, n_samples - start) * n_obs for start in range(0, n_samples, block_samples)]
+        stored = [(n_critics, size, activation_row_width(w, compute_dtype)) for size in block_sizes for w in widths]
+        hidden = _buffers(workspace, "stacked", stored, compute_dtype, obs.device, widths * len(block_sizes))
+        sizes = sorted(set(block_sizes))  # the scratch gradients of one block at a time: one set per block size
+        flat = _buffers(
+            workspace, "stacked grad", [(n_critics, r, w) for r in sizes for w in widths], compute_dtype, obs.device
+        )
+        scratch = {r: flat[i * len(widths) : (i + 1) * len(widths)] for i, r in enumerate(sizes)}
         params = [p for q_linears in linears for layer in q_linears for p in (layer.weight, layer.bias)]
         return _StackedMLPQ.apply(obs, actions, first_inputs, block_samples, compute_dtype, hidden, scratch, *params)
     values = []
@@ -318,10 +325,11 @@ class _StackedMLPQ(th.autograd.Function):
     """All ``C`` Q-networks ``Linear, ReLU, ..., Linear(., 1)`` (of the same shapes) on ``[s_b, a_kb]``
     for all ``k, b``, in a 16-bit dtype: every matmul is one batched matmul over the critics.
 
-    ``hidden``: the tensors ``(C, K, B, R_l)`` the activations are written into, rows ``[h, 1, 0, ...]``
-    (:func:`activation_row_width`); ``scratch``: ``(C, rows, H_l)`` tensors for the backward's gradients
-    at the hidden layers, one block at a time. ``params``: the first critic's ``W_0, b_0, W_1, ...``,
-    then the second's, and so on.
+    ``hidden``: the tensors ``(C, rows, R_l)`` the activations are written into, one per block and hidden
+    layer (the first block's layers, then the second's, ...), rows ``[h, 1, 0, ...]``
+    (:func:`activation_row_width`); ``scratch``: for each block size ``rows``, ``(C, rows, H_l)`` tensors
+    for the backward's gradients at the hidden layers. ``params``: the first critic's ``W_0, b_0, W_1,
+    ...``, then the second's, and so on.
 
     Forward, per block of samples ``k``, every layer one matmul with ``[W_l, b_l, 0]`` on rows that end
     in ``[1, 0, ...]`` (``[s, a, 1]`` for the first): ``h_l = relu([W_l, b_l, 0] [h_(l-1), 1, 0])``,
@@ -336,7 +344,7 @@ class _StackedMLPQ(th.autograd.Function):
         n_critics = hidden[0].shape[0]
         n_layers = len(params) // (2 * n_critics)
         n_samples, n_obs, _ = actions.shape
-        row_widths = [first_inputs.shape[2], *(h.shape[-1] for h in hidden)]
+        row_widths = [first_inputs.shape[2], *(h.shape[-1] for h in hidden[: n_layers - 1])]
         with th.autocast(obs.device.type, enabled=False):
             # (C, out, R_in) per layer: [W, b, 0] of every critic, for input rows [x, 1, 0]
             weights = [
@@ -354,14 +362,15 @@ class _StackedMLPQ(th.autograd.Function):
             ]
             widths = [w.shape[1] for w in weights[:-1]]
             q = first_inputs.new_empty(n_critics, n_samples, n_obs)
-            for start in range(0, n_samples, block_samples):
+            for index, start in enumerate(range(0, n_samples, block_samples)):
                 block = slice(start, start + block_samples)
+                block_hidden = hidden[index * (n_layers - 1) : (index + 1) * (n_layers - 1)]  # (C, rows, R_l)
                 x = first_inputs[block].flatten(0, 1).expand(n_critics, -1, -1)  # the same rows for every critic
-                h = hidden[0][:, block].flatten(1, 2)  # (C, rows, R_0); relu on whole rows: the 1 and 0s stay
+                h = block_hidden[0]  # relu on whole rows: the 1 and 0s stay
                 th.bmm(x, weights[0].transpose(1, 2), out=h[..., : widths[0]])
                 h = _relu_(h)
                 for layer in range(1, n_layers - 1):
-                    out = hidden[layer][:, block].flatten(1, 2)
+                    out = block_hidden[layer]
                     th.bmm(h, weights[layer].transpose(1, 2), out=out[..., : widths[layer]])
                     h = _relu_(out)
                 q[:, block] = th.bmm(h, weights[-1].transpose(1, 2)).view(n_critics, -1, n_obs)
@@ -372,10 +381,9 @@ class _StackedMLPQ(th.autograd.Function):
     @staticmethod
     def backward(ctx, grad_q):  # type: ignore[no-untyped-def, override]
         obs, actions, inputs, *rest = ctx.saved_tensors
-        n_hidden = (len(rest) - 1) // 2  # the hidden activations, then the weights of all layers
-        hidden, weights = rest[:n_hidden], rest[n_hidden:]
-        param_dtype, dtype, widths = ctx.param_dtype, weights[0].dtype, ctx.widths
-        n_critics = weights[0].shape[0]
+        param_dtype, widths = ctx.param_dtype, ctx.widths
+        hidden, weights = rest[: -len(widths) - 1], rest[-len(widths) - 1 :]  # activations, then all layers' weights
+        dtype, n_critics = weights[0].dtype, weights[0].shape[0]
         n_samples, n_obs, _ = actions.shape
         state_dim, action_dim = obs.shape[1], actions.shape[2]
         need_obs, need_actions = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
@@ -391,15 +399,17 @@ class _StackedMLPQ(th.autograd.Function):
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         w_action = weights[0][:, :, state_dim : state_dim + action_dim]
         grad_q = grad_q.to(dtype)
-        for start in range(0, n_samples, ctx.block_samples):
+        for index, start in enumerate(range(0, n_samples, ctx.block_samples)):
             block = slice(start, start + ctx.block_samples)
+            block_hidden = hidden[index * len(widths) : (index + 1) * len(widths)]
             g = grad_q[:, block].reshape(n_critics, -1, 1)
+            scratch = ctx.scratch[g.shape[1]]
             scale = None  # (C, 1, H) or None: the gradient at this layer is g * scale, scale on its columns
             for layer in range(len(weights) - 1, 0, -1):
-                h_prev = hidden[layer - 1][:, block].flatten(1, 2)  # (C, rows, R_(l-1)), rows end in [1, 0, ...]
+                h_prev = block_hidden[layer - 1]  # (C, rows, R_(l-1)), rows end in [1, 0, ...]
                 grad_w[layer].add_(_scale_rows(th.bmm(g.transpose(1, 2), h_prev), scale))
                 width = widths[layer - 1]
-                g_prev = ctx.scratch[layer - 1][:, : h_prev.shape[1]]
+                g_prev = scratch[layer - 1]
                 if layer == len(weights) - 1:
                     # the output layer: g_(L-1) = (g w_L) * [h_(L-1) > 0] = (g * [h_(L-1) > 0]) diag(w_L). One
                     # pass writes g * [h > 0] (no outer product); w_L scales the small matrices it meets next
