@@ -336,7 +336,8 @@ class _StackedMLPQ(th.autograd.Function):
     ``q = [W_L, b_L, 0] [h_(L-1), 1, 0]``. Backward, per block: ``g_L = dq``; for ``l = L..1``:
     ``[dW_l, db_l, 0] += g_l^T [h_(l-1), 1, 0]``, ``g_(l-1) = (g_l W_l) * [h_(l-1) > 0]``; then
     ``[dW_s, dW_a, db_0] += g_0^T [s, a, 1]``, ``da = sum_i g_0 W_a`` and ``ds = sum_i G W_s`` with
-    ``G = sum_k g_0`` per state.
+    ``G = sum_k g_0`` per state. ``g_(L-1)`` is kept as ``g_L * [h_(L-1) > 0]``, its factor ``diag(w_L)``
+    applied to the matrices it is multiplied with (see the module docstring).
     """
 
     @staticmethod

@@ -102,7 +102,7 @@ class CQL(OfflineAlgorithm):
         ``critic_block_rows`` computes in bf16 as well). Off by default
     :param compile: ``torch.compile`` the actor and critic forwards (opt-in; the first steps compile).
         Meant for GPUs: on CPU, at 256 rows per pass, compiled code measured no faster than eager
-        (``benchmarks/bench_throughput.py``, fp32: 1-10% slower than the default on 2x256 in nine runs).
+        (``benchmarks/bench_throughput.py``, fp32: 0-10% slower than the default on 2x256 in eleven runs).
         Raises ``torch._dynamo.config.recompile_limit`` to at least 64: each model adds compiled variants
         of the same SB3 forwards, and past the limit (8) PyTorch would silently run them eagerly
     :param compile_mode: ``torch.compile``'s ``mode`` with ``compile=True`` (``None``: PyTorch's default).
@@ -118,10 +118,10 @@ class CQL(OfflineAlgorithm):
         values and gradients up to float rounding).
         ``None`` (default): on CPU, where it measured fastest in fp32 and bf16, with or without
         ``compile``, blocks of about 2 MiB of fp32 activations per layer (2048 rows at 256 units, 8192
-        at 64) or 4 MiB of bf16 ones (8192 rows at 256 units: one block at batch 256 and ``N = 10``;
-        two blocks of 4096 took 1.11x its time on the critics' forward and backward, a one-off script); SB3's forward and autograd on other devices (where
-        ``compile`` is the fast path). ``0``: always SB3's forward. Critics other than Linear+ReLU
-        MLPs always take SB3's forward
+        at 64) or 4 MiB of bf16 ones per critic (8192 rows at 256 units: one block at batch 256 and ``N = 10``;
+        two blocks of 4096 took 1.11x its time on the critics' forward and backward, a one-off script);
+        SB3's forward and autograd on other devices (where ``compile`` is the fast path). ``0``: always
+        SB3's forward. Critics other than Linear+ReLU MLPs always take SB3's forward
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
         stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never). With the
         default fused Adam, the steps in between are guarded on the device without a host sync (a
