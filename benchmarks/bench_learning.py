@@ -45,8 +45,8 @@ def run_ours(algo: str, dataset_id: str, args, seed: int, env_id: str, ref, refe
     from sb3_bcql import BCQL, CQL
 
     common = dict(policy_kwargs=dict(net_arch=args.hidden), batch_size=256, cql_n_actions=10, seed=seed)
-    if algo == "cql":
-        model = CQL("MlpPolicy", None, dataset=dataset_id, **common)
+    if algo in ("cql", "cql-bf16"):
+        model = CQL("MlpPolicy", None, dataset=dataset_id, use_bf16=algo == "cql-bf16", **common)
     else:
         model = BCQL(
             "MlpPolicy", None, dataset=dataset_id, reference_policy=reference, reference_steps=args.steps,
@@ -113,8 +113,8 @@ def main() -> None:
         "--algos",
         nargs="+",
         default=["cql", "bcql", "d3rlpy"],
-        choices=["cql", "bcql", "d3rlpy", "d3rlpy-norm"],
-        help="d3rlpy-norm: d3rlpy's CQL with observation normalisation",
+        choices=["cql", "cql-bf16", "bcql", "d3rlpy", "d3rlpy-norm"],
+        help="d3rlpy-norm: d3rlpy's CQL with observation normalisation; cql-bf16: our CQL with use_bf16=True",
     )
     parser.add_argument("--generator-steps", type=int, default=5000)
     parser.add_argument("--boundary-weight", type=float, default=1.0)
@@ -155,6 +155,8 @@ def main() -> None:
             elif algo == "bcql":
                 reference = cql_model if cql_model is not None else "cql"
                 _, curve, seconds = run_ours("bcql", dataset_id, args, seed, args.env, ref, reference)
+            elif algo == "cql-bf16":
+                _, curve, seconds = run_ours("cql-bf16", dataset_id, args, seed, args.env, ref)
             else:
                 cql_model, curve, seconds = run_ours("cql", dataset_id, args, seed, args.env, ref)
             curves[algo][seed] = curve
@@ -203,6 +205,7 @@ def main() -> None:
                 if "d3rlpy-norm" in args.algos
                 else ""
             )
+            + ("; cql-bf16: ours with use_bf16=True" if "cql-bf16" in args.algos else "")
             + ")."
             + (
                 f" BCQL: lambda {args.boundary_weight}, beta_G {args.beta}, K {args.generator_steps}, "
