@@ -90,21 +90,21 @@ def test_gradients_pass_gradcheck_in_float64():
     assert th.autograd.gradcheck(q, (obs, actions, *params))
 
 
-@pytest.mark.parametrize("net_arch", [[5], [6, 4], [3, 4, 2]])
-def test_stacked_16_bit_layout_passes_gradcheck_in_float64(net_arch):
+@pytest.mark.parametrize(("net_arch", "n_critics"), [([5], 2), ([6, 4], 2), ([3, 4, 2], 2), ([6, 4], 1), ([6, 4], 3)])
+def test_stacked_16_bit_layout_passes_gradcheck_in_float64(net_arch, n_critics):
     """The bf16 path's function (all critics in batched matmuls, biases in bias columns of padded
     rows, the output layer's weights folded into the matrices after it), run in float64: exact
-    gradients for both critics, the observations and the actions."""
-    critic = make_critic(net_arch).double()
+    gradients for every critic, the observations and the actions."""
+    critic = make_critic(net_arch, n_critics=n_critics).double()
     obs, actions, _ = inputs(th.float64)
     params = [p for q_net in critic.q_networks for layer in q_net[::2] for p in (layer.weight, layer.bias)]
 
     def q(obs, actions, *params):
         # blocks of 2 samples: four of 2 * N_OBS rows, the last of N_OBS; rows [h, 1, 0, ...]
         sizes = [2 * N_OBS] * 4 + [N_OBS]
-        shapes = [(2, rows, width + 1 + index) for rows in sizes for index, width in enumerate(net_arch)]
+        shapes = [(n_critics, rows, width + 1 + index) for rows in sizes for index, width in enumerate(net_arch)]
         hidden = _buffers(None, "h", shapes, th.float64, obs.device, net_arch * len(sizes))
-        scratch = {rows: [th.empty(2, rows, width, dtype=th.float64) for width in net_arch] for rows in set(sizes)}
+        scratch = {r: [th.empty(n_critics, r, width, dtype=th.float64) for width in net_arch] for r in set(sizes)}
         first_inputs = first_layer_inputs(obs.detach(), actions.detach(), th.float64)
         return _StackedMLPQ.apply(obs, actions, first_inputs, 2, th.float64, hidden, scratch, *params)
 
