@@ -198,8 +198,12 @@ def main() -> None:
             f"Reference scores {ref[0]:.1f} / {ref[1]:.1f}. {args.steps} gradient steps, hidden {args.hidden}, "
             f"batch 256, 10 sampled actions, seeds {args.seeds}, {args.eval_episodes} evaluation episodes every "
             f"{args.eval_every} "
-            f"steps. Each library at its defaults otherwise (ours: fixed alpha 5, observation normalisation; "
-            f"d3rlpy: conservative weight 5 with its Lagrange alpha, no normalisation"
+            f"steps. Each library at its defaults otherwise (ours: fixed alpha 5, observation normalisation"
+            + (
+                "; d3rlpy: conservative weight 5 with its Lagrange alpha, no normalisation"
+                if {"d3rlpy", "d3rlpy-norm"} & set(args.algos)
+                else ""
+            )
             + (
                 "; d3rlpy-norm: the same with its StandardObservationScaler on the data's mean and std"
                 if "d3rlpy-norm" in args.algos
