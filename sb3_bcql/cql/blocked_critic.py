@@ -103,7 +103,8 @@ def blocked_q_values(
     :param actions: ``(K, B, A)`` actions, ``K`` per observation
     :param block_rows: about this many rows (whole samples of ``B`` rows, at least one) per block
     :param dtype: the matmuls' dtype (``th.bfloat16`` for the bf16 mode); ``None``: the weights'.
-        Weight gradients are accumulated in the weights' dtype
+        Weight gradients are accumulated in the weights' dtype. A 16-bit dtype takes all critics
+        together (:class:`_StackedMLPQ`), a wider one each critic on its own (:class:`_BlockedMLPQ`)
     :param workspace: a dict kept by the caller between calls: the activations (and the backward's
         scratch gradients) are written into the tensors it holds instead of freshly allocated ones.
         A fresh 2-8 MB tensor costs page faults and zeroing on first touch whenever the allocator
