@@ -116,7 +116,6 @@ def blocked_q_values(
     obs = obs.reshape(obs.shape[0], -1)
     n_samples, n_obs, _ = actions.shape
     block_samples = max(1, block_rows // n_obs)
-    rows = min(block_samples, n_samples) * n_obs
     compute_dtype = dtype or critic.q_networks[0][0].weight.dtype
     first_inputs = first_layer_inputs(obs.detach(), actions.detach(), compute_dtype)  # for every critic
     # list slices: slicing a Sequential would build a new module each step
@@ -136,6 +135,7 @@ def blocked_q_values(
         scratch = {r: flat[i * len(widths) : (i + 1) * len(widths)] for i, r in enumerate(sizes)}
         params = [p for q_linears in linears for layer in q_linears for p in (layer.weight, layer.bias)]
         return _StackedMLPQ.apply(obs, actions, first_inputs, block_samples, compute_dtype, hidden, scratch, *params)
+    rows = min(block_samples, n_samples) * n_obs  # per block
     values = []
     for index, q_linears in enumerate(linears):
         hidden = _buffers(workspace, index, [(n_samples, n_obs, w) for w in widths], compute_dtype, obs.device)
