@@ -349,18 +349,12 @@ class _StackedMLPQ(th.autograd.Function):
         row_widths = [first_inputs.shape[2], *(h.shape[-1] for h in hidden[: n_layers - 1])]
         with th.autocast(obs.device.type, enabled=False):
             # (C, out, R_in) per layer: [W, b, 0] of every critic, for input rows [x, 1, 0]
+            per_critic = [params[i * 2 * n_layers : (i + 1) * 2 * n_layers] for i in range(n_critics)]
             weights = [
                 th.stack(
-                    [
-                        _with_bias_column(
-                            params[2 * (i * n_layers + layer)].to(dtype),
-                            params[2 * (i * n_layers + layer) + 1].to(dtype),
-                            row_widths[layer],
-                        )
-                        for i in range(n_critics)
-                    ]
+                    [_with_bias_column(p[2 * layer].to(dtype), p[2 * layer + 1].to(dtype), width) for p in per_critic]
                 )
-                for layer in range(n_layers)
+                for layer, width in enumerate(row_widths)
             ]
             widths = [w.shape[1] for w in weights[:-1]]
             q = first_inputs.new_empty(n_critics, n_samples, n_obs)
