@@ -24,7 +24,6 @@ import pathlib
 import statistics
 import sys
 import tempfile
-import time
 
 import torch as th
 from torch.profiler import ProfilerActivity, profile
@@ -38,7 +37,7 @@ GEMM_REPEATS = 20
 
 def main() -> None:
     sys.path.insert(0, str(pathlib.Path(__file__).parent))
-    from bench_throughput import cql_step_flops, d3rlpy_step, gemm_step, make_dataset, ours
+    from bench_throughput import cql_step_flops, d3rlpy_step, gemm_step, make_dataset, ours, steps_per_second
     from common import write_results
 
     parser = argparse.ArgumentParser(description=__doc__)
@@ -72,15 +71,9 @@ def main() -> None:
     round_ms: dict[str, list[float]] = {label: [] for label in steps}
     wall_ms: dict[str, list[float]] = {label: [] for label in steps}  # the same steps, not profiled
     for _ in range(args.rounds):
-        start = time.perf_counter()
-        for _ in range(GEMM_REPEATS):
-            gemm()
-        gemm_rates.append(GEMM_REPEATS * gemm_gflop / (time.perf_counter() - start))
+        gemm_rates.append(steps_per_second(gemm, GEMM_REPEATS) * gemm_gflop)
         for label, step in steps.items():
-            start = time.perf_counter()
-            for _ in range(per_round):
-                step()
-            wall_ms[label].append((time.perf_counter() - start) / per_round * 1000)
+            wall_ms[label].append(1000 / steps_per_second(step, per_round))
             with profile(activities=[ProfilerActivity.CPU]) as prof:
                 for _ in range(per_round):
                     step()
