@@ -192,26 +192,49 @@ def test_cql_reference_logs_under_its_own_prefix(pendulum_random):
     assert "train/critic_loss" in own_dump and not any(key.startswith("reference/train/") for key in own_dump)
 
 
-def test_cql_reference_takes_the_models_speed_options(pendulum_random, monkeypatch):
+#: a value other than CQL's default for every CQL setting (``reference.cql_setting_names()``) and speed option
+NON_DEFAULT_CQL = dict(
+    learning_rate=2e-4, actor_learning_rate=3e-5, batch_size=32, tau=0.01, gamma=0.95, ent_coef=0.2,
+    target_update_interval=2, target_entropy=-0.5, cql_alpha=2.0, cql_n_actions=3, cql_temperature=0.5,
+    cql_lagrange=True, cql_target_action_gap=3.0, cql_max_target_backup=True, backup_entropy=True,
+    normalize_observations=False, reward_scale=0.5, reward_bias=0.1, finite_check_freq=3,
+    policy_kwargs=dict(net_arch=[16, 16], n_critics=3),
+    use_bf16=True, compile=True, compile_mode="reduce-overhead", critic_block_rows=64,
+)  # fmt: skip
+
+
+def test_cql_reference_takes_every_cql_setting_of_the_model(pendulum_random, monkeypatch):
+    import inspect
+
+    from sb3_bcql.accel import SpeedOptions
+    from sb3_bcql.accel.blocked_critic import BlockedQValues
     from sb3_bcql.bcql import reference
 
-    made = []
+    # the table covers every setting of CQL's signature and every speed option, each away from its default
+    defaults = {name: p.default for name, p in inspect.signature(CQL.__init__).parameters.items()}
+    defaults.update(SpeedOptions().as_kwargs())
+    assert set(NON_DEFAULT_CQL) == set(reference.cql_setting_names()) | set(SpeedOptions().as_kwargs())
+    assert all(NON_DEFAULT_CQL[name] != defaults[name] for name in NON_DEFAULT_CQL)
 
-    class RecordingCQL(CQL):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            made.append(self)
+    made, learn = [], CQL.learn
 
-    monkeypatch.setattr(reference, "CQL", RecordingCQL)
-    speed = dict(use_bf16=True, compile=True, compile_mode="reduce-overhead", critic_block_rows=64)
+    def recording_learn(self, *args, **kwargs):
+        made.append(self)
+        return learn(self, *args, **kwargs)
+
+    monkeypatch.setattr(CQL, "learn", recording_learn)  # the reference CQL learns; BCQL here does not
     model = BCQL(
         "MlpPolicy", None, dataset=pendulum_random, reference_policy="cql", reference_steps=2, generator_steps=2,
-        generator_kwargs=dict(net_arch=[16]), seed=0, **speed, **NETS,
+        generator_kwargs=dict(net_arch=[16]), reference_kwargs=dict(cql_temperature=0.25), seed=0,
+        **NON_DEFAULT_CQL,
     )  # fmt: skip
     model.fit_boundary_generator()
     (ref,) = made
-    assert {name: getattr(ref, name) for name in speed} == speed
-    assert ref._block_rows == 64 and ref.num_timesteps == 2
+    got = {name: getattr(ref, name) for name in reference.cql_setting_names()}
+    got.update(ref.speed_options.as_kwargs())
+    assert got == {**NON_DEFAULT_CQL, "cql_temperature": 0.25}  # reference_kwargs override the model's
+    assert ref.seed == 1 and ref.num_timesteps == 2 and len(ref.critic.q_networks) == 3
+    assert isinstance(ref.evaluator.many_actions_q, BlockedQValues) and ref.evaluator.many_actions_q.block_rows == 64
 
 
 def test_gaussian_noise_generator_is_pluggable(pendulum_random):

@@ -11,7 +11,8 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
 from sb3_bcql import CQL
-from sb3_bcql.cql.blocked_critic import (
+from sb3_bcql.accel.blocked_critic import (
+    BlockedQValues,
     _BlockedMLPQ,
     _buffers,
     _relu_,
@@ -25,6 +26,12 @@ from sb3_bcql.cql.blocked_critic import (
 )
 
 OBS_DIM, ACT_DIM, N_OBS, N_SAMPLES = 5, 3, 7, 9
+
+
+def block_rows(model) -> int:
+    """The rows per block of ``model``'s blocked critic; 0 when its critics take SB3's forward."""
+    many_actions_q = model.evaluator.many_actions_q
+    return many_actions_q.block_rows if isinstance(many_actions_q, BlockedQValues) else 0
 
 
 def make_critic(net_arch, activation_fn=nn.ReLU, n_critics=2) -> ContinuousCritic:
@@ -226,17 +233,17 @@ def test_default_blocks_hold_about_2_mib_of_activations():
 def test_cql_takes_the_blocked_path_where_it_applies(pendulum_random, tmp_path):
     tiny = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **tiny)
-    assert model._block_rows == cache_sized_block_rows(model.critic) > 0
+    assert block_rows(model) == cache_sized_block_rows(model.critic) > 0
     bf16_rows = cache_sized_block_rows(model.critic, cache_bytes=2**22, dtype=th.bfloat16)  # 4 MiB in bf16
-    assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)._block_rows == bf16_rows
-    assert CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, compile=True, **tiny)._block_rows == bf16_rows
+    assert block_rows(CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **tiny)) == bf16_rows
+    assert block_rows(CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, compile=True, **tiny)) == bf16_rows
     plain = CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=0, **tiny)
-    assert plain._block_rows == 0
+    assert block_rows(plain) == 0
     plain.save(tmp_path / "plain")
-    assert CQL.load(tmp_path / "plain", dataset=pendulum_random)._block_rows == 0
+    assert block_rows(CQL.load(tmp_path / "plain", dataset=pendulum_random)) == 0
     tanh = dict(tiny, policy_kwargs=dict(net_arch=[16, 16], activation_fn=nn.Tanh))
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **tanh)
-    assert model._block_rows == 0
+    assert block_rows(model) == 0
     model.learn(3)  # SB3's forward instead
     with pytest.raises(ValueError, match="critic_block_rows"):
         CQL("MlpPolicy", None, dataset=pendulum_random, critic_block_rows=-1, **tiny)

@@ -15,8 +15,8 @@ from torch.distributions import Normal
 from torch.nn import functional as F
 
 from sb3_bcql import CQL, NonFiniteLossError
+from sb3_bcql.accel.compiled import MIN_RECOMPILE_LIMIT
 from sb3_bcql.common.offline import DEVICE_CHECK_FREQ
-from sb3_bcql.cql.cql import MIN_RECOMPILE_LIMIT
 from sb3_bcql.cql.policies import UncheckedSquashedDiagGaussian
 
 TINY = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
@@ -186,13 +186,13 @@ def test_gradient_steps_read_nothing_back_between_checks(pendulum_random, option
 def test_finite_check_freq_default_depends_on_the_device(pendulum_random):
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
     assert model.finite_check_freq is None and model._check_every == 1  # CPU: a check costs nothing
-    model.device = th.device("meta")  # what _guard_updates would see on a GPU
-    model._guard_updates([model.critic.optimizer, model.actor.optimizer])
+    model.device = th.device("meta")  # what _setup_finite_check would see on a GPU
+    model._setup_finite_check([model.critic.optimizer, model.actor.optimizer])
     assert model._check_every == DEVICE_CHECK_FREQ
     unfused = dict(TINY, policy_kwargs=dict(net_arch=[16, 16], optimizer_kwargs=dict(foreach=False)))
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **unfused)
     model.device = th.device("meta")
-    model._guard_updates([model.critic.optimizer, model.actor.optimizer])
+    model._setup_finite_check([model.critic.optimizer, model.actor.optimizer])
     assert model._check_every == 1  # unguarded between checks: every step stays checked
     assert CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=7, **TINY)._check_every == 7
 
@@ -280,7 +280,7 @@ def test_compile_mode_reaches_torch_compile_and_keeps_the_updates(pendulum_rando
     models = {name: CQL("MlpPolicy", None, dataset=pendulum_random, **o, **TINY) for name, o in options.items()}
     assert modes == ["reduce-overhead"] * 3  # the critic, the target critic and the actor
     # CUDA graphs are recorded on GPUs only: on CPU the mode compiles as the default does
-    assert not models["reduce-overhead"]._cuda_graphs
+    assert th.compiler.cudagraph_mark_step_begin not in models["reduce-overhead"].evaluator.step_hooks
     train_on_one_batch(*models.values(), steps=2)
     # measured: 1.2e-10, as for the default mode
     assert (flat(models["eager"].policy) - flat(models["reduce-overhead"].policy)).abs().max().item() < 1e-6

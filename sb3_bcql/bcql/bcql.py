@@ -15,7 +15,14 @@ from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 from stable_baselines3.common.utils import ConstantSchedule, configure_logger
 
 from sb3_bcql.bcql.generators import BaseBoundaryGenerator, BoundaryStateGenerator, gaussian_kl, policy_entropy
-from sb3_bcql.bcql.reference import check_reference_spec, obtain_reference
+from sb3_bcql.bcql.reference import (
+    check_reference_spaces,
+    check_reference_spec,
+    cql_settings,
+    given_policy,
+    train_bc,
+    train_cql,
+)
 from sb3_bcql.common.buffers import OfflineReplayBuffer
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.cql.cql import CQL
@@ -58,9 +65,10 @@ class BCQL(CQL):
         to a saved one. Its spaces must be the dataset's
     :param reference_steps: training steps of a ``"cql"`` or ``"bc"`` reference
     :param reference_learning_rate: learning rate of the ``"bc"`` reference
-    :param reference_kwargs: overrides for the ``"cql"`` reference (default: this model's CQL settings,
-        its speed options ``use_bf16``, ``compile``, ``compile_mode`` and ``critic_block_rows`` included).
-        The reference logs to this model's logger under ``reference/`` (``reference/train/critic_loss``, ...)
+    :param reference_kwargs: overrides for the ``"cql"`` reference, which otherwise takes every CQL
+        setting of this model (each parameter of :class:`~sb3_bcql.cql.cql.CQL`, its speed options
+        included), the seed ``seed + 1`` and this model's device. The reference logs to this model's
+        logger under ``reference/`` (``reference/train/critic_loss``, ...)
     :param boundary_weight: ``lambda`` of Eq. 6, the weight of the new policy's entropy at boundary
         states (paper default 1.0; 0 is plain CQL, paper Table 3)
     :param boundary_entropy_estimator: how ``H[pi(.|s_hat)]`` is estimated: ``"sampled"``
@@ -131,7 +139,7 @@ class BCQL(CQL):
         self._reference_arch: tuple[type[BasePolicy], dict[str, Any]] | None = None
         super().__init__(policy, env, dataset, _init_setup_model=_init_setup_model, **kwargs)
         if _init_setup_model and isinstance(reference_policy, BaseAlgorithm):
-            self._set_reference(obtain_reference(self))  # a given model: check its spaces now
+            self._set_reference(self._obtain_reference())  # a given model: check its spaces now
 
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
@@ -179,7 +187,7 @@ class BCQL(CQL):
             if self.reference_policy is None:
                 if self.verbose >= 1:
                     print(f"BCQL: obtaining the reference policy ({self.reference_policy_name})")
-                self._set_reference(obtain_reference(self))
+                self._set_reference(self._obtain_reference())
             if self.verbose >= 1:
                 print(f"BCQL: training the boundary generator for {self.generator_steps} steps")
             stats = self.generator.fit(
@@ -194,6 +202,32 @@ class BCQL(CQL):
         return stats
 
     # ------------------------------------------------------------------ the reference policy
+    def _obtain_reference(self) -> BasePolicy:
+        """``pi_pre`` from ``reference_policy`` (:meth:`_set_reference` freezes it)."""
+        spec = self.reference_policy_spec
+        kind = None if isinstance(spec, BaseAlgorithm) else str(spec)
+        progress = self.verbose >= 1
+        seed = None if self.seed is None else self.seed + 1
+        if kind == "bc":
+            assert isinstance(self.replay_buffer, OfflineReplayBuffer)
+            lr_schedule = ConstantSchedule(self.reference_learning_rate)
+            policy = CQLPolicy(self.observation_space, self.action_space, lr_schedule, **self.policy_kwargs)
+            policy = policy.to(self.device)
+            policy.obs_normalizer.load_state_dict(self.policy.obs_normalizer.state_dict())
+            steps, batch_size = self.reference_steps, self.batch_size
+            bc_seed = 0 if seed is None else seed
+            policy = train_bc(policy, self.replay_buffer, steps, batch_size, bc_seed, self.logger, progress)
+        elif kind == "cql":
+            assert self.dataset is not None
+            # every CQL setting of this model, then the overrides
+            settings = {**cql_settings(self), "policy": self.policy_class, "seed": seed, "device": self.device}
+            settings.update(self.reference_kwargs)
+            policy = train_cql(self.dataset, self.reference_steps, settings, self.logger, progress)
+        else:
+            policy = given_policy(spec, self.device)
+        check_reference_spaces(policy, self.observation_space, self.action_space)
+        return policy
+
     def _reference_distribution(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``pi_pre``'s pre-tanh (mean, log std) at states given as this model's policy sees them."""
         assert self.reference_policy is not None
@@ -210,11 +244,8 @@ class BCQL(CQL):
         if self.boundary_weight == 0:
             return None
         boundary_states = self.generator.sample(batch.observations)
-        with self._autocast():
-            mean, log_std, _ = self._actor_params(boundary_states)
-        entropy = policy_entropy(
-            mean.float(), log_std.float(), self.boundary_entropy_samples, self.boundary_entropy_estimator
-        ).mean()
+        mean, log_std = self.evaluator.actor_params(boundary_states)
+        entropy = policy_entropy(mean, log_std, self.boundary_entropy_samples, self.boundary_entropy_estimator).mean()
         metrics["train/boundary_entropy"] = entropy
         return -self.boundary_weight * entropy
 

@@ -1,28 +1,54 @@
-"""Obtaining the reference policy pi_pre of BCQL: a given model, a saved one, BC, or a CQL trained first."""
+"""Obtaining the reference policy pi_pre of BCQL: a given model, a saved one, BC, or a CQL trained first.
+
+Plain functions with explicit arguments: :class:`~sb3_bcql.bcql.bcql.BCQL` calls them, and nothing here
+imports it.
+"""
 
 from __future__ import annotations
 
 import copy
+import inspect
 import os
 import pathlib
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch as th
+from gymnasium import spaces
+from minari import MinariDataset
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.utils import ConstantSchedule
 from tqdm.auto import tqdm
 
 from sb3_bcql.common.buffers import OfflineReplayBuffer
+from sb3_bcql.common.loading import load_model
 from sb3_bcql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
 
-if TYPE_CHECKING:
-    from sb3_bcql.bcql.bcql import BCQL
-
 REFERENCE_KINDS = ("cql", "bc")
+
+#: the parameters of CQL's constructor that are not settings of the algorithm: the reference CQL gets
+#: its own (the data, no env, a seed of its own, the model's device, the model's logger)
+NOT_CQL_SETTINGS = frozenset(
+    ("self", "policy", "env", "dataset", "download", "tensorboard_log", "verbose", "seed", "device")
+    + ("_init_setup_model",)
+)
+
+
+def cql_setting_names() -> list[str]:
+    """The names of CQL's settings, read from its constructor's signature (its speed options apart)."""
+    parameters = inspect.signature(CQL.__init__).parameters.values()
+    return [
+        p.name for p in parameters if p.name not in NOT_CQL_SETTINGS and p.kind is not inspect.Parameter.VAR_KEYWORD
+    ]
+
+
+def cql_settings(model: CQL) -> dict[str, Any]:
+    """Every CQL setting of ``model`` and its speed options, as keyword arguments of :class:`CQL`."""
+    settings = {name: copy.deepcopy(getattr(model, name)) for name in cql_setting_names()}
+    settings.update(model.speed_options.as_kwargs())
+    return settings
 
 
 def check_reference_spec(spec: Any) -> None:
@@ -46,9 +72,10 @@ def check_reference_spec(spec: Any) -> None:
     raise TypeError(f"reference_policy must be a model, a path, 'bc' or 'cql', not {type(spec).__name__}.")
 
 
-def _check_spaces(policy: BasePolicy, model: BCQL) -> None:
-    for name in ("observation_space", "action_space"):
-        theirs, ours = getattr(policy, name), getattr(model, name)
+def check_reference_spaces(policy: BasePolicy, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """Refuse a reference policy whose spaces are not those of the data."""
+    for name, ours in (("observation_space", observation_space), ("action_space", action_space)):
+        theirs = getattr(policy, name)
         if theirs.shape != ours.shape:
             raise ValueError(
                 f"The reference policy's {name.replace('_', ' ')} {theirs} differs from the dataset's {ours}: "
@@ -56,38 +83,33 @@ def _check_spaces(policy: BasePolicy, model: BCQL) -> None:
             )
 
 
-def load_saved(path: str | os.PathLike) -> BaseAlgorithm:
-    """A saved CQL (or BCQL) or SAC model, on CPU."""
-    errors = []
-    for cls in (CQL, SAC):
-        try:
-            return cls.load(path, device="cpu")
-        except Exception as error:  # noqa: BLE001 - try the next class
-            errors.append(f"{cls.__name__}: {error}")
-    raise ValueError(f"{path} holds no CQL or SAC model:\n" + "\n".join(errors))
+def given_policy(spec: str | os.PathLike | BaseAlgorithm, device: th.device) -> BasePolicy:
+    """The policy of a given model, or of a saved CQL or SAC model (a copy, on ``device``)."""
+    if isinstance(spec, BaseAlgorithm):
+        return copy.deepcopy(spec.policy).to(device)
+    return load_model(spec, (CQL, SAC)).policy.to(device)
 
 
-def train_bc(model: BCQL, n_steps: int, progress: bool = False) -> CQLPolicy:
-    """The empirical behaviour policy: a SAC-style actor fitted by maximum likelihood to the data actions.
+def train_bc(
+    policy: CQLPolicy,
+    buffer: OfflineReplayBuffer,
+    n_steps: int,
+    batch_size: int,
+    seed: int,
+    logger: Logger,
+    progress: bool = False,
+) -> CQLPolicy:
+    """Fit ``policy``'s actor by maximum likelihood to the data actions: the empirical behaviour policy.
 
-    ``L_BC = -E_{(s, a) ~ D}[log pi(a|s)]`` for the tanh-squashed Gaussian actor. Uses the model's buffer
-    with its own index generator (the model's sampling stream is left untouched).
+    ``L_BC = -E_{(s, a) ~ D}[log pi(a|s)]`` for the tanh-squashed Gaussian actor. Samples ``buffer`` with
+    an index generator of its own (seeded with ``seed``), so the model's sampling stream is left untouched.
     """
-    buffer = model.replay_buffer
-    assert isinstance(buffer, OfflineReplayBuffer)
-    policy = CQLPolicy(
-        model.observation_space,
-        model.action_space,
-        ConstantSchedule(model.reference_learning_rate),
-        **model.policy_kwargs,
-    ).to(model.device)
-    policy.obs_normalizer.load_state_dict(model.policy.obs_normalizer.state_dict())
-    rng = th.Generator(device=model.device)
-    rng.manual_seed(0 if model.seed is None else model.seed + 1)
+    device = buffer.observations.device
+    rng = th.Generator(device=device)
+    rng.manual_seed(seed)
     optimizer = policy.actor.optimizer
-    loss = th.zeros(())
     for step in tqdm(range(1, n_steps + 1), desc="reference policy (BC)", disable=not progress, mininterval=1.0):
-        batch = buffer._get_samples(th.randint(buffer.size(), (model.batch_size,), generator=rng, device=model.device))
+        batch = buffer._get_samples(th.randint(buffer.size(), (batch_size,), generator=rng, device=device))
         actions = batch.actions.clamp(-1 + 1e-6, 1 - 1e-6)
         mean, log_std, _ = policy.actor.get_action_dist_params(batch.observations)
         distribution = policy.actor.action_dist.proba_distribution(mean, log_std)
@@ -96,40 +118,24 @@ def train_bc(model: BCQL, n_steps: int, progress: bool = False) -> CQLPolicy:
         loss.backward()
         optimizer.step()
         if step % 1000 == 0 or step == n_steps:
-            model.logger.record("reference/bc_nll", loss.item())
-            model.logger.record("reference/step", step)
-            model.logger.dump(step=step)
+            logger.record("reference/bc_nll", loss.item())
+            logger.record("reference/step", step)
+            logger.dump(step=step)
     return policy
 
 
-def train_cql(model: BCQL, n_steps: int, progress: bool = False) -> CQLPolicy:
-    """A CQL trained first on the same dataset, with the model's settings (the paper's choice)."""
-    kwargs = dict(
-        learning_rate=model.learning_rate,
-        actor_learning_rate=model.actor_learning_rate,
-        batch_size=model.batch_size,
-        gamma=model.gamma,
-        tau=model.tau,
-        cql_alpha=model.cql_alpha,
-        cql_n_actions=model.cql_n_actions,
-        cql_lagrange=model.cql_lagrange,
-        cql_target_action_gap=model.cql_target_action_gap,
-        normalize_observations=model.normalize_observations,
-        reward_scale=model.reward_scale,
-        reward_bias=model.reward_bias,
-        policy_kwargs=model.policy_kwargs,
-        # the speed options: the same results up to float rounding, at the model's speed
-        use_bf16=model.use_bf16,
-        compile=model.compile,
-        compile_mode=getattr(model, "compile_mode", None),
-        critic_block_rows=model.critic_block_rows,
-        finite_check_freq=model.finite_check_freq,
-        seed=None if model.seed is None else model.seed + 1,
-        device=model.device,
-    )
-    kwargs.update(model.reference_kwargs)
-    reference = CQL("MlpPolicy", None, dataset=model.dataset, **kwargs)
-    reference.set_logger(PrefixedLogger(model.logger, "reference"))
+def train_cql(
+    dataset: MinariDataset, n_steps: int, settings: dict[str, Any], logger: Logger, progress: bool = False
+) -> CQLPolicy:
+    """A CQL trained first on ``dataset`` for ``n_steps`` steps with ``settings`` (the paper's choice).
+
+    :param settings: keyword arguments of :class:`CQL` (``policy`` among them, default ``"MlpPolicy"``)
+    :param logger: where the reference logs, every key under ``reference/``
+    """
+    settings = dict(settings)
+    policy = settings.pop("policy", "MlpPolicy")
+    reference = CQL(policy, None, dataset=dataset, **settings)
+    reference.set_logger(PrefixedLogger(logger, "reference"))
     reference.learn(n_steps, progress_bar=progress, log_interval=1000, tb_log_name="reference")
     return reference.policy
 
@@ -149,19 +155,3 @@ class PrefixedLogger(Logger):
 
     def record_mean(self, key: str, value: float | None, exclude: str | tuple[str, ...] | None = None) -> None:
         super().record_mean(f"{self.prefix}/{key}", value, exclude)
-
-
-def obtain_reference(model: BCQL) -> BasePolicy:
-    """The reference policy of ``model`` from ``model.reference_policy_spec`` (``BCQL`` freezes it)."""
-    spec = model.reference_policy_spec
-    progress = model.verbose >= 1
-    if isinstance(spec, BaseAlgorithm):
-        policy = copy.deepcopy(spec.policy).to(model.device)
-    elif str(spec) == "bc":
-        policy = train_bc(model, model.reference_steps, progress)
-    elif str(spec) == "cql":
-        policy = train_cql(model, model.reference_steps, progress)
-    else:
-        policy = load_saved(spec).policy.to(model.device)
-    _check_spaces(policy, model)
-    return policy

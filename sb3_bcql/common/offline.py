@@ -9,7 +9,6 @@ import tempfile
 import time
 from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -28,6 +27,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import configure_logger
 
+from sb3_bcql.accel.nonfinite_guard import NonFiniteGuard, guardable
 from sb3_bcql.common.buffers import OfflineReplayBuffer
 from sb3_bcql.common.data import (
     DatasetError,
@@ -45,20 +45,6 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 OBS_STD_EPS = 1e-3
 #: ``finite_check_freq=None``'s period off the CPU, where a check waits for the device: the default log interval
 DEVICE_CHECK_FREQ = 1000
-
-
-@dataclass
-class _NonFiniteGuard:
-    """The device-side record of the first non-finite loss between host checks (``_guard_updates``)."""
-
-    #: ``found_inf`` of the guarded optimisers: 1.0 from the first non-finite loss on
-    skip: th.Tensor
-    #: the gradient step of that loss (-1: none yet)
-    step: th.Tensor
-    #: per loss name, whether it was non-finite at that step
-    losses: dict[str, th.Tensor] = field(default_factory=dict)
-    #: host side: steps were guarded since the last check (only then is reading ``skip`` worth a sync)
-    recorded: bool = False
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -215,8 +201,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self.policy = self.policy.to(self.device)
         self._convert_train_freq()
         self._metric_sums, self._metric_counts = {}, {}
-        self._nonfinite: _NonFiniteGuard | None = None  # set up by subclasses with _guard_updates
-        # finite_check_freq resolved (None: by _guard_updates, for the device and the optimisers)
+        self._nonfinite: NonFiniteGuard | None = None  # set up by subclasses with _setup_finite_check
+        # finite_check_freq resolved (None: by _setup_finite_check, for the device and the optimisers)
         self._check_every: int = 1 if self.finite_check_freq is None else self.finite_check_freq
         self.rng_state = th.get_rng_state()
         self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
@@ -392,25 +378,20 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 self._metric_sums[name] = value.clone()
                 self._metric_counts[name] = 1
 
-    def _guard_updates(self, optimizers: Iterable[th.optim.Optimizer | None]) -> None:
-        """Let :meth:`_check_finite` skip the updates of ``optimizers`` on the device, between checks.
+    def _setup_finite_check(self, optimizers: Iterable[th.optim.Optimizer | None]) -> None:
+        """Set up the finite checks of the losses that ``optimizers`` step (see ``finite_check_freq``).
 
-        Possible when every one is fused Adam: PyTorch's fused kernel leaves the parameters and the
-        optimiser state untouched when its ``found_inf`` tensor is 1, the flag AMP's ``GradScaler``
-        sets. Here it is one flag for all, raised for good at the first non-finite loss.
-        Also resolves ``finite_check_freq=None`` (see the class docstring).
+        Resolves ``finite_check_freq=None`` for the device and the optimisers, and when every optimiser is
+        fused Adam lets the steps between host checks be guarded on the device
+        (:class:`~sb3_bcql.accel.NonFiniteGuard`).
         """
         optimizers = [optimizer for optimizer in optimizers if optimizer is not None]
-        fused = all(isinstance(o, th.optim.Adam) and o.defaults.get("fused") for o in optimizers)
+        fused = guardable(optimizers)
         if self.finite_check_freq is None:
             self._check_every = DEVICE_CHECK_FREQ if fused and self.device.type != "cpu" else 1
         if self._check_every == 0 or not fused:
             return
-        self._nonfinite = _NonFiniteGuard(
-            skip=th.zeros((), device=self.device), step=th.full((), -1, dtype=th.long, device=self.device)
-        )
-        for optimizer in optimizers:
-            optimizer.found_inf = self._nonfinite.skip  # type: ignore[attr-defined]
+        self._nonfinite = NonFiniteGuard(optimizers, self.device)
 
     def _check_finite(self, **losses: th.Tensor) -> None:
         """Before the optimiser steps of ``losses``: raise :class:`NonFiniteLossError` naming the step
@@ -423,7 +404,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             return
         values = th.stack([loss.detach().float().reshape(()) for loss in losses.values()])
         if not check_now:
-            self._record_nonfinite(losses, values)
+            assert self._nonfinite is not None
+            self._nonfinite.record(losses, values, self._n_updates + 1)
             return
         self._raise_if_skipped_updates()
         if not bool(th.isfinite(values).all()):
@@ -434,30 +416,13 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 "Lower the learning rates, normalise observations, or scale the rewards."
             )
 
-    def _record_nonfinite(self, losses: dict[str, th.Tensor], values: th.Tensor) -> None:
-        """The device-side guard: no host sync."""
-        guard = self._nonfinite
-        assert guard is not None
-        bad = ~th.isfinite(values)
-        first = (guard.skip == 0) & bad.any()
-        for name, is_bad in zip(losses, bad, strict=True):
-            flag = guard.losses.setdefault(name, th.zeros((), dtype=th.bool, device=self.device))
-            flag.logical_or_(first & is_bad)
-        guard.step.copy_(th.where(first, self._n_updates + 1, guard.step))
-        guard.skip.copy_(th.maximum(guard.skip, first.float()))
-        guard.recorded = True
-
     def _raise_if_skipped_updates(self) -> None:
         """Raise :class:`NonFiniteLossError` if the device-side guard has skipped updates (a host sync,
         only when it guarded steps since the last check)."""
-        guard = self._nonfinite
-        if guard is None or not guard.recorded:
+        skipped = None if self._nonfinite is None else self._nonfinite.first_skipped()
+        if skipped is None:
             return
-        guard.recorded = False
-        if not bool(guard.skip):
-            return
-        step = int(guard.step)
-        bad = [name for name, flag in guard.losses.items() if bool(flag)]
+        step, bad = skipped
         raise NonFiniteLossError(
             f"{type(self).__name__}: non-finite {', '.join(bad)} at gradient step {step}; the updates from that "
             f"step on (to step {self._n_updates}) were skipped, so the networks hold the weights of step "
@@ -523,7 +488,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
 
         :param dataset: attach this dataset, to continue training with ``learn()``
         :param download: fetch a missing ``dataset`` id from the Minari hub
-        Other parameters: see :meth:`stable_baselines3.common.base_class.BaseAlgorithm.load`.
+
+        Other parameters: see SB3's ``BaseAlgorithm.load``. A model zip holds pickled objects: load only
+        files from a trusted source.
         """
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         model._restore_rng_on_learn = True

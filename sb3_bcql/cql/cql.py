@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import math
-from contextlib import nullcontext
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import (
     GymEnv,
     ReplayBufferSamples,
@@ -21,30 +20,14 @@ from stable_baselines3.common.utils import (
     update_learning_rate,
 )
 from torch.nn import functional as F
+from typing_extensions import Unpack
 
+from sb3_bcql.accel import CriticEvaluator, SpeedKwargs, make_critic_evaluator, make_speed_options
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
-from sb3_bcql.cql.blocked_critic import blocked_q_values, cache_sized_block_rows, supports_blocked_critic
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian, stepped_parameters
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
-
-#: ``compile=True`` raises ``torch._dynamo.config.recompile_limit`` to at least this (see ``_setup_model``)
-MIN_RECOMPILE_LIMIT = 64
-#: the values ``compile_mode`` takes (``torch.compile``'s ``mode``)
-COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")
-#: the compile modes that record CUDA graphs on a GPU
-CUDA_GRAPH_COMPILE_MODES = ("reduce-overhead", "max-autotune")
-
-
-def default_block_rows(critic: ContinuousCritic, device: th.device, use_bf16: bool) -> int:
-    """``critic_block_rows=None``'s choice (see :class:`CQL`): on CPU blocks of about 2 MiB of fp32
-    activations per layer, or 4 MiB of bf16 ones; ``0`` (SB3's forward) on other devices."""
-    if device.type != "cpu":
-        return 0
-    if use_bf16:  # fewer, larger blocks: measured faster in bf16, where each op costs less
-        return cache_sized_block_rows(critic, cache_bytes=2**22, dtype=th.bfloat16)
-    return cache_sized_block_rows(critic)
 
 
 class CQL(OfflineAlgorithm):
@@ -97,38 +80,10 @@ class CQL(OfflineAlgorithm):
         saved with the policy and applied in ``predict()``
     :param reward_scale: rewards are trained on as ``reward * reward_scale + reward_bias``
     :param reward_bias: see ``reward_scale``
-    :param use_bf16: run the network forwards under bf16 autocast (fast on CPUs with AMX and on
-        GPUs; losses and optimiser states stay fp32; on CPU the blocked critic of
-        ``critic_block_rows`` computes in bf16 as well). Off by default
-    :param compile: ``torch.compile`` the actor and critic forwards (opt-in; the first steps compile).
-        Meant for GPUs: on CPU, at 256 rows per pass, compiled code measured no faster than eager
-        (``benchmarks/bench_throughput.py``, fp32: 0-10% slower than the default on 2x256 in eleven runs).
-        Raises ``torch._dynamo.config.recompile_limit`` to at least 64: each model adds compiled variants
-        of the same SB3 forwards, and past the limit (8) PyTorch would silently run them eagerly
-    :param compile_mode: ``torch.compile``'s ``mode`` with ``compile=True`` (``None``: PyTorch's default).
-        ``"reduce-overhead"`` (and ``"max-autotune"``) record the compiled forwards and their backwards as
-        CUDA graphs on a GPU, replayed each step without per-kernel launches; each gradient step then
-        starts with ``torch.compiler.cudagraph_mark_step_begin()``. The gradient steps read nothing back
-        to the host between finite checks, which CUDA graphs need. On CPU these modes compile as the
-        default does. Not yet measured on a GPU (``benchmarks/bench_throughput.py --device cuda``)
-    :param critic_block_rows: the critics' evaluation on the data and the ``3N`` sampled actions (the
-        bulk of a step) runs in blocks of about this many rows, with a hand-written backward; each
-        block's bias, ReLU and ReLU backward run on data its matmul has just written, and every
-        activation goes into memory kept between steps (:mod:`sb3_bcql.cql.blocked_critic`; the same
-        values and gradients up to float rounding).
-        ``None`` (default): on CPU, where it measured fastest in fp32 and bf16, with or without
-        ``compile``, blocks of about 2 MiB of fp32 activations per layer (2048 rows at 256 units, 8192
-        at 64) or 4 MiB of bf16 ones per critic (8192 rows at 256 units: one block at batch 256 and ``N = 10``;
-        two blocks of 4096 took 1.11x its time on the critics' forward and backward, a one-off script);
-        SB3's forward and autograd on other devices (where ``compile`` is the fast path). ``0``: always
-        SB3's forward. Critics other than Linear+ReLU MLPs always take SB3's forward
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
-        stop before a NaN reaches the weights (``1``: every step, free on CPU; ``0``: never). With the
-        default fused Adam, the steps in between are guarded on the device without a host sync (a
-        non-finite loss skips every update from its step on; the next check raises, naming it), so
-        on a GPU a larger value loses nothing. ``None`` (default): every step on CPU, every 1000 (the
-        log interval) on other devices when the optimisers are fused Adam. With it the gradient steps
-        between checks and log dumps read nothing back to the host (``tests/test_cql.py``)
+        stop before a NaN reaches the weights (``1``: every step; ``0``: never; ``None``: every step on
+        CPU, where a check is free, and every 1000 on other devices, where a check waits for the device).
+        See :class:`~sb3_bcql.common.offline.OfflineAlgorithm`
     :param policy_kwargs: additional arguments passed to the policy on creation
         (``net_arch``, ``n_critics``, ``activation_fn``, ``optimizer_class``, ``optimizer_kwargs``, ...).
         Adam, the default, runs fused (``fused=True``) unless ``optimizer_kwargs`` say otherwise
@@ -138,6 +93,8 @@ class CQL(OfflineAlgorithm):
     :param seed: seed of the pseudo random generators
     :param device: device (cpu, cuda, ...) on which the code should be run
     :param _init_setup_model: whether or not to build the network at the creation of the instance
+    :param speed_options: how the networks are run, none changing the results beyond float rounding
+        (the keyword arguments of :class:`~sb3_bcql.accel.SpeedOptions`)
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
@@ -168,10 +125,6 @@ class CQL(OfflineAlgorithm):
         normalize_observations: bool = True,
         reward_scale: float = 1.0,
         reward_bias: float = 0.0,
-        use_bf16: bool = False,
-        compile: bool = False,
-        compile_mode: str | None = None,
-        critic_block_rows: int | None = None,
         finite_check_freq: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -179,6 +132,7 @@ class CQL(OfflineAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **speed_options: Unpack[SpeedKwargs],
     ):
         if cql_alpha < 0:
             raise ValueError(f"`cql_alpha` must be >= 0, got {cql_alpha}.")
@@ -188,14 +142,9 @@ class CQL(OfflineAlgorithm):
             raise ValueError(f"`cql_temperature` must be > 0, got {cql_temperature}.")
         if target_update_interval < 1:
             raise ValueError(f"`target_update_interval` must be >= 1, got {target_update_interval}.")
-        if critic_block_rows is not None and critic_block_rows < 0:
-            raise ValueError(f"`critic_block_rows` must be >= 0 or None, got {critic_block_rows}.")
-        if compile_mode is not None and compile_mode not in COMPILE_MODES:
-            raise ValueError(f"`compile_mode` must be None or one of {COMPILE_MODES}, got {compile_mode!r}.")
-        if compile_mode is not None and not compile:
-            raise ValueError(f"`compile_mode={compile_mode!r}` needs `compile=True`: pass both, or neither.")
         if isinstance(ent_coef, (int, float)) and ent_coef < 0:
             raise ValueError(f"`ent_coef` must be >= 0 or 'auto', got {ent_coef}.")
+        self.speed_options = make_speed_options(**speed_options)  # refuses bad options before any work
         super().__init__(
             policy,
             env,
@@ -227,10 +176,6 @@ class CQL(OfflineAlgorithm):
         self.cql_target_action_gap = cql_target_action_gap
         self.cql_max_target_backup = cql_max_target_backup
         self.backup_entropy = backup_entropy
-        self.use_bf16 = use_bf16
-        self.compile = compile
-        self.compile_mode = compile_mode
-        self.critic_block_rows = critic_block_rows
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
         self.log_cql_alpha: th.Tensor | None = None
@@ -268,38 +213,14 @@ class CQL(OfflineAlgorithm):
             self.log_cql_alpha = th.zeros(1, device=self.device, requires_grad=True)
             self.cql_alpha_optimizer = th.optim.Adam([self.log_cql_alpha], lr=self.lr_schedule(1), fused=True)
 
-        self._critic_forward = self.critic.forward
-        self._critic_target_forward = self.critic_target.forward
-        self._actor_params = self.actor.get_action_dist_params
-        compile_mode = getattr(self, "compile_mode", None)  # absent from models saved before it existed
-        self._cuda_graphs = self.compile and compile_mode in CUDA_GRAPH_COMPILE_MODES and self.device.type == "cuda"
-        if self.compile:
-            # Every (architecture, grad mode, autocast dtype) of a model is one more compiled variant of SB3's
-            # critic forward, the same function for all models. After `recompile_limit` (8) variants of one
-            # function in a process PyTorch runs it eagerly for good, so a third model would silently lose compile.
-            th._dynamo.config.recompile_limit = max(th._dynamo.config.recompile_limit, MIN_RECOMPILE_LIMIT)
-            self._critic_forward = th.compile(self.critic.forward, mode=compile_mode)
-            self._critic_target_forward = th.compile(self.critic_target.forward, mode=compile_mode)
-            self._actor_params = th.compile(self.actor.get_action_dist_params, mode=compile_mode)
-        block_rows = getattr(self, "critic_block_rows", None)  # absent from models saved before it existed
-        if not supports_blocked_critic(self.critic):
-            block_rows = 0
-        elif block_rows is None:
-            block_rows = default_block_rows(self.critic, self.device, self.use_bf16)
-        self._block_rows = block_rows
-        self._critic_workspace: dict = {}
+        self.evaluator: CriticEvaluator = make_critic_evaluator(self.policy, self.speed_options, self.device)
         optimizers = (self.actor.optimizer, self.critic.optimizer, self.ent_coef_optimizer, self.cql_alpha_optimizer)
-        self._guard_updates(optimizers)
+        self._setup_finite_check(optimizers)
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
-
-    def _autocast(self):  # type: ignore[no-untyped-def]
-        if not self.use_bf16:
-            return nullcontext()
-        return th.autocast(device_type=self.device.type, dtype=th.bfloat16)
 
     # ------------------------------------------------------------------ the update
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
@@ -316,20 +237,13 @@ class CQL(OfflineAlgorithm):
 
     def _update(self, batch: ReplayBufferSamples) -> None:
         """One gradient step of CQL on ``batch``; every loss sits next to the equation it implements."""
-        obs, actions, next_obs = (
-            batch.observations,
-            batch.actions,
-            batch.next_observations,
-        )
+        obs, actions, next_obs = batch.observations, batch.actions, batch.next_observations
         n_obs = obs.shape[0]
         metrics: dict[str, th.Tensor] = {}
-        if self._cuda_graphs:  # the previous step's graph outputs are dead: their memory may be reused
-            th.compiler.cudagraph_mark_step_begin()
+        self.evaluator.begin_step()
 
         # --- the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
-        with self._autocast():
-            mean, log_std, _ = self._actor_params(th.cat([obs, next_obs]))
-        mean, log_std = mean.float(), log_std.float()
+        mean, log_std = self.evaluator.actor_params(th.cat([obs, next_obs]))
         actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])
         log_prob = log_prob.reshape(-1, 1)
 
@@ -350,28 +264,25 @@ class CQL(OfflineAlgorithm):
         with th.no_grad():
             next_mean, next_log_std = mean[n_obs:].detach(), log_std[n_obs:].detach()
             next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)
-            with self._autocast():
-                if self.cql_max_target_backup:
-                    # max-backup: max_j min_i Q'_i(s', a'_j) over N sampled a'_j
-                    many, many_log_prob = sample_squashed_gaussian(next_mean, next_log_std, self.cql_n_actions)
-                    q_next = self._q_values(self._critic_target_forward, next_obs, many).min(dim=0).values
-                    q_next, best = q_next.max(dim=0)
-                    next_log_prob = many_log_prob.gather(0, best.unsqueeze(0)).squeeze(0)
-                    q_next = q_next.float().unsqueeze(1)
-                else:
-                    q_next = th.cat(self._critic_target_forward(next_obs, next_actions), dim=1)
-                    q_next = q_next.float().min(dim=1, keepdim=True).values
+            if self.cql_max_target_backup:
+                # max-backup: max_j min_i Q'_i(s', a'_j) over N sampled a'_j
+                many, many_log_prob = sample_squashed_gaussian(next_mean, next_log_std, self.cql_n_actions)
+                q_next = self.evaluator.q_values_many(next_obs, many, target=True).min(dim=0).values
+                q_next, best = q_next.max(dim=0)
+                next_log_prob = many_log_prob.gather(0, best.unsqueeze(0)).squeeze(0)
+                q_next = q_next.unsqueeze(1)
+            else:
+                q_next = self.evaluator.q_values(next_obs, next_actions, target=True).min(dim=0).values.unsqueeze(1)
             if self.backup_entropy:
                 q_next = q_next - ent_coef * next_log_prob.reshape(-1, 1)
             target_q = batch.rewards + (1 - batch.dones) * self.gamma * q_next
 
-        # --- critics on the data actions and on the 3N sampled actions, in one forward
+        # --- critics on the data actions and on the 3N sampled actions, in one evaluation
         conservative = self.cql_alpha > 0 or self.cql_lagrange
-        with self._autocast():
-            if conservative:
-                q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean.detach(), log_std.detach())
-            else:
-                q_data = th.stack(self._critic_forward(obs, actions)).squeeze(-1).float()  # (n_critics, B)
+        if conservative:
+            q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean.detach(), log_std.detach())
+        else:
+            q_data = self.evaluator.q_values(obs, actions)  # (n_critics, B)
 
         # Bellman error, un-halved and summed over critics: sum_i E[(Q_i(s, a) - y)^2]
         bellman_loss = sum(F.mse_loss(q_i, target_q.squeeze(1)) for q_i in q_data)
@@ -410,9 +321,7 @@ class CQL(OfflineAlgorithm):
             optimizer.step()
 
         # --- actor (SAC, Eq. 6 without the boundary term): E[alpha_ent * log pi(a|s) - min_i Q_i(s, a)]
-        with self._autocast():
-            q_pi = th.cat(self._critic_forward(obs, actions_pi), dim=1).float()
-        min_q_pi = q_pi.min(dim=1, keepdim=True).values
+        min_q_pi = self.evaluator.q_values(obs, actions_pi).min(dim=0).values.unsqueeze(1)
         actor_loss = (ent_coef * log_prob - min_q_pi).mean()
         extra = self._actor_regularizer(batch, metrics)
         if extra is not None:
@@ -432,13 +341,6 @@ class CQL(OfflineAlgorithm):
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
         self._accumulate(metrics)
 
-    def _q_values(self, critic_forward, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:  # type: ignore[no-untyped-def]
-        """``Q_i(s, a_k)`` for ``actions`` of shape ``(K, B, A)`` → ``(n_critics, K, B)``, one forward."""
-        n_samples, n_obs = actions.shape[0], actions.shape[1]
-        obs_rep = obs.unsqueeze(0).expand(n_samples, *obs.shape).reshape(n_samples * n_obs, *obs.shape[1:])
-        q = critic_forward(obs_rep, actions.reshape(n_samples * n_obs, -1))
-        return th.stack(q).reshape(len(q), n_samples, n_obs)
-
     def _q_data_and_sampled(
         self, obs: th.Tensor, actions: th.Tensor, mean: th.Tensor, log_std: th.Tensor
     ) -> tuple[th.Tensor, th.Tensor]:
@@ -451,11 +353,7 @@ class CQL(OfflineAlgorithm):
         policy_actions = policy_actions.reshape(n, 2, n_obs, action_dim).transpose(0, 1).reshape(2 * n, n_obs, -1)
         policy_log_prob = policy_log_prob.reshape(n, 2, n_obs).transpose(0, 1).reshape(2 * n, n_obs)
         all_actions = th.cat([actions.unsqueeze(0), uniform, policy_actions])  # (1 + 3N, B, A)
-        if self._block_rows > 0:
-            dtype = th.bfloat16 if self.use_bf16 else None
-            q = blocked_q_values(self.critic, obs, all_actions, self._block_rows, dtype, self._critic_workspace)
-        else:
-            q = self._q_values(self._critic_forward, obs, all_actions).float()
+        q = self.evaluator.q_values_many(obs, all_actions)
         uniform_log_density = action_dim * math.log(0.5)
         q_sampled = th.cat(
             [
@@ -477,13 +375,8 @@ class CQL(OfflineAlgorithm):
             "actor",
             "critic",
             "critic_target",
-            "_critic_forward",
-            "_critic_target_forward",
-            "_actor_params",
             "_cql_alpha_tensor",
-            "_block_rows",
-            "_critic_workspace",
-            "_cuda_graphs",
+            "evaluator",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

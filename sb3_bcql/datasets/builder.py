@@ -32,6 +32,8 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
+from sb3_bcql.common.loading import load_model
+
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
 
 #: D4RL's reference returns (random, expert) of the locomotion tasks
@@ -306,16 +308,7 @@ def load_agent(path: str | pathlib.Path) -> BaseAlgorithm:
 
     from sb3_bcql import CQL
 
-    path = pathlib.Path(path)
-    if not path.exists() and not path.with_suffix(".zip").exists():
-        raise FileNotFoundError(f"No saved agent at {path}.")
-    errors = []
-    for cls in (SAC, sb3.TD3, sb3.DDPG, sb3.PPO, sb3.A2C, CQL):
-        try:
-            return cls.load(path, device="cpu")
-        except Exception as error:  # noqa: BLE001 - try the next algorithm
-            errors.append(f"{cls.__name__}: {error}")
-    raise ValueError(f"{path} is not a saved SB3 agent this package can load:\n" + "\n".join(errors))
+    return load_model(path, (SAC, sb3.TD3, sb3.DDPG, sb3.PPO, sb3.A2C, CQL))
 
 
 def build_datasets(

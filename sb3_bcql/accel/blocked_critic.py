@@ -1,12 +1,11 @@
-"""The critics on many actions per state, block by block, with a hand-written backward.
+"""``critic_block_rows``: the critics on many actions per state, block by block, with a hand-written backward.
 
-CQL's critic loss evaluates every critic on ``1 + 3N`` actions per state: ``(1 + 3N) * B`` rows,
-7936 at batch 256 and ``N = 10``. Under autograd every hidden layer then makes an 8 MB
-activation that goes through memory for the matmul, again for the ReLU, again for the ReLU's
-backward and again for the bias gradient. On a 2-core CPU that traffic costs about as much as
-the matmuls (``benchmarks/profile_cql_step.py``). Here the rows are taken a few samples at a time,
-a block small enough to stay in the core's cache, and the bias add, the ReLU and its backward run
-on data the matmul has just written.
+CQL's critic loss evaluates every critic on ``1 + 3N`` actions per state: ``(1 + 3N) * B`` rows
+(7936 at batch 256 and ``N = 10``). Under autograd every hidden layer then makes a large activation
+that goes through memory for the matmul, again for the ReLU, again for the ReLU's backward and again
+for the bias gradient; on a CPU that traffic costs about as much as the matmuls. Here the rows are
+taken a few samples at a time, a block small enough to stay in a core's cache, and the bias add, the
+ReLU and its backward run on data the matmul has just written.
 
 Two more savings use the structure of SB3's critic ``Q(s, a) = MLP([s, a])``:
 
@@ -15,35 +14,27 @@ Two more savings use the structure of SB3's critic ``Q(s, a) = MLP([s, a])``:
 - the first layer's weight and bias gradients come from one matmul per block with the rows'
   inputs ``[s, a, 1]``, and the input gradient (the data and sampled actions need none) is skipped.
 
-In bf16, where PyTorch's elementwise CPU kernels are slow (an elementwise pass over a block costs
-about as much as its matmul), the biases ride in the matmuls: every layer's input rows end in a
-column of ones, ``[s, a, 1]`` for the first layer and ``[h, 1, 0, ...]`` for the others, so one
-matmul with ``[W, b]`` gives a layer's output and one with the rows gives its weight and bias
-gradients together (no bias copy, no bias-gradient sum). The hidden activations' rows are padded
-with zeros to a multiple of 32 values (288 at 256 units), the width AMX's bf16 tiles take (in a
-one-off script rows of 288 ran faster than rows of 257). Against ``addmm`` with a separate bias
-and a bias-gradient sum, two critics' forward and backward on 7936 rows of HalfCheetah shapes ran
-1.01x-1.05x faster (2x256 and 3x256 hidden, medians of 31 paired rounds, four runs of a one-off
-script). The ReLU and its backward run on the activations' bits read as int16, where they are
-integer comparisons (:func:`_relu_`). Every activation is written into the caller's workspace:
-nothing large is allocated per step.
+In bf16, where PyTorch's elementwise CPU kernels cost about as much as a block's matmul, the biases ride
+in the matmuls: every layer's input rows end in a column of ones, ``[s, a, 1]`` for the first layer and
+``[h, 1, 0, ...]`` for the others, so one matmul with ``[W, b]`` gives a layer's output and one with the
+rows gives its weight and bias gradients together (no bias copy, no bias-gradient sum). The hidden
+activations' rows are padded with zeros to a multiple of 32 values (288 at 256 units), the width AMX's
+bf16 tiles take. The ReLU and its backward run on the activations' bits read as int16, where they are
+integer comparisons (:func:`_relu_`).
 
-Two more bf16 savings (:class:`_StackedMLPQ`):
+In bf16 all critics also go through every layer together (:class:`_StackedMLPQ`): one batched matmul
+(``bmm``) of their stacked weights instead of one matmul per critic, with half as many elementwise
+calls; and the output layer's backward writes no outer product: the gradient at the last hidden layer is
+``(g w_L^T) * [h > 0] = (g * [h > 0]) diag(w_L)``, so one pass writes ``g * [h > 0]`` and ``w_L`` scales
+the small matrices it meets next (the next layer's weights, or the first layer's gradients).
 
-- all critics go through every layer together, in one batched matmul (``bmm``) of their stacked
-  weights, instead of one matmul per critic. PyTorch's bf16 ``bmm`` over two critics computes the
-  weight gradient ``g^T h`` (7936-long sums) in 1.8 ms where two ``mm`` take 2.6-2.8 ms here, and the
-  elementwise passes are half as many calls;
-- the output layer's backward writes no outer product: the gradient at the last hidden layer is
-  ``(g w_L^T) * [h > 0] = (g * [h > 0]) diag(w_L)``, so one pass writes ``g * [h > 0]`` and ``w_L``
-  scales the small matrices it meets next (the next layer's weights, or the first layer's gradients).
+Every activation and scratch gradient is written into a workspace kept between steps
+(:class:`BlockedQValues`), so that a step allocates nothing large: a fresh multi-megabyte tensor costs
+page faults and zeroing whenever the allocator has handed its memory back to the OS.
 
-Against one critic at a time with an outer product, two critics' forward and backward on 7936 rows
-of HalfCheetah shapes ran 1.33x faster at 2x256 hidden and 1.21x at 3x256 (the batched matmuls alone
-1.26x and 1.19x; medians of 15 paired rounds of a one-off script).
-
-The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to
-float rounding (``tests/test_blocked_critic.py``).
+The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to float
+rounding (``tests/test_blocked_critic.py``). What each saving measured: the performance page of the
+documentation and ``benchmarks/README.md``.
 """
 
 from __future__ import annotations
@@ -52,6 +43,9 @@ import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
+
+from sb3_bcql.accel.evaluator import CriticEvaluator
+from sb3_bcql.accel.options import SpeedOptions
 
 
 def supports_blocked_critic(critic: nn.Module) -> bool:
@@ -77,12 +71,8 @@ def supports_blocked_critic(critic: nn.Module) -> bool:
 
 def cache_sized_block_rows(critic: ContinuousCritic, cache_bytes: int = 2**21, dtype: th.dtype = th.float32) -> int:
     """Rows per block such that one layer's activations of a block in ``dtype`` take about
-    ``cache_bytes`` (2 MiB, a core's L2 cache here): in fp32 2048 rows at 256 units, 8192 at 64; in
-    bf16 twice as many. Measured for two 2x256 critics' forward and backward on 7936 rows of
-    HalfCheetah shapes: in fp32 2048 and 4096 rows ran alike, 8192 2% and 1024 14% slower; in bf16
-    8192 rows (one block, 4 MiB) ran 16% faster than 4096 and 22% than 2048 (CQL's bf16 default); with
-    the bias-column rows of 288 values, 6% faster than 4096 and 17% than 2048 (15 paired rounds of a
-    one-off script)."""
+    ``cache_bytes`` (default 2 MiB, a core's L2 cache): in fp32 2048 rows at 256 units, 8192 at 64; in
+    bf16 twice as many."""
     widest = max(layer.out_features for q_net in critic.q_networks for layer in list(q_net)[:-1:2])
     element_bytes = th.empty((), dtype=dtype).element_size()
     return max(1, cache_bytes // (element_bytes * widest))
@@ -107,8 +97,8 @@ def blocked_q_values(
         together (:class:`_StackedMLPQ`), a wider one each critic on its own (:class:`_BlockedMLPQ`)
     :param workspace: a dict kept by the caller between calls: the activations (and the backward's
         scratch gradients) are written into the tensors it holds instead of freshly allocated ones.
-        A fresh 2-8 MB tensor costs page faults and zeroing on first touch whenever the allocator
-        has handed the memory back to the OS, up to a sixth of a bf16 step here. Writing into a
+        A fresh multi-megabyte tensor costs page faults and zeroing on first touch whenever the
+        allocator has handed the memory back to the OS. Writing into a
         buffer still saved for an earlier call's backward bumps its version counter, so that
         backward then raises instead of using overwritten values
     :return: ``(n_critics, K, B)`` Q-values in the weights' dtype
@@ -124,7 +114,7 @@ def blocked_q_values(
     if compute_dtype.itemsize == 2:  # all critics at once, in batched matmuls
         n_critics = len(linears)
         # one contiguous (C, rows, R) tensor per block and layer: bmm on a slice of a larger buffer (a
-        # batch stride longer than the rows) ran 3.4x slower here for the weight gradient
+        # batch stride longer than the rows) is several times slower for the weight gradient
         block_sizes = [min(block_samples, n_samples - start) * n_obs for start in range(0, n_samples, block_samples)]
         stored = [(n_critics, size, activation_row_width(w, compute_dtype)) for size in block_sizes for w in widths]
         hidden = _buffers(workspace, "stacked", stored, compute_dtype, obs.device, widths * len(block_sizes))
@@ -195,8 +185,7 @@ def _with_bias_column(weight: th.Tensor, bias: th.Tensor, row_width: int) -> th.
 def _relu_(x: th.Tensor) -> th.Tensor:
     """``relu`` in place. In a 16-bit float dtype it clamps the tensor's bits, read as int16, at 0: a
     float with its sign bit set (a negative number, ``-0``, ``-inf``) becomes ``+0``, any other stays.
-    The same as ``relu`` for every number; six times as fast as PyTorch's bf16 kernel on this CPU
-    (a 4096 x 256 block in cache: 0.02 against 0.15 ms).
+    The same as ``relu`` for every number, and several times as fast as PyTorch's bf16 CPU kernel.
     (A NaN with its sign bit set would become 0; the data are checked finite when loaded.)"""
     if x.element_size() == 2 and x.is_floating_point():
         x.view(th.int16).clamp_min_(0)
@@ -207,8 +196,8 @@ def _relu_(x: th.Tensor) -> th.Tensor:
 def _relu_backward_(grad: th.Tensor, output: th.Tensor, out: th.Tensor | None = None) -> th.Tensor:
     """``grad * [output > 0]`` for ``output = relu(.)``, written into ``out`` (default: ``grad``, in place;
     ``grad`` may broadcast to ``out``). In a 16-bit float dtype the test runs on the bits as int16 (a
-    float is ``> 0`` exactly when its bits are, for any number): three times as fast as PyTorch's bf16
-    kernel on this CPU (a 4096 x 256 block in cache: 0.07 against 0.20 ms)."""
+    float is ``> 0`` exactly when its bits are, for any number), several times as fast as PyTorch's bf16
+    CPU kernel."""
     out = grad if out is None else out
     bits, output_bits, out_bits = grad, output, out
     if grad.element_size() == 2 and grad.is_floating_point():
@@ -284,13 +273,13 @@ class _BlockedMLPQ(th.autograd.Function):
         grad_w = [None, *(zeros(*w.shape) for w in weights[1:])]
         grad_b = [None, *(zeros(w.shape[0]) for w in weights[1:])]
         # the first layer's inputs [s, a, 1] by row: one matmul per block gives dW_s, dW_a and db_0
-        # (accumulated transposed, (S + A + 1, H): twice as fast as (H, S + A + 1) here)
+        # (accumulated transposed, (S + A + 1, H): faster than (H, S + A + 1))
         grad_first_t = zeros(inputs.shape[2], weights[0].shape[0])
         grad_state_part = zeros(n_obs, w_state.shape[0]) if need_obs else None
         grad_actions = th.empty(actions.shape, dtype=param_dtype, device=obs.device) if need_actions else None
         grad_q = grad_q.to(dtype)
         rows = min(ctx.block_samples, n_samples) * n_obs
-        ones_row = inputs.new_ones(1, rows)  # a (1, rows) @ g matmul beats g.sum(0) here
+        ones_row = inputs.new_ones(1, rows)  # a (1, rows) @ g matmul is faster than g.sum(0)
 
         def accumulate(total: th.Tensor, a: th.Tensor, b: th.Tensor) -> None:
             if dtype == param_dtype:
@@ -436,3 +425,50 @@ class _StackedMLPQ(th.autograd.Function):
             w_state = weights[0][:, :, :state_dim].to(param_dtype)
             grad_obs = th.bmm(grad_state_part, w_state).sum(0)
         return grad_obs, grad_actions, None, None, None, None, None, *grads
+
+
+def validate(options: SpeedOptions) -> None:
+    """Refuse a negative ``critic_block_rows``."""
+    rows = options.critic_block_rows
+    if rows is not None and rows < 0:
+        raise ValueError(f"`critic_block_rows` must be >= 0 or None, got {rows}.")
+
+
+def default_block_rows(critic: ContinuousCritic, device_type: str, dtype: th.dtype | None) -> int:
+    """``critic_block_rows=None``'s choice: on CPU, blocks of about 2 MiB of fp32 activations per layer
+    (2048 rows at 256 units), or 4 MiB of bf16 ones (8192 rows: one block at batch 256 and ``N = 10``;
+    in bf16, where each operation costs less, fewer and larger blocks run faster); ``0`` (SB3's forward)
+    on other devices, where ``compile`` is the fast path."""
+    if device_type != "cpu":
+        return 0
+    if dtype == th.bfloat16:
+        return cache_sized_block_rows(critic, cache_bytes=2**22, dtype=th.bfloat16)
+    return cache_sized_block_rows(critic)
+
+
+class BlockedQValues:
+    """An evaluator's ``many_actions_q``: :func:`blocked_q_values` with its workspace kept between steps.
+
+    :param critic: a critic for which :func:`supports_blocked_critic` holds
+    :param block_rows: about this many rows per block
+    :param dtype: the matmuls' dtype (``None``: the weights')
+    """
+
+    def __init__(self, critic: ContinuousCritic, block_rows: int, dtype: th.dtype | None):
+        self.critic, self.block_rows, self.dtype = critic, block_rows, dtype
+        self.workspace: dict = {}
+
+    def __call__(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return blocked_q_values(self.critic, obs, actions, self.block_rows, self.dtype, self.workspace)
+
+
+def apply(evaluator: CriticEvaluator, options: SpeedOptions) -> None:
+    """Evaluate the critics on many actions block by block, where the critic allows it and the
+    options (or, for ``None``, :func:`default_block_rows`) ask for blocks."""
+    if not supports_blocked_critic(evaluator.critic):
+        return
+    rows = options.critic_block_rows
+    if rows is None:
+        rows = default_block_rows(evaluator.critic, evaluator.device_type, evaluator.autocast_dtype)
+    if rows > 0:
+        evaluator.many_actions_q = BlockedQValues(evaluator.critic, rows, evaluator.autocast_dtype)

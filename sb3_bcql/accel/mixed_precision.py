@@ -1,0 +1,18 @@
+"""``use_bf16``: every forward under bf16 autocast; the losses and optimiser states stay fp32."""
+
+from __future__ import annotations
+
+import torch as th
+
+from sb3_bcql.accel.evaluator import CriticEvaluator
+from sb3_bcql.accel.options import SpeedOptions
+
+
+def validate(options: SpeedOptions) -> None:
+    """Nothing to refuse: ``use_bf16`` is a flag."""
+
+
+def apply(evaluator: CriticEvaluator, options: SpeedOptions) -> None:
+    """Run the evaluator's forwards under bf16 autocast."""
+    if options.use_bf16:
+        evaluator.autocast_dtype = th.bfloat16

@@ -1,0 +1,69 @@
+"""The package's structure: no import cycles, and the lower layers import nothing of the upper ones."""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+
+import sb3_bcql
+
+PACKAGE = pathlib.Path(sb3_bcql.__file__).parent
+
+
+def module_name(path: pathlib.Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(path): path for path in PACKAGE.rglob("*.py")}
+
+
+def imported_modules(path: pathlib.Path) -> set[str]:
+    """The package's modules that ``path`` imports anywhere (module level, ``TYPE_CHECKING`` blocks and
+    functions alike): ``from a.b import c`` names ``a.b.c`` where that is a module, else ``a.b``."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for alias in node.names:
+                submodule = f"{node.module}.{alias.name}"
+                names.add(submodule if submodule in MODULES else node.module)
+    return {name for name in names if name in MODULES}
+
+
+GRAPH = {name: imported_modules(path) - {name} for name, path in MODULES.items()}
+
+
+def test_the_graph_is_read():
+    assert "sb3_bcql.bcql.reference" in GRAPH["sb3_bcql.bcql.bcql"]
+    assert "sb3_bcql.accel.nonfinite_guard" in GRAPH["sb3_bcql.common.offline"]
+
+
+def test_no_import_cycle():
+    visiting, done, cycles = [], set(), []
+
+    def visit(name: str) -> None:
+        if name in done:
+            return
+        if name in visiting:
+            cycles.append(visiting[visiting.index(name) :] + [name])
+            return
+        visiting.append(name)
+        for other in sorted(GRAPH[name]):
+            visit(other)
+        visiting.pop()
+        done.add(name)
+
+    for name in sorted(GRAPH):
+        visit(name)
+    assert cycles == [], cycles
+
+
+def test_lower_layers_import_nothing_above_them():
+    # accel (how networks run) and common (the data layer, the offline base) know nothing of the algorithms
+    allowed = {"sb3_bcql.accel": ("sb3_bcql.accel",), "sb3_bcql.common": ("sb3_bcql.common", "sb3_bcql.accel")}
+    for layer, below in allowed.items():
+        for name in (n for n in GRAPH if n.startswith(layer)):
+            above = [m for m in GRAPH[name] if not m.startswith(below)]
+            assert above == [], f"{name} imports {above}"
