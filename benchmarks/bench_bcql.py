@@ -69,7 +69,7 @@ def main() -> None:
             f"Generator training (Algorithm 1 line 1), K = {args.generator_steps} steps, batch 256: "
             f"{generator_seconds:.1f} s ({args.generator_steps / generator_seconds:.0f} steps/s).",
             "",
-            "Target (issue 4): BCQL step cost <= 1.2x CQL's.",
+            "Target: BCQL step cost <= 1.2x CQL's.",
         ]
     )
     path = write_results("bcql_cost", table, {"rates": rates, "generator_seconds": generator_seconds})

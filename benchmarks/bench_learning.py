@@ -8,7 +8,7 @@ std over seeds) and a learning-curve plot into ``benchmarks/results/``.
 
 Run: ``python benchmarks/bench_learning.py --env Hopper-v5 --level medium [--steps 8000] [--seeds 0 1 2]``.
 The budget here is far below the papers' 1M steps: the numbers compare implementations at equal
-budget on these machines, not against the published scores.
+budget of a small CPU machine, not against the published scores.
 """
 
 from __future__ import annotations
@@ -128,7 +128,8 @@ def main() -> None:
     os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
     import minari
 
-    from sb3_bcql.common.data import reference_scores, resolve_dataset
+    from sb3_bcql.common.data import resolve_dataset
+    from sb3_bcql.common.reference_scores import reference_scores
     from sb3_bcql.datasets import build_datasets, env_short_name
 
     namespace = f"cpu-sac{args.sac_steps // 1000}k"

@@ -123,7 +123,7 @@ def main() -> None:
         lines.append(
             f"| {m} | {best[m]:.2f} | {best[m] / best['h5py']:.2f}x | {peak[m]:.0f} | {peak[m] / float32_mb:.2f}x |"
         )
-    lines += ["", "Targets (issue 2): sb3_bcql within 1.5x of h5py time, peak within 1.3x of the float32 arrays."]
+    lines += ["", "Targets: sb3_bcql within 1.5x of h5py time, peak within 1.3x of the float32 arrays."]
     path = write_results("loading", "\n".join(lines), {"runs": runs, "float32_mb": float32_mb})
     print(path.read_text())
 
