@@ -2,7 +2,7 @@
 
 from sb3_bcql.bcql import BCQL, BoundaryStateGenerator, GaussianNoiseGenerator
 from sb3_bcql.common.data import DatasetError, resolve_dataset
-from sb3_bcql.common.evaluation import NormalizedEvalCallback, evaluate_normalized
+from sb3_bcql.common.evaluation import NormalizedEvalCallback, evaluate_dataset, evaluate_normalized
 from sb3_bcql.common.offline import NonFiniteLossError, OfflineAlgorithm
 from sb3_bcql.common.robustness import RobustnessResult, evaluate_robustness, plot_robustness
 from sb3_bcql.cql import CQL
@@ -19,6 +19,7 @@ __all__ = [
     "NormalizedEvalCallback",
     "OfflineAlgorithm",
     "RobustnessResult",
+    "evaluate_dataset",
     "evaluate_normalized",
     "evaluate_robustness",
     "plot_robustness",

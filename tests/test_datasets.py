@@ -135,12 +135,17 @@ def test_build_command_line(minari_root):
 def test_main_job_end_to_end(tmp_path):
     env = {**os.environ, "PYTHONWARNINGS": "ignore", "MINARI_DATASETS_PATH": str(tmp_path / "data")}
     result = subprocess.run(
-        [sys.executable, "-m", "sb3_bcql.quickstart", "--steps", "100", "--data-steps", "500",
+        [sys.executable, "-m", "sb3_bcql.quickstart", "--steps", "100", "--data-steps", "500", "--sac-steps", "300",
          "--eval-episodes", "2", "--generator-steps", "20", "--out", str(tmp_path / "run")],
         capture_output=True, text=True, env=env, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
-    assert "building local/invertedpendulum/random-v0" in result.stdout
+    assert "building local/invertedpendulum/medium-v0" in result.stdout  # the default: medium data
     assert "CQL: normalized score" in result.stdout and "BCQL: normalized score" in result.stdout
     assert "BCQL boundary states: KL" in result.stdout
+    # the closing table: the behaviour policy's score from the data's episodes, then CQL's and BCQL's
+    table = result.stdout[result.stdout.index("| policy | normalised score |") :]
+    rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines()[2:5]]
+    assert rows == ["behaviour policy (the data)", "CQL", "BCQL"]
+    assert "Normalised: 0 = return" in table
     assert (tmp_path / "run" / "cql.zip").is_file() and (tmp_path / "run" / "bcql.zip").is_file()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import configparser
 import pathlib
 
 import sb3_bcql
@@ -67,3 +68,14 @@ def test_lower_layers_import_nothing_above_them():
         for name in (n for n in GRAPH if n.startswith(layer)):
             above = [m for m in GRAPH[name] if not m.startswith(below)]
             assert above == [], f"{name} imports {above}"
+
+
+def test_setup_cfg_lists_every_subpackage():
+    config = configparser.ConfigParser()
+    config.read(PACKAGE.parent / "setup.cfg")
+    listed = set(config["options"]["packages"].split())
+    subpackages = {module_name(path) for path in PACKAGE.rglob("__init__.py")}
+    assert listed == subpackages | {"sb3_bcql.zoo_hyperparams"}
+    # the hyperparameter files are installed with the package, from the top-level folder
+    assert config["options"]["package_dir"].split() == ["sb3_bcql.zoo_hyperparams", "=", "zoo_hyperparams"]
+    assert sorted(p.name for p in (PACKAGE.parent / "zoo_hyperparams").glob("*.yml")) == ["bcql.yml", "cql.yml"]

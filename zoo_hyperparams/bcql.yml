@@ -5,6 +5,10 @@
 # env's default entry with the id replaced). `dataset` is the Minari id: the public `mujoco/<env>/{medium,expert}-v0`
 # where they exist (download=True fetches them), locally built `local/<env>/<level>-v0` otherwise
 # (python -m sb3_bcql.datasets build --env Hopper-v5 --levels medium-replay medium-expert).
+# `local/<env>/medium-expert-v0` can also be made from the public medium and expert data, with no local training:
+# python -m sb3_bcql.datasets combine mujoco/hopper/medium-v0 mujoco/hopper/expert-v0 --id local/hopper/medium-expert-v0
+# (medium-replay is the behaviour learner's replay buffer, which only the local builder has). The public datasets
+# carry no reference returns: their normalised scores use D4RL's for the same robot.
 # Locomotion settings: CORL's CQL (alpha 10, actor lr 3e-5, critic lr 3e-4, 3x256 nets, N=10, state
 # normalisation, 1M gradient steps). One timestep is one gradient step.
 # BCQL adds the paper's settings: lambda = 1, K = 5000 generator steps, beta_G = 1, and a CQL reference

@@ -66,6 +66,16 @@ class TransitionArrays:
         return self.observations[self.obs_index + 1]
 
     @property
+    def episode_returns(self) -> np.ndarray:
+        """The undiscounted return of each episode, ``(n_episodes,)``, float64."""
+        return np.add.reduceat(self.rewards.astype(np.float64), self.episode_starts)
+
+    @property
+    def episode_lengths(self) -> np.ndarray:
+        """The number of steps of each episode, ``(n_episodes,)``."""
+        return np.diff(np.append(self.episode_starts, self.n_steps))
+
+    @property
     def step_observations(self) -> np.ndarray:
         """The observation of every step (a copy: use only on small data)."""
         return self.observations[self.obs_index]
@@ -216,15 +226,6 @@ def load_transitions(dataset: MinariDataset) -> TransitionArrays:
         truncations=truncations,
         episode_starts=episode_starts[:kept],
     )
-
-
-def reference_scores(dataset: MinariDataset) -> tuple[float, float] | None:
-    """``(ref_min_score, ref_max_score)`` of the dataset, or None when it has none."""
-    meta = dataset.storage.metadata
-    low, high = meta.get("ref_min_score"), meta.get("ref_max_score")
-    if low is None or high is None:
-        return None
-    return float(low), float(high)
 
 
 def normalized_score(returns: np.ndarray | float, ref_scores: tuple[float, float]) -> np.ndarray:

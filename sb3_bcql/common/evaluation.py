@@ -13,16 +13,23 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_bcql.common.data import normalized_score
+from sb3_bcql.common.data import DatasetLike, load_transitions, normalized_score, resolve_dataset
+from sb3_bcql.common.reference_scores import reference_scores_and_source
 
 
 @dataclass
 class EvaluationResult:
-    """Returns of the evaluation episodes and their normalised scores (None without reference scores)."""
+    """Returns of the evaluation episodes and their normalised scores (None without reference scores).
+
+    ``ref_scores`` are the ``(random, expert)`` returns the scores were normalised with and ``ref_source``
+    says where they come from (the dataset's metadata, D4RL's table, or the caller).
+    """
 
     returns: np.ndarray
     lengths: np.ndarray
     normalized: np.ndarray | None
+    ref_scores: tuple[float, float] | None = None
+    ref_source: str | None = None
 
     @property
     def mean_return(self) -> float:
@@ -44,7 +51,11 @@ class EvaluationResult:
         text = f"return {self.mean_return:.1f} +/- {self.std_return:.1f}"
         if self.normalized is not None:
             text = f"normalized score {self.mean_normalized:.1f} +/- {self.std_normalized:.1f}, " + text
-        return f"{text} ({len(self.returns)} episodes)"
+        text = f"{text} ({len(self.returns)} episodes)"
+        if self.normalized is not None and self.ref_scores is not None:
+            low, high = self.ref_scores
+            text += f"; 0 = return {low:.1f}, 100 = return {high:.1f}: {self.ref_source}"
+        return text
 
 
 def make_eval_env(model: Any, seed: int | None = None) -> gym.Env:
@@ -79,8 +90,10 @@ def evaluate_normalized(
     :param env: the env to evaluate on; ``None`` uses the dataset's evaluation env
     :param n_eval_episodes: number of episodes
     :param deterministic: use deterministic actions
-    :param ref_scores: ``(random return, expert return)`` for the normalised score
+    :param ref_scores: ``(random return, expert return)`` for the normalised score; default: the model's
+        (the dataset's own, else D4RL's for a public Minari MuJoCo id: :mod:`sb3_bcql.common.reference_scores`)
     :param seed: seed of the evaluation env's first reset
+    :return: the returns, the normalised scores and the references used (``ref_scores``, ``ref_source``)
     """
     if n_eval_episodes < 1:
         raise ValueError(f"`n_eval_episodes` must be >= 1, got {n_eval_episodes}.")
@@ -95,12 +108,54 @@ def evaluate_normalized(
         deterministic=deterministic,
         return_episode_rewards=True,
     )
-    ref = ref_scores if ref_scores is not None else getattr(model, "ref_scores", None)
+    ref, source = references(model, ref_scores)
     returns_arr = np.asarray(returns, dtype=np.float64)
     return EvaluationResult(
         returns=returns_arr,
         lengths=np.asarray(lengths),
         normalized=None if ref is None else normalized_score(returns_arr, ref),
+        ref_scores=ref,
+        ref_source=source,
+    )
+
+
+#: the source of reference scores passed as ``ref_scores=``
+GIVEN_SOURCE = "given as ref_scores="
+
+
+def references(
+    model: Any, ref_scores: tuple[float, float] | None, source: str | None = None
+) -> tuple[tuple[float, float] | None, str | None]:
+    """The references of a normalised score and their source: ``ref_scores`` where given (with ``source``,
+    default "given as ref_scores="), else the model's (from its dataset, saved with it)."""
+    if ref_scores is not None:
+        return (float(ref_scores[0]), float(ref_scores[1])), source or GIVEN_SOURCE
+    ref = getattr(model, "ref_scores", None)
+    if ref is None:
+        return None, None
+    return (float(ref[0]), float(ref[1])), getattr(model, "ref_scores_source", None)
+
+
+def evaluate_dataset(dataset: DatasetLike, ref_scores: tuple[float, float] | None = None) -> EvaluationResult:
+    """The behaviour policy's score: the returns of the dataset's own episodes, normalised as a model's are.
+
+    The baseline an offline algorithm should beat. A dataset built to a step budget may end in an episode cut
+    short by the budget, which counts as it is.
+
+    :param dataset: a Minari id, a dataset folder or a ``MinariDataset``
+    :param ref_scores: ``(random return, expert return)``; default: the dataset's
+        (:mod:`sb3_bcql.common.reference_scores`)
+    """
+    dataset = resolve_dataset(dataset)
+    transitions = load_transitions(dataset)
+    ref, source = references(None, ref_scores) if ref_scores is not None else reference_scores_and_source(dataset)
+    returns = transitions.episode_returns
+    return EvaluationResult(
+        returns=returns,
+        lengths=transitions.episode_lengths,
+        normalized=None if ref is None else normalized_score(returns, ref),
+        ref_scores=ref,
+        ref_source=source,
     )
 
 
@@ -108,21 +163,29 @@ class NormalizedEvalCallback(EvalCallback):
     """SB3's ``EvalCallback`` that also reports the D4RL normalised score.
 
     Takes the arguments of :class:`~stable_baselines3.common.callbacks.EvalCallback`, plus
-    ``ref_scores`` (default: the model's, from its dataset). Logs ``eval/normalized_score``
-    and ``eval/normalized_score_std`` next to ``eval/mean_reward``, writes
-    ``normalized_results`` into ``evaluations.npz`` next to SB3's ``results``, and picks the
+    ``ref_scores`` (default: the model's, from its dataset) and ``ref_scores_source`` (where they come
+    from). Logs ``eval/normalized_score`` and ``eval/normalized_score_std`` next to
+    ``eval/mean_reward`` and ``eval/ref_source`` (not to TensorBoard), writes ``normalized_results``,
+    ``ref_scores`` and ``ref_source`` into ``evaluations.npz`` next to SB3's ``results``, and picks the
     best model by mean return as SB3 does (the normalised score is monotone in it).
     """
 
-    def __init__(self, *args: Any, ref_scores: tuple[float, float] | None = None, **kwargs: Any):
+    def __init__(
+        self,
+        *args: Any,
+        ref_scores: tuple[float, float] | None = None,
+        ref_scores_source: str | None = None,
+        **kwargs: Any,
+    ):
         super().__init__(*args, **kwargs)
         self.ref_scores = ref_scores
+        self.ref_scores_source = ref_scores_source
         self.evaluations_normalized: list[list[float]] = []
 
     def _on_step(self) -> bool:
         if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
             return True
-        ref = self.ref_scores if self.ref_scores is not None else getattr(self.model, "ref_scores", None)
+        ref, source = references(self.model, self.ref_scores, self.ref_scores_source)
         episode_rewards, episode_lengths = evaluate_policy(
             self.model,
             self.eval_env,
@@ -142,6 +205,7 @@ class NormalizedEvalCallback(EvalCallback):
             if normalized is not None:
                 self.evaluations_normalized.append(normalized.tolist())
                 extra["normalized_results"] = self.evaluations_normalized
+                extra["ref_scores"], extra["ref_source"] = np.asarray(ref), np.asarray(str(source))
             np.savez(
                 self.log_path,
                 timesteps=self.evaluations_timesteps,
@@ -157,6 +221,7 @@ class NormalizedEvalCallback(EvalCallback):
         if normalized is not None:
             self.logger.record("eval/normalized_score", float(np.mean(normalized)))
             self.logger.record("eval/normalized_score_std", float(np.std(normalized)))
+            self.logger.record("eval/ref_source", str(source), exclude="tensorboard")
             message += f", normalized score={np.mean(normalized):.1f} +/- {np.std(normalized):.1f}"
         if self.verbose >= 1:
             print(message)

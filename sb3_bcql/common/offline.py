@@ -35,9 +35,9 @@ from sb3_bcql.common.data import (
     check_spaces,
     dataset_env_id,
     load_transitions,
-    reference_scores,
     resolve_dataset,
 )
+from sb3_bcql.common.reference_scores import reference_scores_and_source
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
@@ -152,7 +152,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             raise ValueError(f"`tau` must be in (0, 1], got {tau}.")
         if finite_check_freq is not None and finite_check_freq < 0:
             raise ValueError(f"`finite_check_freq` must be >= 0, got {finite_check_freq}.")
-        self.dataset, self.dataset_id, self.ref_scores, self.eval_env_id = None, None, None, None
+        self.dataset, self.dataset_id, self.eval_env_id = None, None, None
+        self.ref_scores: tuple[float, float] | None = None
+        self.ref_scores_source: str | None = None
         if dataset is not None:
             self._adopt_dataset(resolve_dataset(dataset, download=download))
         self.download = download
@@ -250,9 +252,10 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self._fill_buffer(stats if self.normalize_observations else None)
 
     def _adopt_dataset(self, dataset: MinariDataset) -> None:
-        """Keep the dataset and what is saved of it: its id, reference scores and evaluation env."""
+        """Keep the dataset and what is saved of it: its id, reference scores (and where they come from)
+        and evaluation env."""
         self.dataset, self.dataset_id = dataset, dataset.id
-        self.ref_scores = reference_scores(dataset)
+        self.ref_scores, self.ref_scores_source = reference_scores_and_source(dataset)
         self.eval_env_id = dataset_env_id(dataset)
 
     def _excluded_save_params(self) -> list[str]:

@@ -53,6 +53,10 @@ class RobustnessResult:
                 f"| {row['perturbation']} | {score} | {row['return_mean']:.1f} ± {row['return_std']:.1f} "
                 f"| {row['episodes']} |"
             )
+        scored = [result for result in self.rows.values() if result.ref_scores is not None]
+        if scored:
+            low, high = scored[0].ref_scores  # type: ignore[misc]
+            lines += ["", f"Normalised scores: 0 = return {low:.1f}, 100 = return {high:.1f} ({scored[0].ref_source})."]
         return "\n".join(lines)
 
     def __str__(self) -> str:

@@ -12,9 +12,9 @@ from sb3_bcql.common.data import (
     dataset_env_id,
     load_transitions,
     normalized_score,
-    reference_scores,
     resolve_dataset,
 )
+from sb3_bcql.common.reference_scores import reference_scores
 
 
 class OfflineEnv(gym.Wrapper):

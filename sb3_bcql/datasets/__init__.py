@@ -1,7 +1,7 @@
 """Building D4RL-style Minari datasets locally (``python -m sb3_bcql.datasets --help``)."""
 
+from sb3_bcql.common.reference_scores import D4RL_REF_SCORES
 from sb3_bcql.datasets.builder import (
-    D4RL_REF_SCORES,
     LEVELS,
     build_command,
     build_datasets,
@@ -9,6 +9,7 @@ from sb3_bcql.datasets.builder import (
     default_dataset_id,
     env_short_name,
 )
+from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import d4rl_episodes, import_d4rl
 
 __all__ = [
@@ -17,6 +18,7 @@ __all__ = [
     "build_command",
     "build_datasets",
     "collect_episodes",
+    "combine_datasets",
     "d4rl_episodes",
     "default_dataset_id",
     "env_short_name",

@@ -1,4 +1,4 @@
-"""``python -m sb3_bcql.datasets build|import-d4rl|list``."""
+"""``python -m sb3_bcql.datasets build|combine|import-d4rl|list``."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from sb3_bcql.datasets.builder import LEVELS, build_datasets
+from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import import_d4rl
 
 
@@ -61,6 +62,17 @@ def main(argv: list[str] | None = None) -> None:
     imp.add_argument("--ref-max", type=float, default=None)
     imp.add_argument("--overwrite", action="store_true")
 
+    combine = sub.add_parser(
+        "combine",
+        help="one dataset of the episodes of several, e.g. D4RL's medium-expert from the public medium and expert",
+    )
+    combine.add_argument("datasets", nargs="+", help="two or more dataset ids or folders, of the same env")
+    combine.add_argument("--id", required=True, help="new dataset id, e.g. local/hopper/medium-expert-v0")
+    combine.add_argument("--ref-min", type=float, default=None, help="random return (default: the sources')")
+    combine.add_argument("--ref-max", type=float, default=None, help="expert return (default: the sources')")
+    combine.add_argument("--download", action="store_true", help="fetch missing sources from the Minari hub")
+    combine.add_argument("--overwrite", action="store_true", help="replace a dataset with the new id")
+
     sub.add_parser("list", help="list the local Minari datasets")
 
     args = parser.parse_args(argv)
@@ -85,6 +97,14 @@ def main(argv: list[str] | None = None) -> None:
                 f"built {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps, "
                 f"ref scores {meta['ref_min_score']:.1f} / {meta['ref_max_score']:.1f}"
             )
+    elif args.command == "combine":
+        dataset = combine_datasets(
+            args.datasets, args.id, ref_scores=_ref(args), download=args.download, overwrite=args.overwrite
+        )
+        print(
+            f"combined {', '.join(args.datasets)} into {dataset.id}: {dataset.total_episodes} episodes, "
+            f"{dataset.total_steps} steps"
+        )
     elif args.command == "import-d4rl":
         dataset = import_d4rl(
             args.file,

@@ -33,16 +33,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
 from sb3_bcql.common.loading import load_model
+from sb3_bcql.common.reference_scores import D4RL_REF_SCORES
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
-
-#: D4RL's reference returns (random, expert) of the locomotion tasks
-D4RL_REF_SCORES = {
-    "halfcheetah": (-280.178953, 12135.0),
-    "hopper": (-20.272305, 3234.3),
-    "walker2d": (1.629008, 4592.3),
-    "ant": (-325.6, 3879.7),
-}
 
 #: returns known exactly without training an expert: the maximum return of the env
 #: (InvertedPendulum pays 1 per step for at most 1000 steps)

@@ -25,18 +25,30 @@ from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER
 from stable_baselines3.common.callbacks import EvalCallback
 
-from sb3_bcql.common.data import check_spaces, normalized_score, reference_scores, resolve_dataset
+from sb3_bcql.common.data import check_spaces, normalized_score, resolve_dataset
 from sb3_bcql.common.evaluation import NormalizedEvalCallback
+from sb3_bcql.common.reference_scores import reference_scores_and_source
 from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
 
-#: the hyperparameter files shipped with the repository (used when -conf is not given)
-REPO_HYPERPARAMS = pathlib.Path(__file__).resolve().parents[2] / "zoo_hyperparams"
+#: where the hyperparameter files shipped with the package are (used when -conf is not given): inside the
+#: installed package (``setup.cfg`` maps the repository's top-level ``zoo_hyperparams/`` to
+#: ``sb3_bcql/zoo_hyperparams/``), or, in a checkout and an editable install, the repository's folder itself
+SHIPPED_HYPERPARAMS = (
+    pathlib.Path(__file__).resolve().parents[1] / "zoo_hyperparams",
+    pathlib.Path(__file__).resolve().parents[2] / "zoo_hyperparams",
+)
 
 
 def default_config(algo: str) -> str:
-    """``zoo_hyperparams/<algo>.yml`` of the working directory, else the repository's."""
+    """``zoo_hyperparams/<algo>.yml`` of the working directory, else the one shipped with the package."""
     local = pathlib.Path("zoo_hyperparams") / f"{algo}.yml"
-    return str(local if local.is_file() else REPO_HYPERPARAMS / f"{algo}.yml")
+    if local.is_file():
+        return str(local)
+    shipped = [folder / f"{algo}.yml" for folder in SHIPPED_HYPERPARAMS]
+    found = [path for path in shipped if path.is_file()]
+    if not found:
+        raise ZooConfigError(f"No hyperparameter file for {algo!r} at {' or '.join(map(str, shipped))}: pass -conf.")
+    return str(found[0])
 
 
 class _NormalizedTrial:
@@ -73,6 +85,7 @@ class OfflineExperimentManager(ExperimentManager):
         if kwargs.get("config") is None:
             self.config = default_config(self.algo)
         self.ref_scores: tuple[float, float] | None = None
+        self.ref_scores_source: str | None = None
 
     # ------------------------------------------------------------------ hyperparameters
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -107,7 +120,7 @@ class OfflineExperimentManager(ExperimentManager):
             check_spaces(dataset, env.observation_space, env.action_space)
         finally:
             env.close()
-        self.ref_scores = reference_scores(dataset)
+        self.ref_scores, self.ref_scores_source = reference_scores_and_source(dataset)
 
     # ------------------------------------------------------------------ callbacks
     def create_callbacks(self) -> None:
@@ -124,6 +137,7 @@ class OfflineExperimentManager(ExperimentManager):
                     eval_freq=callback.eval_freq,
                     deterministic=callback.deterministic,
                     ref_scores=self.ref_scores,
+                    ref_scores_source=self.ref_scores_source,
                 )
 
     # ------------------------------------------------------------------ optimisation
