@@ -496,6 +496,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         files from a trusted source.
         """
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if model.ref_scores is not None:  # SB3's JSON gives the saved tuple back as a list
+            model.ref_scores = (float(model.ref_scores[0]), float(model.ref_scores[1]))
         model._restore_rng_on_learn = True
         if dataset is not None:
             model.set_dataset(dataset, download=download)

@@ -57,6 +57,7 @@ def combine_datasets(
         (ref_scores,) = found
     if target.exists():
         shutil.rmtree(target)
+    target.parent.mkdir(parents=True, exist_ok=True)  # Minari makes only the last folder of the id
     combined = minari.combine_datasets(sources, new_id)
     metadata: dict = {"description": f"The episodes of {', '.join(s.id for s in sources)}, combined by sb3_bcql."}
     if ref_scores is not None:
