@@ -35,7 +35,7 @@ def main() -> None:
 
     th.set_num_threads(2)
     scores: dict[str, list[float]] = {name: [] for name in NAMES.values()}
-    seconds = []
+    seconds: list[float] = []
     for seed in args.seeds:
         os.environ["MINARI_DATASETS_PATH"] = str(WORK / "quickstart" / f"seed{seed}")
         start = time.perf_counter()
@@ -43,10 +43,16 @@ def main() -> None:
         seconds.append(time.perf_counter() - start)
         for name, result in results.items():
             scores[NAMES[name]].append(float(result.mean_normalized))
-    source = results["CQL"].ref_source
-    low, high = results["CQL"].ref_scores
+        # written after every seed, so that an interrupted run keeps the seeds it finished
+        path = write_report(args.seeds[: len(seconds)], scores, seconds, results["CQL"])
+    print(path.read_text())
 
-    def mean_std(values: list[float]) -> str:
+
+def write_report(seeds: list[int], scores: dict[str, list[float]], seconds: list[float], cql) -> pathlib.Path:  # type: ignore[no-untyped-def]
+    """The results table of the seeds run so far."""
+    low, high = cql.ref_scores
+
+    def mean_std(values) -> str:  # type: ignore[no-untyped-def]
         return f"{np.mean(values):.1f} ± {np.std(values):.1f}"
 
     margins = {name: np.asarray(scores[name]) - np.asarray(scores["behaviour"]) for name in ("CQL", "BCQL")}
@@ -54,28 +60,33 @@ def main() -> None:
         "`python -m sb3_bcql.quickstart`'s job at its defaults, one dataset per seed (the SAC behaviour learner and "
         "the data built with that seed). Normalised scores (the behaviour policy's: the mean over the data's "
         f"episodes; CQL's and BCQL's: 10 evaluation episodes): 0 = return {low:.1f}, 100 = return {high:.1f} "
-        f"({source}).",
+        f"({cql.ref_source}).",
         "",
         "| seed | behaviour policy | CQL | BCQL | CQL - behaviour | BCQL - behaviour | wall time |",
         "|---|---|---|---|---|---|---|",
     ]
-    for i, seed in enumerate(args.seeds):
+    for i, seed in enumerate(seeds):
         lines.append(
             f"| {seed} | {scores['behaviour'][i]:.1f} | {scores['CQL'][i]:.1f} | {scores['BCQL'][i]:.1f} | "
             f"{margins['CQL'][i]:+.1f} | {margins['BCQL'][i]:+.1f} | {seconds[i]:.0f} s |"
         )
     lines.append(
         f"| mean ± std | {mean_std(scores['behaviour'])} | {mean_std(scores['CQL'])} | {mean_std(scores['BCQL'])} | "
-        f"{mean_std(list(margins['CQL']))} | {mean_std(list(margins['BCQL']))} | {np.mean(seconds):.0f} s |"
+        f"{mean_std(margins['CQL'])} | {mean_std(margins['BCQL'])} | {np.mean(seconds):.0f} s |"
     )
     lines += [
         "",
-        f"CQL above the behaviour policy in {int((margins['CQL'] > 0).sum())} of {len(args.seeds)} seeds, "
-        f"BCQL in {int((margins['BCQL'] > 0).sum())} of {len(args.seeds)}.",
+        f"CQL above the behaviour policy in {int((margins['CQL'] > 0).sum())} of {len(seeds)} seeds, "
+        f"BCQL in {int((margins['BCQL'] > 0).sum())} of {len(seeds)}.",
     ]
-    data = {"seeds": args.seeds, "scores": scores, "seconds": seconds, "ref_scores": [low, high], "ref_source": source}
-    path = write_results("quickstart_margins", "\n".join(lines), data)
-    print(path.read_text())
+    data = {
+        "seeds": seeds,
+        "scores": scores,
+        "seconds": seconds,
+        "ref_scores": [low, high],
+        "ref_source": cql.ref_source,
+    }
+    return write_results("quickstart_margins", "\n".join(lines), data)
 
 
 if __name__ == "__main__":

@@ -31,7 +31,7 @@ def combine_datasets(
     The new dataset carries the sources' reference scores (their own, or D4RL's for public Minari MuJoCo
     ids) when they agree, or ``ref_scores`` when given.
 
-    :param datasets: two or more dataset ids, folders or ``MinariDataset``s, of the same env and spaces
+    :param datasets: two or more dataset ids, folders or ``MinariDataset`` objects, of the same env and spaces
     :param new_id: the new dataset's id, e.g. ``local/hopper/medium-expert-v0``
     :param ref_scores: ``(random return, expert return)`` of the new dataset (default: the sources')
     :param download: fetch source ids that are not on disk from the Minari hub (needs a network)
