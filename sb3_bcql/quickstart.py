@@ -5,7 +5,7 @@ Builds a small D4RL-style ``medium`` dataset if it is missing (a SAC behaviour l
 third of its final return, then its episodes), reports the behaviour policy's own score (the returns of the
 dataset's episodes, normalised), trains CQL on the data, then BCQL with that CQL as its reference policy,
 evaluates both on the same normalised scale, prints BCQL's boundary-state diagnostics and a table of the
-three, and saves the models. A few minutes on 2 CPU cores.
+three, and saves the models. Most of its time is the SAC behaviour learner that builds the data.
 """
 
 from __future__ import annotations
