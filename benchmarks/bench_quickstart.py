@@ -36,6 +36,7 @@ def main() -> None:
     th.set_num_threads(2)
     scores: dict[str, list[float]] = {name: [] for name in NAMES.values()}
     seconds: list[float] = []
+    references: list[tuple[float, float]] = []
     for seed in args.seeds:
         os.environ["MINARI_DATASETS_PATH"] = str(WORK / "quickstart" / f"seed{seed}")
         start = time.perf_counter()
@@ -43,14 +44,21 @@ def main() -> None:
         seconds.append(time.perf_counter() - start)
         for name, result in results.items():
             scores[NAMES[name]].append(float(result.mean_normalized))
+        references.append(tuple(float(x) for x in results["CQL"].ref_scores))
+        source = results["CQL"].ref_source
         # written after every seed, so that an interrupted run keeps the seeds it finished
-        path = write_report(args.seeds[: len(seconds)], scores, seconds, results["CQL"])
+        path = write_report(args.seeds[: len(seconds)], scores, seconds, references, source)
     print(path.read_text())
 
 
-def write_report(seeds: list[int], scores: dict[str, list[float]], seconds: list[float], cql) -> pathlib.Path:  # type: ignore[no-untyped-def]
-    """The results table of the seeds run so far."""
-    low, high = cql.ref_scores
+def write_report(
+    seeds: list[int],
+    scores: dict[str, list[float]],
+    seconds: list[float],
+    references: list[tuple[float, float]],
+    source: str,
+) -> pathlib.Path:
+    """The results table of the seeds run so far (each seed's dataset has reference returns of its own)."""
 
     def mean_std(values) -> str:  # type: ignore[no-untyped-def]
         return f"{np.mean(values):.1f} ± {np.std(values):.1f}"
@@ -59,19 +67,21 @@ def write_report(seeds: list[int], scores: dict[str, list[float]], seconds: list
     lines = [
         "`python -m sb3_bcql.quickstart`'s job at its defaults, one dataset per seed (the SAC behaviour learner and "
         "the data built with that seed). Normalised scores (the behaviour policy's: the mean over the data's "
-        f"episodes; CQL's and BCQL's: 10 evaluation episodes): 0 = return {low:.1f}, 100 = return {high:.1f} "
-        f"({cql.ref_source}).",
+        f"episodes; CQL's and BCQL's: 10 evaluation episodes); the returns that score 0 and 100 are each seed's "
+        f"({source}).",
         "",
-        "| seed | behaviour policy | CQL | BCQL | CQL - behaviour | BCQL - behaviour | wall time |",
-        "|---|---|---|---|---|---|---|",
+        "| seed | returns at 0 / 100 | behaviour policy | CQL | BCQL | CQL - behaviour | BCQL - behaviour "
+        "| wall time |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for i, seed in enumerate(seeds):
         lines.append(
-            f"| {seed} | {scores['behaviour'][i]:.1f} | {scores['CQL'][i]:.1f} | {scores['BCQL'][i]:.1f} | "
+            f"| {seed} | {references[i][0]:.1f} / {references[i][1]:.1f} "
+            f"| {scores['behaviour'][i]:.1f} | {scores['CQL'][i]:.1f} | {scores['BCQL'][i]:.1f} | "
             f"{margins['CQL'][i]:+.1f} | {margins['BCQL'][i]:+.1f} | {seconds[i]:.0f} s |"
         )
     lines.append(
-        f"| mean ± std | {mean_std(scores['behaviour'])} | {mean_std(scores['CQL'])} | {mean_std(scores['BCQL'])} | "
+        f"| mean ± std | | {mean_std(scores['behaviour'])} | {mean_std(scores['CQL'])} | {mean_std(scores['BCQL'])} | "
         f"{mean_std(margins['CQL'])} | {mean_std(margins['BCQL'])} | {np.mean(seconds):.0f} s |"
     )
     lines += [
@@ -83,8 +93,8 @@ def write_report(seeds: list[int], scores: dict[str, list[float]], seconds: list
         "seeds": seeds,
         "scores": scores,
         "seconds": seconds,
-        "ref_scores": [low, high],
-        "ref_source": cql.ref_source,
+        "ref_scores": [list(pair) for pair in references],
+        "ref_source": source,
     }
     return write_results("quickstart_margins", "\n".join(lines), data)
 
