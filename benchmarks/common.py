@@ -83,3 +83,47 @@ def small_task_dataset(args) -> str:  # type: ignore[no-untyped-def]
     if dataset not in minari.list_local_datasets():
         build_datasets(args.env, [args.level], n_steps=args.data_steps, sac_timesteps=args.sac_steps, progress=False)
     return dataset
+
+
+#: the tasks of the two-task benchmarks (fine-tuning, attacks): env id → (dataset steps, SAC steps of the
+#: behaviour learner) of its locally built data
+TASK_DATA = {"InvertedPendulum-v5": (10_000, 10_000), "Hopper-v5": (20_000, 20_000)}
+DEFAULT_TASKS = ["InvertedPendulum-v5:medium", "Hopper-v5:medium"]
+
+
+def task_dataset(env_id: str, level: str) -> str:
+    """The id of ``level`` data of ``env_id`` under ``_work/minari``, built there first if it is missing."""
+    os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
+    import minari
+
+    from sb3_bcql.datasets import build_datasets
+    from sb3_bcql.datasets.builder import default_dataset_id
+
+    dataset = default_dataset_id(env_id, level)
+    if dataset not in minari.list_local_datasets():
+        data_steps, sac_steps = TASK_DATA.get(env_id, (20_000, 20_000))
+        build_datasets(env_id, [level], n_steps=data_steps, sac_timesteps=sac_steps, progress=False)
+    return dataset
+
+
+def run_tasks(args, run_task, report) -> None:  # type: ignore[no-untyped-def]
+    """``run_task(env_id, level, args)`` for each ``env:level`` of ``args.tasks`` (2 torch threads), the report
+    written after each task, so that an interrupted run keeps the tasks it finished."""
+    import torch as th
+
+    th.set_num_threads(2)
+    results = {}
+    for task in args.tasks:
+        env_id, level = task.split(":")
+        results[task] = run_task(env_id, level, args)
+        report(results, args)
+
+
+def write_results_with_figure(name: str, lines: list[str], data: dict, fig, caption: str) -> pathlib.Path:  # type: ignore[no-untyped-def]
+    """:func:`write_results` of ``lines`` with ``fig`` saved as ``results/<name>.png`` and shown below them."""
+    fig.tight_layout()
+    RESULTS.mkdir(exist_ok=True)
+    fig.savefig(RESULTS / f"{name}.png", dpi=100)
+    path = write_results(name, "\n".join([*lines, f"![{caption}]({name}.png)"]), data)
+    print(path.read_text())
+    return path

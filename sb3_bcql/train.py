@@ -21,6 +21,7 @@ import sys
 
 from sb3_bcql.common.data import DatasetError
 from sb3_bcql.zoo import ZooConfigError, register
+from sb3_bcql.zoo.safe_config import UnsafeConfigError, harden_rl_zoo3
 
 
 def _split_argv(argv: list[str]) -> tuple[str | None, list[str]]:
@@ -37,6 +38,7 @@ def main(argv: list[str] | None = None) -> None:
         print(__doc__)
     dataset, rest = _split_argv(argv)
     register()
+    harden_rl_zoo3()  # -params parsed, and YAML read, without running code
     import rl_zoo3.train
 
     from sb3_bcql.zoo.experiment import OfflineExperimentManager
@@ -46,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
     sys.argv = [sys.argv[0], *rest]
     try:
         rl_zoo3.train.train()
-    except (DatasetError, ZooConfigError) as error:
+    except (DatasetError, ZooConfigError, UnsafeConfigError) as error:
         sys.exit(f"error: {error}")
 
 

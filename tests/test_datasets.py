@@ -41,6 +41,7 @@ def test_sac_levels(minari_root):
         namespace="sac",
         eval_episodes=1,
         sac_kwargs=dict(policy_kwargs=dict(net_arch=[32, 32])),
+        ref_scores=PENDULUM_REF,  # a 600-step SAC "expert" is no better than random: its returns would be refused
         progress=False,
     )
     medium, replay, expert, mixed = (built[k] for k in ("medium", "medium-replay", "expert", "medium-expert"))
@@ -55,8 +56,7 @@ def test_sac_levels(minari_root):
         np.testing.assert_array_equal(data.next_observations[start : end - 1], data.step_observations[start + 1 : end])
     assert np.all(np.abs(data.actions) <= 2.0)  # unscaled back to Pendulum's [-2, 2]
     low, high = medium.storage.metadata["ref_min_score"], medium.storage.metadata["ref_max_score"]
-    assert low < -500  # a random policy on Pendulum scores around -1200
-    assert np.isfinite(high)
+    assert (low, high) == PENDULUM_REF
 
 
 def test_a_later_build_reuses_the_behaviour_learner(minari_root, monkeypatch):

@@ -39,6 +39,8 @@ documentation and ``benchmarks/README.md``.
 
 from __future__ import annotations
 
+import numbers
+
 import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -428,10 +430,10 @@ class _StackedMLPQ(th.autograd.Function):
 
 
 def validate(options: SpeedOptions) -> None:
-    """Refuse a negative ``critic_block_rows``."""
+    """Refuse a ``critic_block_rows`` that is not None or an integer >= 0."""
     rows = options.critic_block_rows
-    if rows is not None and rows < 0:
-        raise ValueError(f"`critic_block_rows` must be >= 0 or None, got {rows}.")
+    if rows is not None and (isinstance(rows, bool) or not isinstance(rows, numbers.Integral) or rows < 0):
+        raise ValueError(f"`critic_block_rows` must be an integer >= 0 or None, got {rows!r}.")
 
 
 def default_block_rows(critic: ContinuousCritic, device_type: str, dtype: th.dtype | None) -> int:

@@ -17,6 +17,8 @@ CUDA_GRAPH_COMPILE_MODES = ("reduce-overhead", "max-autotune")
 
 def validate(options: SpeedOptions) -> None:
     """Refuse an unknown ``compile_mode``, or one given without ``compile=True``."""
+    if not isinstance(options.compile, bool):
+        raise ValueError(f"`compile` must be True or False, got {options.compile!r}.")
     mode = options.compile_mode
     if mode is not None and mode not in COMPILE_MODES:
         raise ValueError(f"`compile_mode` must be None or one of {COMPILE_MODES}, got {mode!r}.")

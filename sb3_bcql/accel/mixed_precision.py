@@ -9,7 +9,9 @@ from sb3_bcql.accel.options import SpeedOptions
 
 
 def validate(options: SpeedOptions) -> None:
-    """Nothing to refuse: ``use_bf16`` is a flag."""
+    """Refuse a ``use_bf16`` that is not a flag."""
+    if not isinstance(options.use_bf16, bool):
+        raise ValueError(f"`use_bf16` must be True or False, got {options.use_bf16!r}.")
 
 
 def apply(evaluator: CriticEvaluator, options: SpeedOptions) -> None:

@@ -9,6 +9,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
+from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
@@ -25,6 +26,7 @@ from sb3_bcql.bcql.reference import (
 )
 from sb3_bcql.common.buffers import OfflineReplayBuffer
 from sb3_bcql.common.data import DatasetLike
+from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
 
@@ -61,7 +63,7 @@ class BCQL(CQL):
 
     :param reference_policy: ``pi_pre``: ``"cql"`` (train a CQL on the dataset first for
         ``reference_steps`` steps, the paper's choice), ``"bc"`` (the empirical behaviour policy,
-        fitted by maximum likelihood for ``reference_steps`` steps), a trained CQL/SAC model, or a path
+        fitted by maximum likelihood for ``reference_steps`` steps), a trained CQL, BCQL or SAC model, or a path
         to a saved one. Its spaces must be the dataset's
     :param reference_steps: training steps of a ``"cql"`` or ``"bc"`` reference
     :param reference_learning_rate: learning rate of the ``"bc"`` reference
@@ -71,6 +73,9 @@ class BCQL(CQL):
         logger under ``reference/`` (``reference/train/critic_loss``, ...)
     :param boundary_weight: ``lambda`` of Eq. 6, the weight of the new policy's entropy at boundary
         states (paper default 1.0; 0 is plain CQL, paper Table 3)
+    :param finetune_boundary_weight: ``lambda`` during online fine-tuning (:meth:`finetune`); ``None``
+        (default) keeps ``boundary_weight``. The generator stays frozen while fine-tuning. The paper is about
+        offline learning only and says nothing about fine-tuning
     :param boundary_entropy_estimator: how ``H[pi(.|s_hat)]`` is estimated: ``"sampled"``
         (``-mean_m log pi(a_m|s_hat)``, reparameterised) or ``"gaussian"`` (closed-form pre-tanh entropy)
     :param boundary_entropy_samples: actions per boundary state of the sampled estimator
@@ -84,6 +89,7 @@ class BCQL(CQL):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
+    _file_marker: ClassVar[str | None] = "boundary_weight"
 
     def __init__(
         self,
@@ -96,6 +102,7 @@ class BCQL(CQL):
         reference_learning_rate: float = 1e-4,
         reference_kwargs: dict[str, Any] | None = None,
         boundary_weight: float = 1.0,
+        finetune_boundary_weight: float | None = None,
         boundary_entropy_estimator: str = "sampled",
         boundary_entropy_samples: int = 1,
         generator_class: type[BaseBoundaryGenerator] = BoundaryStateGenerator,
@@ -105,20 +112,22 @@ class BCQL(CQL):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        if boundary_weight < 0:
-            raise ValueError(f"`boundary_weight` (lambda) must be >= 0, got {boundary_weight}.")
-        if generator_steps < 0:
-            raise ValueError(f"`generator_steps` must be >= 0, got {generator_steps}.")
-        if reference_steps < 1:
-            raise ValueError(f"`reference_steps` must be >= 1, got {reference_steps}.")
-        if boundary_entropy_estimator not in ("sampled", "gaussian"):
-            raise ValueError(
-                f"`boundary_entropy_estimator` must be 'sampled' or 'gaussian', not {boundary_entropy_estimator!r}."
-            )
+        check_integer("reference_steps", reference_steps)
+        check_number("reference_learning_rate", reference_learning_rate, low=0.0, low_open=True)
+        check_number("boundary_weight", boundary_weight, low=0.0)
+        if finetune_boundary_weight is not None:
+            check_number("finetune_boundary_weight", finetune_boundary_weight, low=0.0)
+        check_choice("boundary_entropy_estimator", boundary_entropy_estimator, ("sampled", "gaussian"))
+        check_integer("boundary_entropy_samples", boundary_entropy_samples)
+        check_integer("generator_steps", generator_steps, low=0)
+        check_integer("generator_batch_size", generator_batch_size)
+        for name, value in (("reference_kwargs", reference_kwargs), ("generator_kwargs", generator_kwargs)):
+            if value is not None and not isinstance(value, dict):
+                raise TypeError(f"`{name}` must be a dict of keyword arguments or None, got {type(value).__name__}.")
         if not (isinstance(generator_class, type) and issubclass(generator_class, BaseBoundaryGenerator)):
             raise TypeError(f"`generator_class` must subclass BaseBoundaryGenerator, got {generator_class!r}.")
-        if generator_kwargs and generator_kwargs.get("entropy_weight", 0) < 0:
-            raise ValueError(f"`entropy_weight` (beta_G) must be >= 0, got {generator_kwargs['entropy_weight']}.")
+        if generator_kwargs and "entropy_weight" in generator_kwargs:
+            check_number("generator_kwargs['entropy_weight'] (beta_G)", generator_kwargs["entropy_weight"], low=0.0)
         if _init_setup_model:
             check_reference_spec(reference_policy)
         self.reference_policy_spec = reference_policy
@@ -129,6 +138,8 @@ class BCQL(CQL):
         self.reference_learning_rate = reference_learning_rate
         self.reference_kwargs = dict(reference_kwargs or {})
         self.boundary_weight = boundary_weight
+        self.finetune_boundary_weight = finetune_boundary_weight
+        self._boundary_weight_now = float(boundary_weight)
         self.boundary_entropy_estimator = boundary_entropy_estimator
         self.boundary_entropy_samples = boundary_entropy_samples
         self.generator_class = generator_class
@@ -224,7 +235,7 @@ class BCQL(CQL):
             settings.update(self.reference_kwargs)
             policy = train_cql(self.dataset, self.reference_steps, settings, self.logger, progress)
         else:
-            policy = given_policy(spec, self.device)
+            policy = given_policy(spec, self.device, (CQL, BCQL, SAC))
         check_reference_spaces(policy, self.observation_space, self.action_space)
         return policy
 
@@ -241,13 +252,19 @@ class BCQL(CQL):
     # ------------------------------------------------------------------ the boundary term of Eq. 6
     def _actor_regularizer(self, batch: ReplayBufferSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
         """``-lambda * H[pi(.|s_hat)]``, ``s_hat = G(z, s)`` for the batch's states (Eq. 5-6)."""
-        if self.boundary_weight == 0:
+        if self._boundary_weight_now == 0:
             return None
         boundary_states = self.generator.sample(batch.observations)
         mean, log_std = self.evaluator.actor_params(boundary_states)
         entropy = policy_entropy(mean, log_std, self.boundary_entropy_samples, self.boundary_entropy_estimator).mean()
         metrics["train/boundary_entropy"] = entropy
-        return -self.boundary_weight * entropy
+        return -self._boundary_weight_now * entropy
+
+    def _set_phase(self, finetuning: bool) -> None:
+        """CQL's, and ``finetune_boundary_weight`` (when given) as lambda while fine-tuning."""
+        super()._set_phase(finetuning)
+        online = finetuning and self.finetune_boundary_weight is not None
+        self._boundary_weight_now = float(self.finetune_boundary_weight if online else self.boundary_weight)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ diagnostics (paper Sec. 5.3-5.4)
     @th.no_grad()

@@ -23,6 +23,7 @@ from torch import nn
 from torch.nn import functional as F
 from tqdm.auto import tqdm
 
+from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.policies import sample_squashed_gaussian, stepped_parameters
 
 #: a frozen reference policy as the generator sees it: states → (pre-tanh mean, log std)
@@ -135,8 +136,7 @@ class GaussianNoiseGenerator(BaseBoundaryGenerator):
 
     def __init__(self, obs_dim: int, scale: float = 0.3, seed: int | None = None):
         super().__init__(obs_dim, seed)
-        if scale < 0:
-            raise ValueError(f"`scale` must be >= 0, got {scale}.")
+        check_number("scale", scale, low=0.0)
         self.scale = scale
 
     def fit(self, observations, reference, n_steps, batch_size=256, logger=None, progress=False):  # type: ignore[no-untyped-def]
@@ -188,10 +188,14 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         seed: int | None = None,
     ):
         super().__init__(obs_dim, seed)
-        if entropy_weight < 0:
-            raise ValueError(f"`entropy_weight` (beta_G) must be >= 0, got {entropy_weight}.")
-        if entropy_estimator not in ("sampled", "gaussian"):
-            raise ValueError(f"Unknown entropy estimator {entropy_estimator!r}; use 'sampled' or 'gaussian'.")
+        check_number("entropy_weight (beta_G)", entropy_weight, low=0.0)
+        check_integer("noise_dim", noise_dim, allow_none=True)
+        check_number("learning_rate", learning_rate, low=0.0, low_open=True)
+        check_choice("entropy_estimator", entropy_estimator, ("sampled", "gaussian"))
+        check_integer("entropy_samples", entropy_samples)
+        if net_arch is not None:
+            for width in net_arch:
+                check_integer("net_arch (each layer's width)", width)
         self.entropy_weight = entropy_weight
         self.noise_dim = noise_dim or obs_dim
         hidden = net_arch or [256, 256]

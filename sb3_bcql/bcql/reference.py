@@ -10,6 +10,7 @@ import copy
 import inspect
 import os
 import pathlib
+from collections.abc import Sequence
 from typing import Any
 
 import torch as th
@@ -56,7 +57,7 @@ def check_reference_spec(spec: Any) -> None:
     if isinstance(spec, BaseAlgorithm):
         if not hasattr(spec.policy, "actor"):
             raise ValueError(
-                f"The reference policy must have a SAC-style actor (CQL, SAC, BC), got a {type(spec).__name__}."
+                f"The reference policy must have a SAC-style actor (CQL, BCQL, SAC), got a {type(spec).__name__}."
             )
         return
     if isinstance(spec, (str, os.PathLike)):
@@ -66,7 +67,7 @@ def check_reference_spec(spec: Any) -> None:
         if not path.exists() and not path.with_suffix(".zip").exists():
             raise FileNotFoundError(
                 f"reference_policy={str(spec)!r} is neither {' nor '.join(map(repr, REFERENCE_KINDS))} nor a saved "
-                f"model: no file at {path}. Pass a trained CQL/SAC model, a path to one, 'bc' or 'cql'."
+                f"model: no file at {path}. Pass a trained CQL, BCQL or SAC model, a path to one, 'bc' or 'cql'."
             )
         return
     raise TypeError(f"reference_policy must be a model, a path, 'bc' or 'cql', not {type(spec).__name__}.")
@@ -83,11 +84,13 @@ def check_reference_spaces(policy: BasePolicy, observation_space: spaces.Space, 
             )
 
 
-def given_policy(spec: str | os.PathLike | BaseAlgorithm, device: th.device) -> BasePolicy:
-    """The policy of a given model, or of a saved CQL or SAC model (a copy, on ``device``)."""
+def given_policy(
+    spec: str | os.PathLike | BaseAlgorithm, device: th.device, classes: Sequence[type[BaseAlgorithm]] = (CQL, SAC)
+) -> BasePolicy:
+    """The policy of a given model, or of a model saved by one of ``classes`` (a copy, on ``device``)."""
     if isinstance(spec, BaseAlgorithm):
         return copy.deepcopy(spec.policy).to(device)
-    return load_model(spec, (CQL, SAC)).policy.to(device)
+    return load_model(spec, classes).policy.to(device)
 
 
 def train_bc(

@@ -1,15 +1,61 @@
-"""A read-only replay buffer that holds a whole offline dataset as torch tensors."""
+"""The buffers of the offline algorithms: the dataset as torch tensors (read-only), and the online buffer of
+fine-tuning (SB3's ``ReplayBuffer`` plus the returns-to-go of finished episodes)."""
 
 from __future__ import annotations
+
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import BaseBuffer
-from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_bcql.common.data import TransitionArrays
+
+
+class OfflineSamples(NamedTuple):
+    """SB3's ``ReplayBufferSamples`` (the same fields, in the same order: ``discounts`` is ``None``, one-step
+    returns), plus each row's discounted return-to-go in its episode: Cal-QL's lower bound (``None`` where not
+    computed; ``-inf`` for a row whose episode has not finished yet)."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor | None = None
+    returns_to_go: th.Tensor | None = None
+
+
+def concatenate_samples(parts: list[OfflineSamples]) -> OfflineSamples:
+    """One batch of the rows of ``parts``, in order (``returns_to_go`` kept only where every part has it)."""
+    if len(parts) == 1:
+        return parts[0]
+    returns = [part.returns_to_go for part in parts]
+    return OfflineSamples(
+        *(th.cat([getattr(part, name) for part in parts]) for name in OfflineSamples._fields[:5]),
+        returns_to_go=None if any(r is None for r in returns) else th.cat(returns),  # type: ignore[arg-type]
+    )
+
+
+def discounted_returns_to_go(rewards: np.ndarray, episode_ends: np.ndarray, gamma: float) -> np.ndarray:
+    """``G_t = r_t + gamma * G_{t+1}`` within each episode, ``0`` after its last step.
+
+    A truncated episode's return-to-go counts only its recorded steps (the rewards after the cut are
+    unknown), as Cal-QL's code does.
+
+    :param rewards: the steps' rewards, episode after episode
+    :param episode_ends: ``True`` at the last step of each episode
+    """
+    returns = np.empty(len(rewards), dtype=np.float64)
+    following = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        if episode_ends[t]:
+            following = 0.0
+        following = float(rewards[t]) + gamma * following
+        returns[t] = following
+    return returns.astype(np.float32)
 
 
 def scale_actions(actions: np.ndarray, action_space: spaces.Box) -> np.ndarray:
@@ -41,6 +87,8 @@ class OfflineReplayBuffer(BaseBuffer):
     :param reward_scale: rewards are stored as ``reward * reward_scale + reward_bias``
     :param reward_bias: see ``reward_scale``
     :param seed: seed of the sampling generator
+    :param returns_to_go_gamma: also keep each step's discounted return-to-go (of the stored rewards, with
+        this discount; Cal-QL's lower bound), returned with the samples
     """
 
     def __init__(
@@ -54,6 +102,7 @@ class OfflineReplayBuffer(BaseBuffer):
         reward_scale: float = 1.0,
         reward_bias: float = 0.0,
         seed: int | None = None,
+        returns_to_go_gamma: float | None = None,
     ):
         super().__init__(
             transitions.n_steps,
@@ -81,6 +130,12 @@ class OfflineReplayBuffer(BaseBuffer):
         self.rewards = to_device(rewards).unsqueeze(1)
         self.dones = to_device(transitions.terminations).unsqueeze(1)
         self.truncations = to_device(transitions.truncations).unsqueeze(1)
+        self.returns_to_go: th.Tensor | None = None
+        if returns_to_go_gamma is not None:
+            ends = np.zeros(transitions.n_steps, dtype=bool)
+            ends[transitions.episode_starts[1:] - 1] = True
+            ends[-1] = True
+            self.returns_to_go = to_device(discounted_returns_to_go(rewards, ends, returns_to_go_gamma))
         self.pos = transitions.n_steps
         self.full = True
         self.generator = th.Generator(device=self.device)
@@ -95,7 +150,7 @@ class OfflineReplayBuffer(BaseBuffer):
     def add(self, *args, **kwargs) -> None:
         raise NotImplementedError("An offline buffer is read-only: it is filled once from a dataset.")
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
         """Draw ``batch_size`` transitions uniformly, with replacement."""
         if env is not None:
             raise ValueError("Offline buffers normalise observations themselves; VecNormalize is not supported.")
@@ -107,16 +162,90 @@ class OfflineReplayBuffer(BaseBuffer):
         )
         return self._get_samples(indices)
 
-    def _get_samples(self, batch_inds: th.Tensor, env: VecNormalize | None = None) -> ReplayBufferSamples:
+    def _get_samples(self, batch_inds: th.Tensor, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
         rows = self.obs_index[batch_inds]
-        return ReplayBufferSamples(
+        return OfflineSamples(
             observations=self.observations[rows],
             actions=self.actions[batch_inds],
             next_observations=self.observations[rows + 1],
             dones=self.dones[batch_inds],
             rewards=self.rewards[batch_inds],
+            returns_to_go=None if self.returns_to_go is None else self.returns_to_go[batch_inds],
         )
 
     def all_observations(self) -> th.Tensor:
         """Observation of every step (as the policy sees it), ``(n_steps, *obs_shape)``."""
         return self.observations[self.obs_index]
+
+
+class OnlineReplayBuffer(ReplayBuffer):
+    """The buffer of online fine-tuning: SB3's ``ReplayBuffer`` (raw observations, actions scaled to
+    ``[-1, 1]``, ``dones`` the terminations only: SB3's timeout handling), plus the discounted return-to-go of
+    every step of a finished episode, computed when the episode ends (Cal-QL's lower bound; ``-inf``, no bound,
+    until then).
+
+    Batches are drawn with a NumPy generator of the buffer's own (pickled with it by ``save_replay_buffer``),
+    so a saved and reloaded buffer draws what the original would have. :meth:`sample` returns raw rows;
+    the algorithm normalises them as it does the dataset's.
+
+    :param gamma: discount of the returns-to-go
+    :param reward_scale: returns-to-go are of ``reward * reward_scale + reward_bias`` (the rewards trained on)
+    :param reward_bias: see ``reward_scale``
+    :param seed: seed of the sampling generator
+    Other parameters: SB3's ``ReplayBuffer``.
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        gamma: float = 0.99,
+        reward_scale: float = 1.0,
+        reward_bias: float = 0.0,
+        seed: int | None = None,
+    ):
+        super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs)
+        self.gamma, self.reward_scale, self.reward_bias = gamma, reward_scale, reward_bias
+        self.returns_to_go = np.full((self.buffer_size, self.n_envs), -np.inf, dtype=np.float32)
+        self.episode_rows: list[list[int]] = [[] for _ in range(self.n_envs)]
+        self.rng = np.random.default_rng(seed)
+
+    def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:  # type: ignore[no-untyped-def,override]
+        row = self.pos
+        super().add(obs, next_obs, action, reward, done, infos)
+        self.returns_to_go[row] = -np.inf
+        for env in range(self.n_envs):
+            rows = self.episode_rows[env]
+            rows.append(row)
+            del rows[: max(len(rows) - self.buffer_size, 0)]  # rows written over are not the episode's
+            if done[env]:
+                following = 0.0
+                for step in reversed(rows):
+                    reward_trained = float(self.rewards[step, env]) * self.reward_scale + self.reward_bias
+                    following = reward_trained + self.gamma * following
+                    self.returns_to_go[step, env] = following
+                rows.clear()
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
+        """Draw ``batch_size`` transitions uniformly, with replacement, with the buffer's own generator."""
+        if env is not None:
+            raise ValueError("The online buffer is normalised by the algorithm; VecNormalize is not supported.")
+        upper = self.buffer_size if self.full else self.pos
+        if upper == 0:
+            raise ValueError("The online buffer is empty: collect env steps before sampling it.")
+        return self._get_samples(self.rng.integers(0, upper, size=batch_size))
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
+        envs = self.rng.integers(0, self.n_envs, size=len(batch_inds))
+        dones = self.dones[batch_inds, envs] * (1 - self.timeouts[batch_inds, envs])  # terminations only
+        return OfflineSamples(
+            observations=self.to_torch(self.observations[batch_inds, envs, :]),
+            actions=self.to_torch(self.actions[batch_inds, envs, :]),
+            next_observations=self.to_torch(self.next_observations[batch_inds, envs, :]),
+            dones=self.to_torch(dones.reshape(-1, 1)),
+            rewards=self.to_torch(self.rewards[batch_inds, envs].reshape(-1, 1)),
+            returns_to_go=self.to_torch(self.returns_to_go[batch_inds, envs]),
+        )

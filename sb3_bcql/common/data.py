@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import os
 import pathlib
+import re
+import warnings
 from dataclasses import dataclass
-from typing import Union
+from typing import Any, Union
 
 import gymnasium as gym
 import minari
@@ -86,6 +88,31 @@ def dataset_root() -> pathlib.Path:
     return pathlib.Path(minari.storage.get_dataset_path())
 
 
+#: the ids this package writes datasets under: Minari's ``namespace/name-v<version>``, each part made of
+#: letters, digits, ``_`` and ``-`` (Minari's own characters: no ``.``, so no part can be ``..``)
+NEW_DATASET_ID = re.compile(r"^(?:[-\w]+/)*[-\w]+-v\d+$")
+
+
+def check_new_dataset_id(dataset_id: Any) -> pathlib.Path:
+    """The folder a new dataset ``dataset_id`` will be written to, under :func:`dataset_root`.
+
+    Checked before anything is written (or, with ``overwrite``, removed): an id with other characters, or
+    one whose folder would leave the dataset root, is refused.
+
+    :raises DatasetError: the id is not ``namespace/name-v<version>`` or leaves the dataset root
+    """
+    if not isinstance(dataset_id, str) or not NEW_DATASET_ID.match(dataset_id):
+        raise DatasetError(
+            f"{dataset_id!r} is not a dataset id this package can write: ids are `namespace/name-v<version>` "
+            "(e.g. local/hopper/medium-v0), each part made of letters, digits, '_' and '-'."
+        )
+    root = dataset_root().resolve()
+    folder = (root / dataset_id).resolve()
+    if root not in folder.parents:
+        raise DatasetError(f"The dataset id {dataset_id!r} leads out of the dataset root {root}.")
+    return folder
+
+
 def resolve_dataset(dataset: DatasetLike, download: bool = False) -> MinariDataset:
     """Open a dataset given as a Minari id, a path to a dataset folder, or a ``MinariDataset``.
 
@@ -150,6 +177,50 @@ def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_sp
                 f"The {name} space bounds of dataset '{dataset.id}' ({mine}) differ from the env's ({theirs}). "
                 f"Use the env the dataset was recorded on ({dataset_env_id(dataset) or 'unknown'})."
             )
+
+
+#: how far outside its bounds a dataset action may lie and still count as on the bound (float rounding of
+#: actions recorded at the bound), relative to the width of the bounds (at least 1)
+ACTION_BOUND_TOLERANCE = 1e-5
+
+
+def check_action_bounds(
+    transitions: TransitionArrays, action_space: spaces.Box, dataset_id: str, clip: bool = False
+) -> int:
+    """Refuse a dataset whose actions lie outside ``action_space``'s bounds; with ``clip``, warn instead.
+
+    Training would clip such actions into the bounds (the policy's actions are squashed into them), so the
+    model would learn from pairs that are not the data: a dataset recorded in other units, or with a
+    different action space, would train silently wrong. Actions within :data:`ACTION_BOUND_TOLERANCE` of a
+    bound count as on it.
+
+    :return: the number of actions outside the bounds (clipped later, when the buffer scales them)
+    :raises DatasetError: some action is outside the bounds and ``clip`` is false
+    """
+    low = action_space.low.astype(np.float64)
+    high = action_space.high.astype(np.float64)
+    tolerance = ACTION_BOUND_TOLERANCE * np.maximum(1.0, high - low)
+    actions = transitions.actions.reshape(transitions.n_steps, -1)
+    excess = np.maximum(actions - (high + tolerance).ravel(), (low - tolerance).ravel() - actions)
+    outside = excess > 0
+    rows = int(outside.any(axis=1).sum())
+    if rows == 0:
+        return 0
+    worst = np.unravel_index(int(np.argmax(np.where(outside, excess, -np.inf))), actions.shape)
+    value, dim = float(actions[worst]), int(worst[1])
+    what = (
+        f"{rows} of the {transitions.n_steps} actions of dataset '{dataset_id}' lie outside the action space's "
+        f"bounds (the farthest: {value:.6g} in dimension {dim}, whose bounds are "
+        f"[{low.ravel()[dim]:.6g}, {high.ravel()[dim]:.6g}])"
+    )
+    if not clip:
+        raise DatasetError(
+            f"{what}. Training would clip them into the bounds: it would learn from actions that are not the "
+            "data's. Check that the dataset's actions are in the env's units, or pass `clip_actions=True` to "
+            "clip them."
+        )
+    warnings.warn(f"{what}; they are clipped into the bounds (clip_actions=True).", stacklevel=3)
+    return rows
 
 
 def _check_finite(name: str, values: np.ndarray, episode_id: int, dataset_id: str) -> None:

@@ -166,7 +166,9 @@ class NormalizedEvalCallback(EvalCallback):
     ``ref_scores`` (default: the model's, from its dataset) and ``ref_scores_source`` (where they come
     from). Logs ``eval/normalized_score`` and ``eval/normalized_score_std`` next to
     ``eval/mean_reward`` and ``eval/ref_source`` (not to TensorBoard), writes ``normalized_results``,
-    ``ref_scores`` and ``ref_source`` into ``evaluations.npz`` next to SB3's ``results``, and picks the
+    ``ref_scores`` and ``ref_source`` into ``evaluations.npz`` next to SB3's ``results``, with the phase of
+    each evaluation (``phases``: ``"offline"`` or ``"finetune"``, and ``finetune_start``, the timestep where
+    fine-tuning began, once it has), and picks the
     best model by mean return as SB3 does (the normalised score is monotone in it).
     """
 
@@ -181,6 +183,7 @@ class NormalizedEvalCallback(EvalCallback):
         self.ref_scores = ref_scores
         self.ref_scores_source = ref_scores_source
         self.evaluations_normalized: list[list[float]] = []
+        self.evaluations_phase: list[str] = []
 
     def _on_step(self) -> bool:
         if not (self.eval_freq > 0 and self.n_calls % self.eval_freq == 0):
@@ -201,7 +204,11 @@ class NormalizedEvalCallback(EvalCallback):
             self.evaluations_timesteps.append(self.num_timesteps)
             self.evaluations_results.append(list(episode_rewards))
             self.evaluations_length.append(list(episode_lengths))
-            extra = {}
+            self.evaluations_phase.append("finetune" if getattr(self.model, "_finetuning", False) else "offline")
+            extra: dict[str, Any] = {"phases": np.asarray(self.evaluations_phase)}
+            start = getattr(self.model, "finetune_start_timesteps", None)
+            if start is not None:
+                extra["finetune_start"] = np.asarray(start)
             if normalized is not None:
                 self.evaluations_normalized.append(normalized.tolist())
                 extra["normalized_results"] = self.evaluations_normalized

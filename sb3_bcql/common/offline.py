@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 import pathlib
+import stat
 import tempfile
 import time
 from collections import deque
@@ -16,28 +17,44 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from minari import MinariDataset
+from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
     ConvertCallback,
     ProgressBarCallback,
 )
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
+from stable_baselines3.common.type_aliases import (
+    GymEnv,
+    MaybeCallback,
+    RolloutReturn,
+    Schedule,
+    TrainFreq,
+    TrainFrequencyUnit,
+)
 from stable_baselines3.common.utils import configure_logger
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_bcql.accel.nonfinite_guard import NonFiniteGuard, guardable
-from sb3_bcql.common.buffers import OfflineReplayBuffer
+from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples, OnlineReplayBuffer, concatenate_samples
 from sb3_bcql.common.data import (
     DatasetError,
     DatasetLike,
+    TransitionArrays,
+    check_action_bounds,
     check_spaces,
     dataset_env_id,
     load_transitions,
     resolve_dataset,
 )
+from sb3_bcql.common.loading import check_saved_algorithm
 from sb3_bcql.common.reference_scores import reference_scores_and_source
+from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
@@ -45,6 +62,39 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 OBS_STD_EPS = 1e-3
 #: ``finite_check_freq=None``'s period off the CPU, where a check waits for the device: the default log interval
 DEVICE_CHECK_FREQ = 1000
+
+
+def current_umask() -> int:
+    """The process's umask (read by setting it and setting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def remove_stale_temporary_files(final: pathlib.Path) -> list[pathlib.Path]:
+    """Remove the temporary files that saves of ``final`` killed midway left (``save()`` names them
+    ``.<name>.<pid>-<random>.tmp``): those whose process no longer runs. Saves running now keep theirs."""
+    removed = []
+    for candidate in final.parent.glob(f".{final.name}.*.tmp"):
+        pid_text = candidate.name[len(final.name) + 2 :].split("-", 1)[0]
+        if not pid_text.isdigit() or int(pid_text) == os.getpid() or _process_runs(int(pid_text)):
+            continue
+        try:
+            candidate.unlink()
+            removed.append(candidate)
+        except FileNotFoundError:
+            pass
+    return removed
+
+
+def _process_runs(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True  # it exists (another user's), or this system cannot tell: keep its file
+    return True
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -92,6 +142,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         and std (+1e-3); the statistics are saved with the policy and applied in ``predict()``
     :param reward_scale: rewards are trained on as ``reward * reward_scale + reward_bias``
     :param reward_bias: see ``reward_scale``
+    :param clip_actions: clip dataset actions that lie outside the action space's bounds into them,
+        with a warning that counts them. ``False`` (default): such a dataset is refused, with the count,
+        the largest value and the bounds (training on clipped actions trains on pairs that are not the data)
     :param learning_rate: learning rate (a constant or a schedule of the remaining progress)
     :param batch_size: minibatch size of each gradient step
     :param tau: soft update coefficient of the target networks
@@ -114,8 +167,11 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {}
+    #: a saved attribute that only this algorithm's files (and its subclasses') hold: how ``load()`` tells
+    #: the algorithm of a file (SB3's zips do not record it) and refuses another one's with a clear error
+    _file_marker: ClassVar[str | None] = None
     #: RNG states saved with the model, so that a loaded model continues a run exactly
-    _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state")
+    _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state", "collect_rng_state")
 
     def __init__(
         self,
@@ -127,6 +183,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         normalize_observations: bool = False,
         reward_scale: float = 1.0,
         reward_bias: float = 0.0,
+        clip_actions: bool = False,
         learning_rate: float | Schedule = 3e-4,
         batch_size: int = 256,
         tau: float = 0.005,
@@ -144,14 +201,22 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 f"{type(self).__name__} learns offline and needs `dataset=` (a Minari dataset id, a dataset "
                 "folder or a MinariDataset). Only `load()` builds a model without one."
             )
-        if batch_size <= 0:
-            raise ValueError(f"`batch_size` must be positive, got {batch_size}.")
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"`gamma` must be in [0, 1], got {gamma}.")
-        if not 0.0 < tau <= 1.0:
-            raise ValueError(f"`tau` must be in (0, 1], got {tau}.")
-        if finite_check_freq is not None and finite_check_freq < 0:
-            raise ValueError(f"`finite_check_freq` must be >= 0, got {finite_check_freq}.")
+        check_flag("download", download)
+        check_flag("normalize_observations", normalize_observations)
+        check_flag("clip_actions", clip_actions)
+        check_number("reward_scale", reward_scale)
+        check_number("reward_bias", reward_bias)
+        check_rate("learning_rate", learning_rate)
+        check_integer("batch_size", batch_size)
+        check_number("tau", tau, low=0.0, high=1.0, low_open=True)
+        check_number("gamma", gamma, low=0.0, high=1.0)
+        check_integer("finite_check_freq", finite_check_freq, low=0, allow_none=True)
+        check_integer("seed", seed, low=0, allow_none=True)
+        check_integer("verbose", verbose, low=0)
+        if policy_kwargs is not None and not isinstance(policy_kwargs, dict):
+            raise TypeError(
+                f"`policy_kwargs` must be a dict of keyword arguments or None, got {type(policy_kwargs).__name__}."
+            )
         self.dataset, self.dataset_id, self.eval_env_id = None, None, None
         self.ref_scores: tuple[float, float] | None = None
         self.ref_scores_source: str | None = None
@@ -161,6 +226,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self.normalize_observations = normalize_observations
         self.reward_scale = reward_scale
         self.reward_bias = reward_bias
+        self.clip_actions = clip_actions
         self.finite_check_freq = finite_check_freq
         super().__init__(
             policy,
@@ -208,17 +274,32 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self._check_every: int = 1 if self.finite_check_freq is None else self.finite_check_freq
         self.rng_state = th.get_rng_state()
         self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
+        # the stream of the actions sampled in env steps (fine-tuning), apart from the training's draws
+        collect = th.Generator()
+        collect.manual_seed(self.seed + 3) if self.seed is not None else collect.seed()
+        self.collect_rng_state = collect.get_state()
         self._restore_rng_on_learn = False
+        self._finetuning = False
+        self.online_buffer: OnlineReplayBuffer | None = getattr(self, "online_buffer", None)
+        self.offline_fraction: float = getattr(self, "offline_fraction", 0.5)
+        #: the timestep where the first fine-tuning began (``None``: never fine-tuned)
+        self.finetune_start_timesteps: int | None = getattr(self, "finetune_start_timesteps", None)
         if self.dataset is not None:
-            self._fill_buffer()
+            self._fill_buffer(self._read_transitions(self.dataset))
 
-    def _fill_buffer(self, obs_stats: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-        """Read the dataset once into the buffer; set the normalisation statistics on the policy.
+    def _read_transitions(self, dataset: MinariDataset) -> TransitionArrays:
+        """Read and check every transition of ``dataset`` (its values, its actions against the bounds)."""
+        transitions = load_transitions(dataset)
+        check_action_bounds(transitions, self.action_space, dataset.id, clip=self.clip_actions)  # type: ignore[arg-type]
+        return transitions
+
+    def _fill_buffer(
+        self, transitions: TransitionArrays, obs_stats: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> None:
+        """Put ``transitions`` into a new buffer; set the normalisation statistics on the policy.
 
         :param obs_stats: normalise with these ``(mean, std)`` instead of the dataset's own
         """
-        assert self.dataset is not None
-        transitions = load_transitions(self.dataset)
         obs_mean = obs_std = None
         if self.normalize_observations:
             if obs_stats is None:
@@ -226,8 +307,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 obs_std = transitions.observations.std(axis=0, dtype=np.float64) + OBS_STD_EPS
             else:
                 obs_mean, obs_std = obs_stats
-            self.policy.obs_normalizer.set_statistics(obs_mean, obs_std)
-        self.replay_buffer = OfflineReplayBuffer(
+        buffer = OfflineReplayBuffer(
             transitions,
             self.observation_space,  # type: ignore[arg-type]
             self.action_space,  # type: ignore[arg-type]
@@ -237,19 +317,31 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             reward_scale=self.reward_scale,
             reward_bias=self.reward_bias,
             seed=self.seed,
+            returns_to_go_gamma=self._returns_to_go_gamma(),
         )
+        if obs_mean is not None:
+            self.policy.obs_normalizer.set_statistics(obs_mean, obs_std)
+        self.replay_buffer = buffer
+
+    def _returns_to_go_gamma(self) -> float | None:
+        """The discount of the returns-to-go the buffer keeps for the algorithm (``None``: it needs none)."""
+        return None
 
     def set_dataset(self, dataset: DatasetLike, download: bool = False) -> None:
         """Attach a dataset to a (loaded) model so that ``learn()`` can continue.
 
-        A model that normalises keeps the statistics it was trained with.
+        A model that normalises keeps the statistics it was trained with. The dataset is opened and
+        checked (its spaces, every value, its actions against the bounds) before anything of the model
+        changes: a refused dataset leaves the model as it was.
         """
+        check_flag("download", download)
         resolved = resolve_dataset(dataset, download=download)
         check_spaces(resolved, self.observation_space, self.action_space)
-        self._adopt_dataset(resolved)
+        transitions = self._read_transitions(resolved)
         normalizer = self.policy.obs_normalizer
         stats = (normalizer.mean.cpu().numpy().copy(), normalizer.std.cpu().numpy().copy())
-        self._fill_buffer(stats if self.normalize_observations else None)
+        self._fill_buffer(transitions, stats if self.normalize_observations else None)
+        self._adopt_dataset(resolved)
 
     def _adopt_dataset(self, dataset: MinariDataset) -> None:
         """Keep the dataset and what is saved of it: its id, reference scores (and where they come from)
@@ -266,10 +358,14 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             "_metric_counts",
             "_nonfinite",
             "_check_every",
+            "online_buffer",
+            "_finetuning",
         ]
 
     # ------------------------------------------------------------------ the offline loop
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        if self._finetuning:  # env steps: SB3's own callbacks and progress bar
+            return super()._init_callback(callback, progress_bar)
         if isinstance(callback, list):
             callback = CallbackList(callback)
         if not isinstance(callback, BaseCallback):
@@ -287,14 +383,15 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         tb_log_name: str = "run",
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
+        check_integer("total_timesteps", total_timesteps, low=0)
+        if self._finetuning:
+            return self._setup_finetune(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if self.replay_buffer is None:
             raise DatasetError(
                 f"This {type(self).__name__} has no dataset to learn from (a loaded model keeps only the "
                 f"id, {self.dataset_id!r}). Attach one with `model.set_dataset(...)` or "
                 f"`{type(self).__name__}.load(path, dataset=...)`."
             )
-        if total_timesteps < 0:
-            raise ValueError(f"`total_timesteps` must be >= 0, got {total_timesteps}.")
         if self.env is None:
             # callbacks read `training_env`: give them the dataset's env (it is never stepped here)
             self.env = self._wrap_env(self._dataset_env(), self.verbose)
@@ -311,16 +408,21 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self._total_timesteps = total_timesteps
         self._num_timesteps_at_start = self.num_timesteps
         self._metric_sums, self._metric_counts = {}, {}
-        if self._restore_rng_on_learn:
-            # continue exactly where the saved model stopped (global torch RNG and batch sampler)
-            th.set_rng_state(self.rng_state.cpu())
-            assert isinstance(self.replay_buffer, OfflineReplayBuffer)
-            if self.sampler_rng_state.numel() > 0 and self.replay_buffer.generator.device.type == "cpu":
-                self.replay_buffer.generator.set_state(self.sampler_rng_state.cpu())
-            self._restore_rng_on_learn = False
+        self._restore_saved_rng()
         if not self._custom_logger:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
         return total_timesteps, self._init_callback(callback, progress_bar)
+
+    def _restore_saved_rng(self) -> None:
+        """After a load: continue exactly where the saved model stopped (the global torch RNG and the batch
+        sampler; the env steps' stream is restored with the other saved tensors)."""
+        if not self._restore_rng_on_learn:
+            return
+        th.set_rng_state(self.rng_state.cpu())
+        if isinstance(self.replay_buffer, OfflineReplayBuffer):
+            if self.sampler_rng_state.numel() > 0 and self.replay_buffer.generator.device.type == "cpu":
+                self.replay_buffer.generator.set_state(self.sampler_rng_state.cpu())
+        self._restore_rng_on_learn = False
 
     def _dataset_env(self) -> gym.Env:
         """The dataset's evaluation env, or an env with only its spaces when it records none."""
@@ -347,6 +449,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         :param progress_bar: show a progress bar of the gradient steps (tqdm and rich)
         :return: the trained model
         """
+        check_integer("log_interval", log_interval, allow_none=True)
         tb_log_name = type(self).__name__ if tb_log_name is None else tb_log_name
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
@@ -368,6 +471,225 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         callback.on_rollout_end()
         callback.on_training_end()
         return self
+
+    # ------------------------------------------------------------------ online fine-tuning
+    def finetune(
+        self: SelfOfflineAlgorithm,
+        env: GymEnv | str,
+        total_timesteps: int,
+        *,
+        offline_fraction: float = 0.5,
+        learning_starts: int = 0,
+        train_freq: int = 1,
+        gradient_steps: int = 1,
+        buffer_size: int | None = None,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = False,
+        progress_bar: bool = False,
+    ) -> SelfOfflineAlgorithm:
+        """Keep training online: SB3's off-policy loop (``OffPolicyAlgorithm.learn``) on ``env``.
+
+        Here a timestep is an **env step**, as in SB3's online ``learn()`` (callbacks, ``eval_freq``, the logs
+        and the progress bar count env steps; with several envs, one step of the VecEnv counts ``n_envs``).
+        Every ``train_freq`` env steps the model takes ``gradient_steps`` gradient steps (``-1``: as many as
+        env steps), each on a batch whose ``offline_fraction`` of rows comes from the dataset
+        (``model.replay_buffer``, untouched) and the rest from :attr:`online_buffer`, where the new
+        transitions go (symmetric sampling, RLPD's default 0.5; ``0``: online rows only, ``1``: offline only).
+        Online rows are normalised with the model's saved observation statistics and reward scale, as the
+        dataset's are. The actions of the env steps are drawn from a random stream of their own (saved with
+        the model), so on CPU the training draws are those offline training would make.
+
+        :param env: an env id, a Gym env or a VecEnv (several envs work as in SB3); its spaces must be the
+            model's (the dataset's)
+        :param total_timesteps: env steps to take
+        :param offline_fraction: the fraction of each batch drawn from the dataset, in ``[0, 1]``
+        :param learning_starts: env steps (of this call) before the first gradient step; the policy acts from
+            the first step (no uniform warm-up: it is trained already)
+        :param train_freq: train every ``train_freq`` env steps (of each env)
+        :param gradient_steps: gradient steps per training (``-1``: as many as the env steps since the last)
+        :param buffer_size: capacity of :attr:`online_buffer` when it is created (default: ``total_timesteps``,
+            every transition kept)
+        :param callback: callback(s) called after every env step (SB3's)
+        :param log_interval: write the logs every ``log_interval`` episodes (SB3's online convention)
+        :param tb_log_name: the name of the run for TensorBoard logging (default: ``<class>_finetune``)
+        :param reset_num_timesteps: start counting timesteps at 0 (default: continue from the offline phase)
+        :param progress_bar: show a progress bar of the env steps
+        :return: the fine-tuned model
+        """
+        check_integer("total_timesteps", total_timesteps, low=0)
+        check_number("offline_fraction", offline_fraction, low=0.0, high=1.0)
+        check_integer("learning_starts", learning_starts, low=0)
+        check_integer("train_freq", train_freq)
+        check_integer("gradient_steps", gradient_steps, low=-1)
+        check_integer("buffer_size", buffer_size, allow_none=True)
+        check_integer("log_interval", log_interval, allow_none=True)
+        check_flag("reset_num_timesteps", reset_num_timesteps)
+        if offline_fraction > 0 and not isinstance(self.replay_buffer, OfflineReplayBuffer):
+            raise DatasetError(
+                f"`offline_fraction={offline_fraction}` draws rows from the dataset, but this "
+                f"{type(self).__name__} has none attached (a loaded model keeps only its id, {self.dataset_id!r}). "
+                "Attach it with `model.set_dataset(...)`, or fine-tune on online data only with "
+                "`offline_fraction=0`."
+            )
+        vec_env = self._finetune_env(env)
+        n_envs = vec_env.num_envs
+        if self.online_buffer is not None and self.online_buffer.n_envs != n_envs:
+            raise ValueError(
+                f"The online buffer holds the steps of {self.online_buffer.n_envs} envs, and the env has {n_envs}: "
+                "fine-tune with as many envs, or start a new buffer (`model.online_buffer = None`)."
+            )
+        if vec_env is not self.env:
+            self.env, self.n_envs, self._last_obs = vec_env, n_envs, None  # type: ignore[assignment]
+            self._vec_normalize_env = None
+            if self.seed is not None:
+                vec_env.seed(self.seed)
+                vec_env.action_space.seed(self.seed)
+        if self.online_buffer is None:
+            self.online_buffer = OnlineReplayBuffer(
+                buffer_size or max(total_timesteps, 1),
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                n_envs=n_envs,
+                gamma=self.gamma,
+                reward_scale=self.reward_scale,
+                reward_bias=self.reward_bias,
+                seed=self.seed,
+            )
+        self.offline_fraction = offline_fraction
+        # SB3 compares learning_starts with num_timesteps, which continues from the offline phase
+        self.learning_starts = learning_starts + (0 if reset_num_timesteps else self.num_timesteps)
+        self.train_freq = TrainFreq(train_freq, TrainFrequencyUnit.STEP)
+        self.gradient_steps = gradient_steps
+        if self.finetune_start_timesteps is None:
+            self.finetune_start_timesteps = 0 if reset_num_timesteps else self.num_timesteps
+        self._finetuning = True
+        self._set_phase(True)
+        try:
+            OffPolicyAlgorithm.learn(
+                self,
+                total_timesteps,
+                callback=callback,
+                log_interval=log_interval,  # type: ignore[arg-type]
+                tb_log_name=f"{type(self).__name__}_finetune" if tb_log_name is None else tb_log_name,
+                reset_num_timesteps=reset_num_timesteps,
+                progress_bar=progress_bar,
+            )
+            self._raise_if_skipped_updates()
+        finally:
+            self._finetuning = False
+            self._set_phase(False)
+        return self
+
+    def _set_phase(self, finetuning: bool) -> None:
+        """Switch the settings that differ between the offline phase and fine-tuning (none here)."""
+
+    def _finetune_env(self, env: GymEnv | str) -> VecEnv:
+        """``env`` as a VecEnv, refused (before any step) where its spaces are not the model's."""
+        if env is self.env and isinstance(env, VecEnv):
+            return env
+        vec_env = self._wrap_env(maybe_make_env(env, self.verbose), self.verbose)  # type: ignore[arg-type]
+        if unwrap_vec_normalize(vec_env) is not None:
+            raise ValueError(
+                "VecNormalize is not supported for fine-tuning: the model normalises observations itself, with "
+                "the statistics it was trained with (`normalize_observations`)."
+            )
+        for name, ours in (("observation", self.observation_space), ("action", self.action_space)):
+            theirs = getattr(vec_env, f"{name}_space")
+            same = isinstance(theirs, spaces.Box) and theirs.shape == ours.shape  # type: ignore[union-attr]
+            if not (same and np.allclose(theirs.low, ours.low) and np.allclose(theirs.high, ours.high)):  # type: ignore[union-attr]
+                vec_env.close()
+                raise DatasetError(
+                    f"The env's {name} space {theirs} differs from the model's {ours} (the dataset's"
+                    f"{' ' + repr(self.dataset_id) if self.dataset_id else ''}): fine-tune on the env the data "
+                    f"was recorded on ({self.eval_env_id or 'unknown'})."
+                )
+        return vec_env
+
+    def _setup_finetune(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback,
+        reset_num_timesteps: bool,
+        tb_log_name: str,
+        progress_bar: bool,
+    ) -> tuple[int, BaseCallback]:
+        """SB3's online ``_setup_learn`` (env reset, counters, logger, callbacks), after a load's RNG restore."""
+        self._metric_sums, self._metric_counts = {}, {}
+        self._restore_saved_rng()
+        return OffPolicyAlgorithm._setup_learn(
+            self, total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+
+    def collect_rollouts(  # type: ignore[override]
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        train_freq: TrainFreq,
+        replay_buffer: ReplayBuffer,
+        action_noise: ActionNoise | None = None,
+        learning_starts: int = 0,
+        log_interval: int | None = None,
+    ) -> RolloutReturn:
+        """SB3's rollout collection, into :attr:`online_buffer` (``model.replay_buffer`` holds the dataset)."""
+        assert self._finetuning and self.online_buffer is not None, "env steps are taken only by finetune()"
+        return super().collect_rollouts(
+            env, callback, train_freq, self.online_buffer, action_noise, learning_starts, log_interval
+        )
+
+    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1):  # type: ignore[no-untyped-def]
+        """SB3's, drawing from the env steps' own torch stream (:attr:`collect_rng_state`)."""
+        with th.random.fork_rng(devices=[]):
+            th.set_rng_state(self.collect_rng_state.cpu())
+            # the policy acts from the first env step: it is trained already (no uniform warm-up)
+            actions = super()._sample_action(0, action_noise, n_envs)
+            self.collect_rng_state = th.get_rng_state()
+        return actions
+
+    def _sample_batch(self, batch_size: int) -> OfflineSamples:
+        """A training batch: from the dataset offline; while fine-tuning, ``offline_fraction`` of its rows from
+        the dataset and the rest from the online buffer, normalised as the dataset's rows are."""
+        if not self._finetuning:
+            return self.replay_buffer.sample(batch_size)  # type: ignore[union-attr,return-value]
+        n_offline = round(self.offline_fraction * batch_size)
+        parts = []
+        if n_offline > 0:
+            parts.append(self.replay_buffer.sample(n_offline))  # type: ignore[union-attr]
+        if batch_size - n_offline > 0:
+            assert self.online_buffer is not None
+            parts.append(self._normalized_online(self.online_buffer.sample(batch_size - n_offline)))
+        return concatenate_samples(parts)  # type: ignore[arg-type]
+
+    def _normalized_online(self, batch: OfflineSamples) -> OfflineSamples:
+        """Online rows as the dataset's are stored: observations normalised with the saved statistics (if the
+        model normalises), rewards scaled and shifted."""
+        normalize = self.policy.obs_normalizer if self.normalize_observations else (lambda obs: obs.float())
+        rewards = batch.rewards
+        if self.reward_scale != 1.0 or self.reward_bias != 0.0:
+            rewards = rewards * self.reward_scale + self.reward_bias
+        return batch._replace(
+            observations=normalize(batch.observations),
+            next_observations=normalize(batch.next_observations),
+            actions=batch.actions.float(),
+            rewards=rewards.float(),
+            dones=batch.dones.float(),
+        )
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Save :attr:`online_buffer` (a pickle; the dataset is never saved), to continue fine-tuning later."""
+        if self.online_buffer is None:
+            raise ValueError("There is no online buffer to save: it is made by `finetune()`.")
+        save_to_pkl(path, self.online_buffer, self.verbose)
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        """Load a saved online buffer into :attr:`online_buffer` (a pickle: only from a trusted source)."""
+        buffer = load_from_pkl(path, self.verbose)
+        if not isinstance(buffer, OnlineReplayBuffer):
+            raise TypeError(f"{path} holds a {type(buffer).__name__}, not the online buffer of `finetune()`.")
+        buffer.device = self.device
+        self.online_buffer = buffer
 
     # ------------------------------------------------------------------ logging and checks
     def _accumulate(self, metrics: dict[str, th.Tensor]) -> None:
@@ -452,7 +774,13 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         exclude: Iterable[str] | None = None,
         include: Iterable[str] | None = None,
     ) -> None:
-        """Save the model as SB3 does, atomically: an interrupted save leaves an existing file intact."""
+        """Save the model as SB3 does, atomically: an interrupted save leaves an existing file intact.
+
+        The zip is written to a temporary file beside the target (``.<name>.<pid>-<random>.tmp``), then
+        renamed over it. A path that is a symbolic link writes the file it points to (the link stays); the
+        file gets the mode an ordinary write would give it (an existing file's own mode, else ``0o666`` less
+        the umask); temporary files left by a save that was killed (their process is gone) are removed.
+        """
         if not isinstance(path, (str, os.PathLike)):
             super().save(path, exclude=exclude, include=include)
             return
@@ -462,12 +790,16 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         final = pathlib.Path(path)
         if final.suffix == "":
             final = final.with_suffix(".zip")
+        final = final.resolve()  # through symbolic links: replace the file a link points to, not the link
         final.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
+        remove_stale_temporary_files(final)
+        mode = stat.S_IMODE(final.stat().st_mode) if final.exists() else 0o666 & ~current_umask()
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.{os.getpid()}-", suffix=".tmp", dir=final.parent)
         os.close(fd)
         try:
             with open(tmp_name, "wb") as file:
                 super().save(file, exclude=exclude, include=include)  # type: ignore[arg-type]
+            os.chmod(tmp_name, mode)
             os.replace(tmp_name, final)
         except BaseException:
             if os.path.exists(tmp_name):
@@ -492,9 +824,12 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         :param dataset: attach this dataset, to continue training with ``learn()``
         :param download: fetch a missing ``dataset`` id from the Minari hub
 
-        Other parameters: see SB3's ``BaseAlgorithm.load``. A model zip holds pickled objects: load only
-        files from a trusted source.
+        Other parameters: see SB3's ``BaseAlgorithm.load``. A file that holds another algorithm's model (a
+        SAC's, a BCQL's given to ``CQL.load``) is refused with
+        :class:`~sb3_bcql.common.loading.ModelFileError` before anything is loaded. A model zip holds
+        pickled objects: load only files from a trusted source.
         """
+        check_saved_algorithm(cls, path, OfflineAlgorithm)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if model.ref_scores is not None:  # SB3's JSON gives the saved tuple back as a list
             model.ref_scores = (float(model.ref_scores[0]), float(model.ref_scores[1]))

@@ -11,7 +11,10 @@ used (:func:`reference_scores_and_source`).
 
 from __future__ import annotations
 
+import math
 import re
+import warnings
+from typing import Any
 
 from minari import MinariDataset
 
@@ -43,13 +46,44 @@ def public_reference_scores(dataset_id: str) -> tuple[tuple[float, float], str] 
     return D4RL_REF_SCORES[match["robot"]], d4rl_source(match["robot"])
 
 
+def check_reference_returns(ref_scores: Any, what: str = "ref_scores") -> tuple[float, float]:
+    """``(random return, expert return)`` as floats, if both are finite and the expert's is above the
+    random one; else ``ValueError``. An expert return at or below the random one would invert (or divide
+    by zero) every normalised score made with it.
+
+    :param what: how the message names the pair (a parameter, the flags, where it was measured)
+    """
+    try:
+        low, high = (float(value) for value in ref_scores)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a pair (random return, expert return), got {ref_scores!r}.") from None
+    if not (math.isfinite(low) and math.isfinite(high)):
+        raise ValueError(f"{what} must be finite returns, got ({low}, {high}).")
+    if high <= low:
+        raise ValueError(
+            f"{what}: the expert return {high:g} is not above the random return {low:g}, so every normalised "
+            "score made with them would be inverted. Give the references in the right order, or train the "
+            "expert longer (--sac-steps) or give one (--behavior-policy)."
+        )
+    return low, high
+
+
 def reference_scores_and_source(dataset: MinariDataset) -> tuple[tuple[float, float] | None, str | None]:
     """``((random return, expert return), source)`` for ``dataset``: its own ``ref_min_score`` /
-    ``ref_max_score`` where it has them, else D4RL's for a public Minari MuJoCo id, else ``(None, None)``."""
+    ``ref_max_score`` where it has them, else D4RL's for a public Minari MuJoCo id, else ``(None, None)``.
+
+    A dataset whose own expert return is not above its random one gets a warning and no references (no
+    normalised score rather than an inverted one)."""
     meta = dataset.storage.metadata
     low, high = meta.get("ref_min_score"), meta.get("ref_max_score")
     if low is not None and high is not None:
-        return (float(low), float(high)), DATASET_SOURCE
+        try:
+            return check_reference_returns((low, high), f"Dataset '{dataset.id}''s ref_min_score / ref_max_score"), (
+                DATASET_SOURCE
+            )
+        except ValueError as error:
+            warnings.warn(f"{error} Its scores are not normalised.", stacklevel=2)
+            return None, None
     public = public_reference_scores(dataset.id)
     if public is not None:
         return public

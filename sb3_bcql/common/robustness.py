@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.monitor import Monitor
 
+from sb3_bcql.common.attacks import sweep_curves
 from sb3_bcql.common.evaluation import EvaluationResult, evaluate_normalized
 from sb3_bcql.common.plotting import finish_axes
 
@@ -96,7 +97,10 @@ def evaluate_robustness(
     :param model: a trained model (``predict``); its ``ref_scores`` and ``eval_env_id`` are used when not given
     :param env: an env id, a function returning a fresh env, or ``None`` for the dataset's evaluation env
     :param perturbations: name → a callable wrapping an env (e.g. ``functools.partial(ObservationNoise,
-        scale=0.3)``), ``None`` for the unperturbed env; e.g. ``{"none": None, "obs 0.3": ...}``
+        scale=0.3)``), ``None`` for the unperturbed env; e.g. ``{"none": None, "obs 0.3": ...}``. A callable
+        with ``takes_model = True`` (:class:`~sb3_bcql.common.attacks.ObservationAttack`, the sweeps of
+        :func:`~sb3_bcql.common.attacks.attack_sweep`) is called with the env and ``model``: it attacks the
+        model being evaluated
     :param n_eval_episodes: episodes per perturbation
     :param seed: seed of each evaluation env's first reset (the perturbations' noise follows it)
     :param deterministic: deterministic actions
@@ -111,7 +115,13 @@ def evaluate_robustness(
     result = RobustnessResult()
     for name, perturbation in perturbations.items():
         base = make_env()
-        wrapped = Monitor(base if perturbation is None else perturbation(base))
+        if perturbation is None:
+            perturbed = base
+        elif getattr(perturbation, "takes_model", False):  # an attack on the evaluated model (ObservationAttack)
+            perturbed = perturbation(base, model)  # type: ignore[call-arg]
+        else:
+            perturbed = perturbation(base)
+        wrapped = Monitor(perturbed)
         wrapped.reset(seed=seed)
         try:
             result.rows[name] = evaluate_normalized(
@@ -151,3 +161,28 @@ def plot_robustness(
         if strengths is None:
             ax.set_xticks(range(len(names)), names)
     return finish_axes(ax, xlabel, "normalised score", title, output)
+
+
+def plot_attack_sweep(
+    results: Mapping[str, RobustnessResult],
+    output: str | os.PathLike | None = None,
+    ax: Any = None,
+    title: str = "",
+):
+    """Normalised score against epsilon, one curve (mean ± std over episodes) per model and attack (RORL's
+    figure), from the results of :func:`evaluate_robustness` on an :func:`~sb3_bcql.common.attacks.attack_sweep`.
+
+    :param results: model label → its :class:`RobustnessResult`
+    :return: the axis
+    """
+    import matplotlib.pyplot as plt
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.4, 4.0))
+    for label, result in results.items():
+        for attack, points in sweep_curves(list(result.rows)).items():
+            x = [epsilon for epsilon, _ in points]
+            mean = np.array([result.rows[name].mean_normalized for _, name in points], dtype=float)
+            std = np.array([result.rows[name].std_normalized for _, name in points], dtype=float)
+            ax.errorbar(x, mean, yerr=std, capsize=3, marker="o", label=f"{label} {attack}")
+    return finish_axes(ax, "epsilon (dataset standard deviations)", "normalised score", title, output)

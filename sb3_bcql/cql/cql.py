@@ -25,9 +25,27 @@ from typing_extensions import Unpack
 from sb3_bcql.accel import CriticEvaluator, SpeedKwargs, make_critic_evaluator, make_speed_options
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
+from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian, stepped_parameters
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
+
+
+def check_entropy_coefficient(ent_coef: Any) -> None:
+    """Refuse an ``ent_coef`` that is neither a finite number >= 0, ``"auto"`` nor ``"auto_<initial value > 0>"``."""
+    if isinstance(ent_coef, str):
+        name, _, initial = ent_coef.partition("_")
+        if name != "auto":
+            raise ValueError(f"`ent_coef` must be a number >= 0, 'auto' or 'auto_<initial value>', got {ent_coef!r}.")
+        if initial:
+            try:
+                value = float(initial)
+            except ValueError:
+                value = math.nan
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"`ent_coef={ent_coef!r}`: the initial value after 'auto_' must be a number > 0.")
+        return
+    check_number("ent_coef", ent_coef, low=0.0)
 
 
 class CQL(OfflineAlgorithm):
@@ -74,12 +92,23 @@ class CQL(OfflineAlgorithm):
     :param cql_target_action_gap: the action gap ``tau`` targeted by the Lagrange version
     :param cql_max_target_backup: target ``max_j min_i Q'_i(s', a'_j)`` over ``cql_n_actions`` sampled
         next actions instead of a single sample (the "max-backup" of the CQL code)
+    :param cql_calibrated: Cal-QL (Nakamoto et al., NeurIPS 2023, https://arxiv.org/abs/2303.05479): the
+        Q-values of the policy's actions that the conservative term pushes down are bounded below by the
+        behaviour policy's Monte-Carlo return-to-go of the state,
+        ``Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s))``, ``G(s_t) = sum_k gamma^k r_{t+k}`` to the end of the
+        state's episode (of the dataset, or of an online episode once it has finished; a truncated episode
+        counts its recorded steps). The uniform actions are not bounded. Offline, this keeps the learned values
+        calibrated (never below the data's returns); in fine-tuning it removes the early "unlearning" dip
+    :param finetune_cql_alpha: ``alpha`` during online fine-tuning (:meth:`finetune`); ``None`` (default) keeps
+        ``cql_alpha``. Offline training always uses ``cql_alpha``
     :param backup_entropy: subtract ``ent_coef * log pi(a'|s')`` in the target (SAC's soft backup;
         off in CORL and the CQL code for MuJoCo)
     :param normalize_observations: normalise observations with the dataset's mean and std;
         saved with the policy and applied in ``predict()``
     :param reward_scale: rewards are trained on as ``reward * reward_scale + reward_bias``
     :param reward_bias: see ``reward_scale``
+    :param clip_actions: clip dataset actions outside the action space's bounds into them, with a warning;
+        ``False`` (default) refuses such a dataset (:func:`~sb3_bcql.common.data.check_action_bounds`)
     :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
         stop before a NaN reaches the weights (``1``: every step; ``0``: never; ``None``: every step on
         CPU, where a check is free, and every 1000 on other devices, where a check waits for the device).
@@ -98,6 +127,7 @@ class CQL(OfflineAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
+    _file_marker: ClassVar[str | None] = "cql_alpha"
     policy: CQLPolicy
 
     def __init__(
@@ -121,10 +151,13 @@ class CQL(OfflineAlgorithm):
         cql_lagrange: bool = False,
         cql_target_action_gap: float = 5.0,
         cql_max_target_backup: bool = False,
+        cql_calibrated: bool = False,
+        finetune_cql_alpha: float | None = None,
         backup_entropy: bool = False,
         normalize_observations: bool = True,
         reward_scale: float = 1.0,
         reward_bias: float = 0.0,
+        clip_actions: bool = False,
         finite_check_freq: int | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -134,16 +167,21 @@ class CQL(OfflineAlgorithm):
         _init_setup_model: bool = True,
         **speed_options: Unpack[SpeedKwargs],
     ):
-        if cql_alpha < 0:
-            raise ValueError(f"`cql_alpha` must be >= 0, got {cql_alpha}.")
-        if cql_n_actions < 1:
-            raise ValueError(f"`cql_n_actions` must be >= 1, got {cql_n_actions}.")
-        if cql_temperature <= 0:
-            raise ValueError(f"`cql_temperature` must be > 0, got {cql_temperature}.")
-        if target_update_interval < 1:
-            raise ValueError(f"`target_update_interval` must be >= 1, got {target_update_interval}.")
-        if isinstance(ent_coef, (int, float)) and ent_coef < 0:
-            raise ValueError(f"`ent_coef` must be >= 0 or 'auto', got {ent_coef}.")
+        check_rate("actor_learning_rate", actor_learning_rate, allow_none=True)
+        check_entropy_coefficient(ent_coef)
+        check_integer("target_update_interval", target_update_interval)
+        if target_entropy != "auto":
+            check_number("target_entropy", target_entropy)
+        check_number("cql_alpha", cql_alpha, low=0.0)
+        check_integer("cql_n_actions", cql_n_actions)
+        check_number("cql_temperature", cql_temperature, low=0.0, low_open=True)
+        check_flag("cql_lagrange", cql_lagrange)
+        check_number("cql_target_action_gap", cql_target_action_gap)
+        check_flag("cql_max_target_backup", cql_max_target_backup)
+        check_flag("cql_calibrated", cql_calibrated)
+        if finetune_cql_alpha is not None:
+            check_number("finetune_cql_alpha", finetune_cql_alpha, low=0.0)
+        check_flag("backup_entropy", backup_entropy)
         self.speed_options = make_speed_options(**speed_options)  # refuses bad options before any work
         super().__init__(
             policy,
@@ -153,6 +191,7 @@ class CQL(OfflineAlgorithm):
             normalize_observations=normalize_observations,
             reward_scale=reward_scale,
             reward_bias=reward_bias,
+            clip_actions=clip_actions,
             learning_rate=learning_rate,
             batch_size=batch_size,
             tau=tau,
@@ -175,6 +214,8 @@ class CQL(OfflineAlgorithm):
         self.cql_lagrange = cql_lagrange
         self.cql_target_action_gap = cql_target_action_gap
         self.cql_max_target_backup = cql_max_target_backup
+        self.cql_calibrated = cql_calibrated
+        self.finetune_cql_alpha = finetune_cql_alpha
         self.backup_entropy = backup_entropy
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Adam | None = None
@@ -208,7 +249,9 @@ class CQL(OfflineAlgorithm):
         else:
             self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
 
-        self._cql_alpha_tensor = th.tensor(float(self.cql_alpha), device=self.device)
+        # the alpha of the phase (offline: cql_alpha; fine-tuning: finetune_cql_alpha if given), see _set_phase
+        self._alpha_now = float(self.cql_alpha)
+        self._cql_alpha_tensor = th.tensor(self._alpha_now, device=self.device)
         if self.cql_lagrange:
             self.log_cql_alpha = th.zeros(1, device=self.device, requires_grad=True)
             self.cql_alpha_optimizer = th.optim.Adam([self.log_cql_alpha], lr=self.lr_schedule(1), fused=True)
@@ -232,8 +275,7 @@ class CQL(OfflineAlgorithm):
         self.logger.record("train/learning_rate", critic_lr)
         self.logger.record("train/actor_learning_rate", actor_lr)
         for _ in range(gradient_steps):
-            batch = self.replay_buffer.sample(batch_size)  # type: ignore[union-attr]
-            self._update(batch)
+            self._update(self._sample_batch(batch_size))
 
     def _update(self, batch: ReplayBufferSamples) -> None:
         """One gradient step of CQL on ``batch``; every loss sits next to the equation it implements."""
@@ -278,9 +320,12 @@ class CQL(OfflineAlgorithm):
             target_q = batch.rewards + (1 - batch.dones) * self.gamma * q_next
 
         # --- critics on the data actions and on the 3N sampled actions, in one evaluation
-        conservative = self.cql_alpha > 0 or self.cql_lagrange
+        conservative = self._alpha_now > 0 or self.cql_lagrange
         if conservative:
-            q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean.detach(), log_std.detach())
+            lower_bound = batch.returns_to_go if self.cql_calibrated else None  # type: ignore[attr-defined]
+            q_data, q_sampled = self._q_data_and_sampled(
+                obs, actions, mean.detach(), log_std.detach(), lower_bound, metrics
+            )
         else:
             q_data = self.evaluator.q_values(obs, actions)  # (n_critics, B)
 
@@ -300,7 +345,7 @@ class CQL(OfflineAlgorithm):
                 multiplier = self.log_cql_alpha.exp().clamp(0.0, 1e6)
                 multiplier_loss = -(multiplier * (action_gap.detach() - self.cql_target_action_gap)).mean()
                 stage["cql_alpha_loss"] = (multiplier_loss, self.cql_alpha_optimizer)
-                alpha = self.cql_alpha * multiplier.detach()
+                alpha = self._alpha_now * multiplier.detach()
                 conservative_loss = (alpha * (action_gap - self.cql_target_action_gap)).sum()
                 metrics["train/cql_alpha_loss"] = multiplier_loss
             else:
@@ -342,10 +387,19 @@ class CQL(OfflineAlgorithm):
         self._accumulate(metrics)
 
     def _q_data_and_sampled(
-        self, obs: th.Tensor, actions: th.Tensor, mean: th.Tensor, log_std: th.Tensor
+        self,
+        obs: th.Tensor,
+        actions: th.Tensor,
+        mean: th.Tensor,
+        log_std: th.Tensor,
+        lower_bound: th.Tensor | None = None,
+        metrics: dict[str, th.Tensor] | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """Q on the data actions ``(n_critics, B)`` and the density-corrected Q of the 3N sampled
-        actions ``(n_critics, 3N, B)``: uniform, ``pi(.|s)`` and ``pi(.|s')``, all at ``s``."""
+        actions ``(n_critics, 3N, B)``: uniform, ``pi(.|s)`` and ``pi(.|s')``, all at ``s``.
+
+        :param lower_bound: Cal-QL's bound of the policy actions' Q-values, one per state ``(B,)``
+        """
         n_obs, n = obs.shape[0], self.cql_n_actions
         action_dim = actions.shape[-1]
         uniform = th.empty((n, n_obs, action_dim), device=obs.device).uniform_(-1.0, 1.0)
@@ -354,15 +408,32 @@ class CQL(OfflineAlgorithm):
         policy_log_prob = policy_log_prob.reshape(n, 2, n_obs).transpose(0, 1).reshape(2 * n, n_obs)
         all_actions = th.cat([actions.unsqueeze(0), uniform, policy_actions])  # (1 + 3N, B, A)
         q = self.evaluator.q_values_many(obs, all_actions)
+        q_policy = q[:, n + 1 :]
+        if lower_bound is not None:
+            # Cal-QL: Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s)), before the density correction (as Cal-QL's code)
+            bound = lower_bound.reshape(1, 1, -1).to(q_policy.dtype)
+            if metrics is not None:
+                metrics["train/calql_bound_rate"] = (q_policy.detach() < bound).float().mean()
+            q_policy = th.maximum(q_policy, bound)
         uniform_log_density = action_dim * math.log(0.5)
         q_sampled = th.cat(
             [
                 q[:, 1 : n + 1] - uniform_log_density,
-                q[:, n + 1 :] - policy_log_prob.detach(),
+                q_policy - policy_log_prob.detach(),
             ],
             dim=1,
         )
         return q[:, 0], q_sampled
+
+    def _set_phase(self, finetuning: bool) -> None:
+        """Use ``finetune_cql_alpha`` (when given) while fine-tuning, ``cql_alpha`` otherwise."""
+        super()._set_phase(finetuning)
+        online = finetuning and self.finetune_cql_alpha is not None
+        self._alpha_now = float(self.finetune_cql_alpha if online else self.cql_alpha)  # type: ignore[arg-type]
+        self._cql_alpha_tensor.fill_(self._alpha_now)
+
+    def _returns_to_go_gamma(self) -> float | None:
+        return self.gamma if self.cql_calibrated else None
 
     def _actor_regularizer(self, batch: ReplayBufferSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
         """Extra term of the actor loss (none in CQL; BCQL adds the boundary entropy here)."""

@@ -27,8 +27,9 @@ def main(argv: list[str] | None = None) -> None:
     build.add_argument(
         "--sac-steps",
         type=int,
-        default=1_000_000,
-        help="online SAC steps of the behaviour learner",
+        default=None,
+        help="online SAC steps of the behaviour learner (default: 1,000,000 where a level needs one; an env "
+        "without known reference returns needs --sac-steps, --ref-min/--ref-max or --behavior-policy)",
     )
     build.add_argument("--seed", type=int, default=0)
     build.add_argument("--namespace", default="local")
@@ -76,6 +77,14 @@ def main(argv: list[str] | None = None) -> None:
     sub.add_parser("list", help="list the local Minari datasets")
 
     args = parser.parse_args(argv)
+    try:
+        run(args)
+    except (ValueError, FileExistsError, FileNotFoundError) as error:  # bad input: the message, no traceback
+        sys.exit(f"error: {error}")
+
+
+def run(args: argparse.Namespace) -> None:
+    """Run the parsed command."""
     if args.command == "build":
         built = build_datasets(
             args.env,

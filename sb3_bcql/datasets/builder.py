@@ -17,6 +17,7 @@ import json
 import pathlib
 import re
 import shutil
+import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -32,10 +33,15 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
+from sb3_bcql.common.data import check_new_dataset_id
 from sb3_bcql.common.loading import load_model
-from sb3_bcql.common.reference_scores import D4RL_REF_SCORES
+from sb3_bcql.common.reference_scores import D4RL_REF_SCORES, check_reference_returns
+from sb3_bcql.common.validation import check_integer
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+
+#: online SAC steps of the behaviour learner where a level needs one (D4RL's experts trained for 1M steps)
+DEFAULT_SAC_TIMESTEPS = 1_000_000
 
 #: returns known exactly without training an expert: the maximum return of the env
 #: (InvertedPendulum pays 1 per step for at most 1000 steps)
@@ -45,6 +51,12 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 #: the folder under ``MINARI_DATASETS_PATH`` that keeps trained behaviour learners (hidden: Minari skips it)
 BEHAVIOR_CACHE = ".sb3_bcql_behavior"
+#: written into each kept behaviour learner's folder
+CACHE_NOTICE = (
+    "A SAC behaviour learner kept by sb3_bcql's dataset builder, reused by later builds of the same recipe.\n"
+    "expert.zip and medium.zip are SB3 model files and replay.pkl is a pickle: loading them runs the Python\n"
+    "code they name. Keep only files this builder wrote here; never copy another's cache into this folder.\n"
+)
 #: the ``BehaviorAgents`` fields kept as JSON beside the saved agents
 KEPT_RETURNS = ("random_return", "expert_return", "medium_return", "medium_step", "log")
 
@@ -174,17 +186,21 @@ def replay_episodes(buffer: ReplayBuffer, agent: BaseAlgorithm, n_steps: int) ->
 
 
 class _CheckpointReturns(BaseCallback):
-    """Evaluates SAC every ``eval_freq`` steps and keeps a copy of the actor's weights."""
+    """Evaluates SAC every ``eval_freq`` steps and keeps a copy of the actor's weights.
 
-    def __init__(self, env: gym.Env, eval_freq: int, n_episodes: int, seed: int):
+    :param report: print a line at each evaluation (the step, the return, the time so far and left), so
+        that a long training says how far it is also where no progress bar shows (output to a file)
+    """
+
+    def __init__(self, env: gym.Env, eval_freq: int, n_episodes: int, seed: int, report: bool = False):
         super().__init__()
-        self.eval_env, self.eval_freq, self.n_episodes, self.seed = (
-            env,
-            eval_freq,
-            n_episodes,
-            seed,
-        )
+        self.eval_env, self.eval_freq, self.n_episodes, self.seed = env, eval_freq, n_episodes, seed
+        self.report = report
         self.checkpoints: list[tuple[int, float, dict]] = []
+        self._start = 0.0
+
+    def _on_training_start(self) -> None:
+        self._start = time.perf_counter()
 
     def _on_step(self) -> bool:
         if self.n_calls % self.eval_freq == 0:
@@ -196,6 +212,15 @@ class _CheckpointReturns(BaseCallback):
             )
             state = {k: v.detach().clone() for k, v in self.model.policy.actor.state_dict().items()}
             self.checkpoints.append((self.num_timesteps, ret, state))
+            if self.report:
+                elapsed = time.perf_counter() - self._start
+                total = self.locals.get("total_timesteps", self.num_timesteps)
+                left = elapsed / self.num_timesteps * max(total - self.num_timesteps, 0)
+                print(
+                    f"SAC step {self.num_timesteps:,} of {total:,}: return {ret:.1f}; "
+                    f"{elapsed / 60:.1f} min so far, about {left / 60:.1f} min left",
+                    flush=True,
+                )
         return True
 
 
@@ -231,7 +256,7 @@ def train_behavior(
     kwargs = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
     kwargs.update(copy.deepcopy(sac_kwargs or {}))  # SAC adds keys to policy_kwargs: keep the caller's intact
     agent = SAC("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
-    checkpoints = _CheckpointReturns(eval_env, eval_freq, eval_episodes, seed + 20_000)
+    checkpoints = _CheckpointReturns(eval_env, eval_freq, eval_episodes, seed + 20_000, report=progress)
     agent.learn(sac_timesteps, callback=checkpoints, progress_bar=progress)
     expert_ret = mean_return(eval_env, agent_policy(agent), eval_episodes, seed=seed + 30_000)
     target = random_ret + (expert_ret - random_ret) / 3.0
@@ -264,7 +289,11 @@ def behavior_cache_dir(
 def save_behavior(behavior: BehaviorAgents, folder: pathlib.Path) -> None:
     """Keep ``behavior`` in ``folder``: the expert and the medium checkpoint as SB3 saves, SAC's replay
     buffer, the returns. Written to a temporary folder first, so that an interrupted save leaves nothing
-    :func:`load_behavior` would take."""
+    :func:`load_behavior` would take.
+
+    The agents and the buffer are pickled (SB3's formats: a SAC zip holds pickled objects, a replay buffer
+    is one pickle), so :func:`load_behavior` runs code from these files: the folder gets a ``README.txt``
+    saying so, and must hold only what this builder wrote (never copy another's cache into it)."""
     assert behavior.medium is not None and behavior.replay is not None
     partial = folder.with_name(folder.name + ".partial")
     shutil.rmtree(partial, ignore_errors=True)
@@ -274,6 +303,7 @@ def save_behavior(behavior: BehaviorAgents, folder: pathlib.Path) -> None:
     behavior.expert.save_replay_buffer(partial / "replay")
     returns = {name: getattr(behavior, name) for name in KEPT_RETURNS}
     (partial / "returns.json").write_text(json.dumps(returns))
+    (partial / "README.txt").write_text(CACHE_NOTICE)
     shutil.rmtree(folder, ignore_errors=True)
     partial.rename(folder)
 
@@ -308,7 +338,7 @@ def build_datasets(
     env_id: str,
     levels: Sequence[str] = ("medium",),
     n_steps: int = 1_000_000,
-    sac_timesteps: int = 1_000_000,
+    sac_timesteps: int | None = None,
     seed: int = 0,
     namespace: str = "local",
     version: int = 0,
@@ -326,7 +356,12 @@ def build_datasets(
     :param levels: any of ``random``, ``medium``, ``medium-replay``, ``expert``, ``medium-expert``
     :param n_steps: steps per dataset (``medium-replay`` holds what SAC collected up to the
         medium checkpoint instead; ``medium-expert`` holds ``n_steps`` of each half)
-    :param sac_timesteps: online SAC steps to train the behaviour learner (the expert)
+    :param sac_timesteps: online SAC steps to train the behaviour learner (the expert). ``None``
+        (default): :data:`DEFAULT_SAC_TIMESTEPS` where a level needs the behaviour learner (``medium``,
+        ``medium-replay``, ``medium-expert``, ``expert`` without ``behavior_policy``). Where it is needed only
+        to measure the expert return of the normalised score (an env without known references), training is
+        never started unasked: ``None`` is an error that names the choices (``ref_scores``,
+        ``behavior_policy``, or ``sac_timesteps`` to train it)
     :param seed: seed of SAC and of the rollouts
     :param namespace: dataset ids are ``{namespace}/{env}/{level}-v{version}``
     :param version: see ``namespace``
@@ -343,15 +378,23 @@ def build_datasets(
         SAC's replay buffer and the returns; about 110 MB for Hopper at 1M steps, mostly the buffer)
         under ``MINARI_DATASETS_PATH/.sb3_bcql_behavior/`` and take it from there when a later call has
         the same recipe (env, ``sac_timesteps``, ``seed``, ``eval_episodes``, ``sac_kwargs``): building
-        more levels later skips the SAC training. ``False``: train afresh and keep nothing
+        more levels later skips the SAC training. ``False``: train afresh and keep nothing. The kept files
+        are pickled (SB3's formats), so loading them runs code: the folder must hold only what the builder
+        wrote
     :param progress: show progress bars
     :return: the built datasets by level
     """
     unknown = [level for level in levels if level not in LEVELS]
     if unknown:
         raise ValueError(f"Unknown dataset level(s) {unknown}; choose from {list(LEVELS)}.")
-    if n_steps < 1 or sac_timesteps < 1:
-        raise ValueError("`n_steps` and `sac_timesteps` must be positive.")
+    check_integer("n_steps", n_steps)
+    check_integer("sac_timesteps", sac_timesteps, allow_none=True)
+    check_integer("seed", seed, low=0)
+    check_integer("eval_episodes", eval_episodes)
+    if ref_scores is not None:
+        ref_scores = check_reference_returns(ref_scores, "`ref_scores` (--ref-min / --ref-max)")
+    ids = {level: default_dataset_id(env_id, level, namespace, version) for level in levels}
+    folders = {level: check_new_dataset_id(dataset_id) for level, dataset_id in ids.items()}
     env = gym.make(env_id)
     for name, space in (
         ("action", env.action_space),
@@ -359,25 +402,42 @@ def build_datasets(
     ):
         if not isinstance(space, gym.spaces.Box):
             raise ValueError(f"{env_id} has a {type(space).__name__} {name} space; the builder needs Box spaces.")
-    ids = {level: default_dataset_id(env_id, level, namespace, version) for level in levels}
     root = pathlib.Path(minari.storage.get_dataset_path())
-    existing = [i for i in ids.values() if (root / i).exists()]
+    existing = [ids[level] for level, folder in folders.items() if folder.exists()]
     if existing and not overwrite:
         raise FileExistsError(f"Dataset(s) {existing} already exist under {root}; pass overwrite=True to rebuild.")
 
     short = env_short_name(env_id)
     wanted = set(levels)
-    needs_sac = bool({"medium", "medium-replay", "medium-expert"} & wanted) or (
-        behavior_policy is None
-        and ("expert" in wanted or (ref_scores is None and short not in D4RL_REF_SCORES | KNOWN_MAX_RETURNS))
-    )
+    needed_by = sorted(wanted & {"medium", "medium-replay", "medium-expert"})
+    if behavior_policy is None and "expert" in wanted:
+        needed_by.append("expert")
+    for_reference = behavior_policy is None and ref_scores is None and short not in D4RL_REF_SCORES | KNOWN_MAX_RETURNS
+    if for_reference and not needed_by and sac_timesteps is None:
+        raise ValueError(
+            f"The normalised score of {env_id}'s datasets needs its random and expert returns, and no expert "
+            f"return of {env_id} is known. Measuring one means training an SB3 SAC expert online first (D4RL's "
+            f"trained {DEFAULT_SAC_TIMESTEPS:,} steps: hours on a CPU), which is not started unasked. Give the "
+            "returns (--ref-min R_RANDOM --ref-max R_EXPERT, or ref_scores=), an expert to measure "
+            "(--behavior-policy PATH), or the SAC steps to train one (--sac-steps N, sac_timesteps=)."
+        )
     behavior = None
-    if needs_sac:
+    if needed_by or for_reference:
+        sac_timesteps = DEFAULT_SAC_TIMESTEPS if sac_timesteps is None else sac_timesteps
+        why = f"the behaviour learner of {', '.join(needed_by)}" if needed_by else ""
+        if for_reference:
+            why += (" and " if why else "") + f"the expert return of the normalised score ({env_id} has none known)"
         cache = behavior_cache_dir(env_id, sac_timesteps, seed, eval_episodes, sac_kwargs)
         behavior = load_behavior(cache) if reuse_behavior else None
         if behavior is not None and progress:
             print(f"Reusing the SAC behaviour learner kept in {cache}")
         if behavior is None:
+            if progress:
+                print(
+                    f"Training SB3 SAC online on {env_id} for {sac_timesteps:,} steps: {why}. Its progress is "
+                    "printed at each of its 20 evaluations.",
+                    flush=True,
+                )
             behavior = train_behavior(
                 env_id,
                 sac_timesteps,
@@ -405,7 +465,8 @@ def build_datasets(
             else:
                 low = random_return(env, seed, eval_episodes)
                 high = mean_return(env, agent_policy(expert), eval_episodes, seed=seed + 30_000)
-            ref_scores = (low, high)
+            where = f"the returns measured for {env_id} (random {low:g}, expert {high:g})"
+            ref_scores = check_reference_returns((low, high), where)
 
     def rollout(policy: PolicyFn, steps: int, offset: int, desc: str) -> list[EpisodeBuffer]:
         return collect_episodes(env, policy, steps, seed=seed + offset, desc=desc, progress=progress)
@@ -436,8 +497,8 @@ def build_datasets(
     for level in levels:
         episodes = episodes_of(level)
         dataset_id = ids[level]
-        if overwrite and (root / dataset_id).exists():
-            shutil.rmtree(root / dataset_id)
+        if overwrite and folders[level].exists():
+            shutil.rmtree(folders[level])
         with warnings.catch_warnings():
             warnings.filterwarnings(
                 "ignore",

@@ -14,8 +14,8 @@ from collections.abc import Sequence
 import minari
 from minari import MinariDataset
 
-from sb3_bcql.common.data import DatasetError, DatasetLike, dataset_root, resolve_dataset
-from sb3_bcql.common.reference_scores import reference_scores_and_source
+from sb3_bcql.common.data import DatasetError, DatasetLike, check_new_dataset_id, dataset_root, resolve_dataset
+from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
 
 
 def combine_datasets(
@@ -41,9 +41,9 @@ def combine_datasets(
     if len(datasets) < 2:
         raise DatasetError(f"Combining needs two or more datasets, got {len(datasets)}.")
     root = dataset_root()
-    target = root / new_id
-    if root.resolve() not in target.resolve().parents:
-        raise DatasetError(f"The new id {new_id!r} leaves the dataset root {root}.")
+    target = check_new_dataset_id(new_id)
+    if ref_scores is not None:
+        ref_scores = check_reference_returns(ref_scores, "`ref_scores` (--ref-min / --ref-max)")
     if target.exists() and not overwrite:
         raise FileExistsError(f"Dataset {new_id} already exists under {root}; pass overwrite=True to replace it.")
     sources = [resolve_dataset(dataset, download=download) for dataset in datasets]

@@ -13,6 +13,8 @@ import numpy as np
 from minari import MinariDataset
 from minari.data_collector import EpisodeBuffer
 
+from sb3_bcql.common.data import check_new_dataset_id
+from sb3_bcql.common.reference_scores import check_reference_returns
 from sb3_bcql.datasets.builder import D4RL_REF_SCORES, env_short_name
 
 REQUIRED_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
@@ -82,6 +84,9 @@ def import_d4rl(
     :param overwrite: replace an existing dataset with that id
     """
     path = pathlib.Path(path)
+    folder = check_new_dataset_id(dataset_id)
+    if ref_scores is not None:
+        ref_scores = check_reference_returns(ref_scores, "`ref_scores` (--ref-min / --ref-max)")
     if not path.is_file():
         raise FileNotFoundError(f"No D4RL file at {path}.")
     with h5py.File(path, "r") as file:
@@ -105,13 +110,12 @@ def import_d4rl(
         if short not in D4RL_REF_SCORES:
             raise ValueError(f"No D4RL reference scores for {env_id}: pass ref_scores=(random, expert).")
         ref_scores = D4RL_REF_SCORES[short]
-    root = pathlib.Path(minari.storage.get_dataset_path())
-    if (root / dataset_id).exists():
+    if folder.exists():
         if not overwrite:
             raise FileExistsError(
-                f"Dataset {dataset_id} already exists under {root}; pass overwrite=True to replace it."
+                f"Dataset {dataset_id} already exists under {folder.parent}; pass overwrite=True to replace it."
             )
-        shutil.rmtree(root / dataset_id)
+        shutil.rmtree(folder)
     return minari.create_dataset_from_buffers(
         dataset_id=dataset_id,
         buffer=d4rl_episodes(data),

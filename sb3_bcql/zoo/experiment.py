@@ -6,6 +6,10 @@ What changes against rl_zoo3 (everything else, flags and outputs included, is rl
   opened and checked against the env *before* any log folder is created;
 - the evaluation callback is :class:`~sb3_bcql.common.evaluation.NormalizedEvalCallback`, so
   ``evaluations.npz`` also holds ``normalized_results``;
+- the strings rl_zoo3 would ``eval`` (``policy_kwargs``, ...) are evaluated without running code
+  (:mod:`sb3_bcql.zoo.safe_config`);
+- ``finetune_timesteps`` (and ``finetune_kwargs``) in an entry, or with ``-params``, fine-tunes online after
+  the offline phase;
 - ``-optimize`` maximises the normalised score (the intermediate values reported to the pruner too), and
   leaves the hyperparameters given with ``-params`` fixed.
 """
@@ -28,7 +32,9 @@ from stable_baselines3.common.callbacks import EvalCallback
 from sb3_bcql.common.data import check_spaces, normalized_score, resolve_dataset
 from sb3_bcql.common.evaluation import NormalizedEvalCallback
 from sb3_bcql.common.reference_scores import reference_scores_and_source
+from sb3_bcql.common.validation import check_integer
 from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
+from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, evaluate_strings
 
 #: where the hyperparameter files shipped with the package are (used when -conf is not given): inside the
 #: installed package (``setup.cfg`` maps the repository's top-level ``zoo_hyperparams/`` to
@@ -49,6 +55,13 @@ def default_config(algo: str) -> str:
     if not found:
         raise ZooConfigError(f"No hyperparameter file for {algo!r} at {' or '.join(map(str, shipped))}: pass -conf.")
     return str(found[0])
+
+
+#: what ``finetune_kwargs`` may set: the arguments of ``finetune()`` other than the env, the budget and the
+#: callbacks (those come from the command line and ``finetune_timesteps``)
+FINETUNE_KWARGS = frozenset(
+    ("offline_fraction", "learning_starts", "train_freq", "gradient_steps", "buffer_size", "log_interval")
+)
 
 
 class _NormalizedTrial:
@@ -121,6 +134,42 @@ class OfflineExperimentManager(ExperimentManager):
         finally:
             env.close()
         self.ref_scores, self.ref_scores_source = reference_scores_and_source(dataset)
+
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):  # type: ignore[no-untyped-def]
+        """rl_zoo3's, with the strings it would ``eval`` (``policy_kwargs``, ...) evaluated first with
+        :func:`~sb3_bcql.zoo.safe_config.evaluate`: literals and torch classes only, no code run; and the
+        fine-tuning hyperparameters (``finetune_timesteps``, ``finetune_kwargs``) taken out for :meth:`learn`."""
+        hyperparams = evaluate_strings(hyperparams, (*EVALUATED_KEYS, "finetune_kwargs"))
+        self.finetune_timesteps = check_integer("finetune_timesteps", hyperparams.pop("finetune_timesteps", 0), low=0)
+        self.finetune_kwargs = dict(hyperparams.pop("finetune_kwargs", None) or {})
+        unknown = set(self.finetune_kwargs) - FINETUNE_KWARGS
+        if unknown:
+            raise ZooConfigError(
+                f"`finetune_kwargs` takes {', '.join(sorted(FINETUNE_KWARGS))}; not {', '.join(sorted(unknown))}."
+            )
+        return super()._preprocess_hyperparams(hyperparams)
+
+    def learn(self, model: Any) -> None:
+        """The offline phase (``n_timesteps`` gradient steps, rl_zoo3's ``learn``), then, with
+        ``finetune_timesteps``, online fine-tuning on the training env for that many env steps, with the same
+        callbacks (``evaluations.npz`` holds both phases and the timestep where fine-tuning began)."""
+        if not self.finetune_timesteps:
+            super().learn(model)
+            return
+        kwargs: dict[str, Any] = {"callback": self.callbacks} if self.callbacks else {}
+        try:
+            model.learn(
+                self.n_timesteps, **kwargs, **({"log_interval": self.log_interval} if self.log_interval > 0 else {})
+            )
+            print(f"Fine-tuning online for {self.finetune_timesteps} env steps")
+            model.finetune(model.env, self.finetune_timesteps, **kwargs, **self.finetune_kwargs)
+        except KeyboardInterrupt:
+            pass  # the model is saved, as rl_zoo3 does
+        finally:
+            if self.callbacks:
+                self.callbacks[0].on_training_end()
+            if model.env is not None:
+                model.env.close()
 
     # ------------------------------------------------------------------ callbacks
     def create_callbacks(self) -> None:

@@ -11,16 +11,18 @@ from collections.abc import Callable
 from typing import Any
 
 import optuna
-import torch as th
+
+from sb3_bcql.zoo.safe_config import evaluate
 
 #: ``net_arch`` choices, by name (the name is what Optuna stores)
 NET_ARCHS: dict[str, list[int]] = {"small": [64, 64], "medium": [256, 256], "big": [256, 256, 256]}
 
 
 def _base_kwargs(base: dict[str, Any] | None, name: str) -> dict[str, Any]:
-    """A nested kwargs mapping of the base hyperparameters (a string is evaluated, as rl_zoo3 does)."""
+    """A nested kwargs mapping of the base hyperparameters (a string is evaluated as rl_zoo3 does, but with
+    :func:`~sb3_bcql.zoo.safe_config.evaluate`: literals and torch classes only)."""
     value = (base or {}).get(name) or {}
-    return dict(eval(value, {"nn": th.nn, "th": th}) if isinstance(value, str) else value)
+    return dict(evaluate(value) if isinstance(value, str) else value)
 
 
 def convert_cql_params(params: dict[str, Any], base: dict[str, Any] | None = None) -> dict[str, Any]:

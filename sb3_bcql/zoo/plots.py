@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import yaml
 
 from sb3_bcql.common.plotting import finish_axes
+from sb3_bcql.zoo.safe_config import load_yaml
 
 
 @dataclass
@@ -50,7 +50,7 @@ def _run_dataset(run: str, env_id: str) -> str:
     if not config.is_file():
         return "?"
     with open(config) as file:
-        saved = yaml.load(file, Loader=yaml.UnsafeLoader)  # rl_zoo3 writes an OrderedDict
+        saved = load_yaml(file)  # rl_zoo3's tags (an OrderedDict), and no other
     return str(dict(saved).get("dataset", "?"))
 
 

@@ -1,0 +1,293 @@
+"""Online fine-tuning in SB3's loop: the online buffer, mixed batches, env steps, resume, Cal-QL."""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
+from test_zoo import CONF, TINY, run_cli
+
+from sb3_bcql import BCQL, CQL
+from sb3_bcql.common.buffers import OnlineReplayBuffer, discounted_returns_to_go
+from sb3_bcql.common.data import DatasetError
+
+#: the online episodes' index starts here, so that a row's first observation tells where it came from
+ONLINE = 100
+SMALL = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 16, "seed": 0, "normalize_observations": False}
+
+
+class StepEnv(gym.Env):
+    """Pendulum's spaces; the observation is ``[episode, step, 0.5]``, the reward ``10 * episode + step``.
+
+    Even episodes terminate after 4 steps, odd ones are truncated after 6 (a time limit).
+    """
+
+    def __init__(self, first_episode: int = ONLINE):
+        pendulum = gym.make("Pendulum-v1")
+        self.observation_space, self.action_space = pendulum.observation_space, pendulum.action_space
+        self.episode, self.t = first_episode - 1, 0
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self.episode, self.t, 0.5], dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):  # type: ignore[no-untyped-def]
+        super().reset(seed=seed)
+        self.episode, self.t = self.episode + 1, 0
+        return self._obs(), {}
+
+    def step(self, action):  # type: ignore[no-untyped-def]
+        reward = float(10 * self.episode + self.t)
+        self.t += 1
+        even = self.episode % 2 == 0
+        return self._obs(), reward, even and self.t == 4, (not even) and self.t == 6, {}
+
+
+def model_on(dataset, cls=CQL, **kwargs):  # type: ignore[no-untyped-def]
+    return cls("MlpPolicy", None, dataset, **{**SMALL, **kwargs})
+
+
+def flat(module: th.nn.Module) -> th.Tensor:
+    return th.cat([p.detach().flatten() for p in module.parameters()])
+
+
+def test_online_buffer_holds_what_the_env_produced(handmade):
+    model = model_on(handmade)
+    model.finetune(StepEnv(), 20, learning_starts=20)  # no training: only collection
+    buffer = model.online_buffer
+    assert buffer.size() == 20 and model.replay_buffer.size() == handmade.total_steps  # the dataset untouched
+    obs, next_obs = buffer.observations[:20, 0], buffer.next_observations[:20, 0]
+    episode, step = obs[:, 0].astype(int), obs[:, 1].astype(int)
+    assert list(episode[:10]) == [100] * 4 + [101] * 6 and list(step[:10]) == [0, 1, 2, 3, 0, 1, 2, 3, 4, 5]
+    assert np.array_equal(next_obs[:, 0], obs[:, 0]) and np.array_equal(next_obs[:, 1], obs[:, 1] + 1)  # true finals
+    np.testing.assert_array_equal(buffer.rewards[:20, 0], 10 * episode + step)
+    terminations = buffer.dones[:20, 0] * (1 - buffer.timeouts[:20, 0])
+    ends = (step == 3) & (episode % 2 == 0)
+    np.testing.assert_array_equal(terminations, ends.astype(np.float32))  # a time limit is no termination
+    assert np.abs(buffer.actions[:20]).max() <= 1.0  # stored scaled, as SB3 does
+
+
+def test_online_returns_to_go_are_those_of_finished_episodes(handmade):
+    model = model_on(handmade, gamma=0.5)
+    model.finetune(StepEnv(), 12, learning_starts=12)  # episodes 100 (4 steps), 101 (6), and 2 steps of 102
+    returns = model.online_buffer.returns_to_go[:12, 0]
+    rewards = model.online_buffer.rewards[:12, 0].astype(np.float64)
+    for start, length in ((0, 4), (4, 6)):
+        expected = [
+            sum(0.5**k * rewards[t + k] for k in range(start + length - t)) for t in range(start, start + length)
+        ]
+        np.testing.assert_allclose(returns[start : start + length], expected, rtol=1e-6)
+    assert np.all(np.isneginf(returns[10:]))  # episode 102 has not finished: no bound yet
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.25, 1.0])
+def test_batches_hold_the_asked_fraction_of_offline_rows(handmade, fraction, monkeypatch):
+    model = model_on(handmade)
+    batches = []
+    update = model._update
+    monkeypatch.setattr(model, "_update", lambda batch: (batches.append(batch), update(batch)))
+    model.finetune(StepEnv(), 8, offline_fraction=fraction)
+    assert len(batches) == 8
+    for batch in batches:
+        online = batch.observations[:, 0] >= ONLINE
+        n_offline = round(fraction * 16)
+        assert not online[:n_offline].any() and online[n_offline:].all()
+        assert batch.observations.dtype == th.float32 and batch.observations.shape == (16, 3)
+
+
+def test_online_rows_are_normalised_as_the_dataset_is(handmade, monkeypatch):
+    model = model_on(handmade, normalize_observations=True, reward_scale=2.0, reward_bias=-1.0)
+    batches = []
+    update = model._update
+    monkeypatch.setattr(model, "_update", lambda batch: (batches.append(batch), update(batch)))
+    model.finetune(StepEnv(), 3, offline_fraction=0.0)
+    normalizer = model.policy.obs_normalizer
+    raw = batches[-1].observations * normalizer.std + normalizer.mean
+    assert th.all(raw[:, 0].round() >= ONLINE)  # normalised with the saved statistics
+    episode, step = raw[:, 0].round(), raw[:, 1].round()
+    th.testing.assert_close(batches[-1].rewards.squeeze(1), 2.0 * (10 * episode + step) - 1.0)
+
+
+def test_env_steps_are_counted_and_callbacks_see_them(handmade):
+    class Count(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.seen: list[int] = []
+
+        def _on_step(self) -> bool:
+            self.seen.append(self.num_timesteps)
+            return True
+
+    model = model_on(handmade).learn(5)
+    count = Count()
+    vec_env = DummyVecEnv([StepEnv, lambda: StepEnv(first_episode=1000)])
+    model.finetune(vec_env, 20, callback=count, train_freq=2, gradient_steps=3)
+    assert model.num_timesteps == 25  # continues from the 5 offline steps; 2 envs step together
+    assert count.seen == list(range(7, 26, 2))
+    assert model.online_buffer.n_envs == 2 and model.online_buffer.size() == 10  # 10 steps of 2 envs, all kept
+    assert model._n_updates == 5 + 3 * 5  # 3 gradient steps every 2 steps of the VecEnv
+    assert model.finetune_start_timesteps == 5
+    model.finetune(vec_env, 4, reset_num_timesteps=True)
+    assert model.num_timesteps == 4
+
+
+def test_offline_fraction_one_matches_offline_training(handmade):
+    offline = model_on(handmade).learn(12)
+    online = model_on(handmade).finetune(StepEnv(), 12, offline_fraction=1.0, train_freq=1, gradient_steps=1)
+    assert online._n_updates == offline._n_updates == 12
+    assert th.equal(flat(online.policy), flat(offline.policy))
+
+
+def test_save_and_load_mid_finetuning_continues_identically(handmade, tmp_path):
+    model = model_on(handmade).learn(4)
+    vec_env = DummyVecEnv([StepEnv])
+    model.finetune(vec_env, 7, buffer_size=50)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "online.pkl")
+    env_at_save = copy.deepcopy(vec_env)
+    model.finetune(vec_env, 9)
+
+    loaded = CQL.load(tmp_path / "model", env=env_at_save, force_reset=False, dataset=handmade)
+    loaded.load_replay_buffer(tmp_path / "online.pkl")
+    loaded.finetune(loaded.env, 9)
+    assert loaded.num_timesteps == model.num_timesteps == 20
+    assert th.equal(flat(loaded.policy), flat(model.policy))
+    assert np.array_equal(loaded.online_buffer.observations, model.online_buffer.observations)
+
+
+def test_bcql_finetunes_with_its_boundary_term_and_its_generator_frozen(handmade, monkeypatch):
+    model = model_on(handmade, BCQL, reference_policy="bc", reference_steps=2, generator_steps=2).learn(3)
+    generator = flat(model.generator).clone()
+    terms = []
+    regularizer = model._actor_regularizer
+    monkeypatch.setattr(model, "_actor_regularizer", lambda *args: terms.append(regularizer(*args)) or terms[-1])
+    model.finetune(StepEnv(), 6, offline_fraction=0.5)
+    assert len(terms) == 6 and all(term is not None and term.requires_grad for term in terms)
+    assert th.equal(flat(model.generator), generator)
+
+
+def test_finetune_alpha_and_lambda_apply_to_the_online_phase_only(handmade, monkeypatch):
+    model = BCQL(
+        "MlpPolicy", None, handmade, reference_policy="bc", reference_steps=2, generator_steps=2,
+        cql_alpha=5.0, finetune_cql_alpha=0.5, boundary_weight=1.0, finetune_boundary_weight=0.0, **SMALL,
+    ).learn(2)  # fmt: skip
+    seen = []
+    update = model._update
+    monkeypatch.setattr(model, "_update", lambda batch: (seen.append(model._cql_alpha_tensor.item()), update(batch)))
+    terms = []
+    regularizer = model._actor_regularizer
+    monkeypatch.setattr(model, "_actor_regularizer", lambda *args: terms.append(regularizer(*args)) or terms[-1])
+    model.finetune(StepEnv(), 3)
+    assert seen == [0.5] * 3 and terms == [None] * 3  # lambda 0 online: no boundary term
+    model.learn(2)
+    assert seen[3:] == [5.0] * 2 and all(term is not None for term in terms[3:])
+
+
+def test_offline_returns_to_go_by_hand(handmade):
+    model = model_on(handmade, cql_calibrated=True, gamma=0.5)
+    episodes = list(handmade.storage.get_episodes(handmade.episode_indices))
+    expected = []
+    for episode in episodes:
+        rewards = episode["rewards"]
+        expected += [sum(0.5**k * rewards[t + k] for k in range(len(rewards) - t)) for t in range(len(rewards))]
+    np.testing.assert_allclose(model.replay_buffer.returns_to_go.numpy(), expected, rtol=1e-6)
+    np.testing.assert_allclose(discounted_returns_to_go(np.ones(3), np.array([0, 0, 1], bool), 0.5), [1.75, 1.5, 1])
+
+
+def test_calql_bound_raises_the_policy_actions_values_to_the_returns(handmade):
+    model = model_on(handmade, cql_calibrated=True)
+    for critic in model.critic.q_networks:  # Q(s, a) = 1 everywhere: a hand-computable critic
+        for parameter in critic.parameters():
+            parameter.data.zero_()
+        critic[-1].bias.data.fill_(1.0)
+    obs = th.zeros(4, 3)
+    actions = th.zeros(4, 1)
+    mean, log_std = th.zeros(8, 1), th.zeros(8, 1)
+    bound = th.tensor([0.0, 2.0, -float("inf"), 5.0])
+    n = model.cql_n_actions
+    results = []
+    for lower_bound in (None, bound):
+        th.manual_seed(0)
+        metrics: dict[str, th.Tensor] = {}
+        results.append(model._q_data_and_sampled(obs, actions, mean, log_std, lower_bound, metrics)[1])
+    raised = results[1] - results[0]
+    expected = th.tensor([0.0, 1.0, 0.0, 4.0])  # max(Q, G) - Q with Q = 1
+    th.testing.assert_close(raised[:, n:], expected.expand_as(raised[:, n:]))
+    assert th.equal(raised[:, :n], th.zeros_like(raised[:, :n]))  # the uniform actions are not bounded
+    assert float(metrics["train/calql_bound_rate"]) == 0.5
+
+
+def test_calql_trains_offline_and_online(handmade):
+    model = model_on(handmade, cql_calibrated=True).learn(3)
+    model.finetune(StepEnv(), 12)
+    assert model._n_updates == 15
+
+
+def test_an_env_with_other_spaces_is_refused_before_any_step(handmade):
+    model = model_on(handmade)
+    with pytest.raises(DatasetError, match=r"observation space Box.*differs from the model's Box"):
+        model.finetune("InvertedPendulum-v5", 10)
+    assert model.num_timesteps == 0 and model.online_buffer is None
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "message"),
+    [
+        ({"offline_fraction": 1.5}, ValueError, "offline_fraction"),
+        ({"offline_fraction": float("nan")}, ValueError, "offline_fraction"),
+        ({"total_timesteps": -1}, ValueError, "total_timesteps"),
+        ({"gradient_steps": 0.5}, ValueError, "gradient_steps"),
+    ],
+)
+def test_bad_finetune_arguments_are_refused(handmade, kwargs, error, message):
+    model = model_on(handmade)
+    with pytest.raises(error, match=message):
+        model.finetune(StepEnv(), **{"total_timesteps": 10, **kwargs})
+    assert model.num_timesteps == 0 and model.online_buffer is None
+
+
+def test_a_model_without_its_dataset_needs_offline_fraction_zero(handmade, tmp_path):
+    model_on(handmade).save(tmp_path / "model")
+    loaded = CQL.load(tmp_path / "model")
+    with pytest.raises(DatasetError, match="offline_fraction=0"):
+        loaded.finetune(StepEnv(), 5)
+    loaded.finetune(StepEnv(), 5, offline_fraction=0.0)
+    assert loaded.num_timesteps == 5
+
+
+def test_online_buffer_samples_with_its_own_generator():
+    env = StepEnv()
+    buffer = OnlineReplayBuffer(10, env.observation_space, env.action_space, device="cpu", seed=1)
+    with pytest.raises(ValueError, match="empty"):
+        buffer.sample(2)
+    obs, _ = env.reset()
+    for _ in range(3):
+        next_obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        buffer.add(obs, next_obs, np.zeros(1), reward, np.array([terminated]), [{}])
+        obs = next_obs
+    state = np.random.get_state()
+    first = buffer.sample(5).observations
+    assert np.array_equal(np.random.get_state()[1], state[1])  # the global NumPy stream is left alone
+    assert th.equal(copy.deepcopy(buffer).sample(5).observations, buffer.sample(5).observations)
+    assert first.shape == (5, 3)
+
+
+def test_zoo_fine_tunes_after_the_offline_phase(pendulum_random, tmp_path):
+    run_cli(
+        "sb3_bcql.train",
+        *("--algo", "cql", "--env", "Pendulum-v1", "--dataset", "random", "-conf", CONF["cql"]),
+        *("-n", "100", "--eval-freq", "50", "--seed", "0", "--eval-episodes", "1"),
+        *("-params", "batch_size:32", "finetune_timesteps:100", "finetune_kwargs:dict(offline_fraction=0.25)"),
+        *TINY,
+        cwd=tmp_path,
+    )
+    with np.load(tmp_path / "logs" / "cql" / "Pendulum-v1_1" / "evaluations.npz") as log:
+        assert list(log["timesteps"]) == [50, 100, 150, 200]
+        assert list(log["phases"]) == ["offline", "offline", "finetune", "finetune"]
+        assert int(log["finetune_start"]) == 100 and log["normalized_results"].shape == (4, 1)
+    model = CQL.load(tmp_path / "logs" / "cql" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    assert model.num_timesteps == 200 and model.offline_fraction == 0.25

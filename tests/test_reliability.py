@@ -1,0 +1,420 @@
+"""Bad input refused before any work, nothing changed by a refused call, no code run from files, safe saves."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import stat
+import subprocess
+import sys
+
+import gymnasium as gym
+import minari
+import numpy as np
+import pytest
+import torch as th
+import yaml
+from conftest import PENDULUM_REF, pendulum_buffers
+from stable_baselines3 import SAC
+
+from sb3_bcql import BCQL, CQL
+from sb3_bcql.common.data import DatasetError, check_new_dataset_id
+from sb3_bcql.common.loading import ModelFileError, load_model
+from sb3_bcql.common.offline import remove_stale_temporary_files
+from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
+from sb3_bcql.datasets import build_datasets
+from sb3_bcql.datasets.builder import DEFAULT_SAC_TIMESTEPS, behavior_cache_dir
+from sb3_bcql.datasets.combine import combine_datasets
+from sb3_bcql.zoo import safe_config
+from sb3_bcql.zoo.plots import collect_curves
+from sb3_bcql.zoo.safe_config import UnsafeConfigError, evaluate, load_yaml
+
+#: an id that resolves to nothing: a check that ran after the dataset was looked up would fail on it instead
+MISSING = "nowhere/pendulum/missing-v0"
+
+
+# ---------------------------------------------------------------------------------------------- hyperparameters
+@pytest.mark.parametrize(
+    ("cls", "name", "value"),
+    [
+        (CQL, "cql_alpha", float("nan")),
+        (CQL, "cql_alpha", -1.0),
+        (CQL, "cql_alpha", "5"),
+        (CQL, "cql_temperature", 0.0),
+        (CQL, "cql_target_action_gap", float("inf")),
+        (CQL, "cql_n_actions", 2.5),
+        (CQL, "batch_size", 2.5),
+        (CQL, "batch_size", 256.0),
+        (CQL, "batch_size", 0),
+        (CQL, "batch_size", True),
+        (CQL, "learning_rate", float("nan")),
+        (CQL, "learning_rate", "3e-4"),
+        (CQL, "actor_learning_rate", -1e-4),
+        (CQL, "gamma", 1.5),
+        (CQL, "tau", 0.0),
+        (CQL, "reward_scale", float("nan")),
+        (CQL, "reward_bias", float("-inf")),
+        (CQL, "ent_coef", float("nan")),
+        (CQL, "ent_coef", "auto_x"),
+        (CQL, "target_entropy", float("nan")),
+        (CQL, "target_update_interval", 0),
+        (CQL, "finite_check_freq", 1.5),
+        (CQL, "seed", -1),
+        (CQL, "normalize_observations", "False"),
+        (CQL, "cql_lagrange", 1),
+        (CQL, "clip_actions", "yes"),
+        (CQL, "critic_block_rows", 64.0),
+        (CQL, "use_bf16", "True"),
+        (BCQL, "boundary_weight", float("nan")),
+        (BCQL, "boundary_entropy_samples", 0),
+        (BCQL, "generator_steps", 10.5),
+        (BCQL, "generator_batch_size", 0),
+        (BCQL, "reference_steps", 0),
+        (BCQL, "reference_learning_rate", float("inf")),
+        (BCQL, "boundary_entropy_estimator", "exact"),
+    ],
+)
+def test_bad_hyperparameter_is_refused_at_construction_naming_it(cls, name, value):
+    with pytest.raises(ValueError, match=f"`{name}") as error:
+        cls("MlpPolicy", None, MISSING, **{name: value})
+    assert not isinstance(error.value, DatasetError)  # refused before the dataset was looked up
+    assert repr(value) in str(error.value) or str(value) in str(error.value)
+
+
+def test_yaml_number_without_a_dot_gets_a_hint():
+    with pytest.raises(ValueError, match="YAML reads 3e-4 as a string"):
+        CQL("MlpPolicy", None, MISSING, learning_rate="3e-4")
+
+
+def test_beta_g_is_checked_at_construction():
+    with pytest.raises(ValueError, match="entropy_weight"):
+        BCQL("MlpPolicy", None, MISSING, generator_kwargs={"entropy_weight": float("nan")})
+    with pytest.raises(TypeError, match="generator_kwargs"):
+        BCQL("MlpPolicy", None, MISSING, generator_kwargs="dict(entropy_weight=1.0)")
+
+
+def test_good_values_of_every_kind_are_accepted(pendulum_random):
+    model = CQL(
+        "MlpPolicy",
+        None,
+        pendulum_random,
+        batch_size=np.int64(32),  # NumPy integers are integers
+        learning_rate=lambda progress: 1e-4 * progress,  # a schedule
+        actor_learning_rate=None,
+        ent_coef="auto_0.5",
+        cql_alpha=0,  # an int is a number
+        gamma=1,
+        finite_check_freq=None,
+        policy_kwargs={"net_arch": [16]},
+    )
+    assert model.batch_size == 32
+
+
+@pytest.mark.parametrize(
+    ("argument", "value"), [("total_timesteps", 2.5), ("total_timesteps", -1), ("log_interval", 0)]
+)
+def test_bad_learn_arguments_are_refused_before_any_step(pendulum_random, argument, value):
+    model = CQL("MlpPolicy", None, pendulum_random, batch_size=16, policy_kwargs={"net_arch": [16]}, seed=0)
+    kwargs = {"total_timesteps": 10, argument: value}
+    with pytest.raises(ValueError, match=f"`{argument}`"):
+        model.learn(**kwargs)
+    assert model.num_timesteps == 0 and model._n_updates == 0
+
+
+# ---------------------------------------------------------------------------------------------- dataset actions
+@pytest.fixture(scope="module")
+def wide_actions(minari_root):
+    """The handmade episodes with actions five times too large for Pendulum's bounds [-2, 2]."""
+    episodes = pendulum_buffers([(6, True), (5, False)])
+    for episode in episodes:
+        episode.actions[:] = episode.actions * 5
+    return minari.create_dataset_from_buffers(
+        "test/pendulum/wide-actions-v0",
+        episodes,
+        env=gym.make("Pendulum-v1"),
+        ref_min_score=PENDULUM_REF[0],
+        ref_max_score=PENDULUM_REF[1],
+        author="tests",
+        author_email="tests@localhost",
+        code_permalink="tests",
+    )
+
+
+def test_actions_outside_the_bounds_are_refused_with_count_value_and_bounds(wide_actions):
+    actions = np.concatenate([e["actions"] for e in wide_actions.storage.get_episodes(wide_actions.episode_indices)])
+    outside = int((np.abs(actions) > 2.0).any(axis=1).sum())
+    farthest = actions[np.argmax(np.abs(actions))][0]
+    with pytest.raises(DatasetError) as error:
+        CQL("MlpPolicy", None, wide_actions)
+    message = str(error.value)
+    assert f"{outside} of the {len(actions)} actions" in message
+    assert f"{abs(farthest):.6g}" in message and "[-2, 2]" in message and "clip_actions=True" in message
+
+
+def test_clip_actions_clips_and_warns_with_the_count(wide_actions):
+    with pytest.warns(UserWarning, match="actions of dataset 'test/pendulum/wide-actions-v0' lie outside"):
+        model = CQL("MlpPolicy", None, wide_actions, clip_actions=True, policy_kwargs={"net_arch": [16]})
+    assert float(model.replay_buffer.actions.abs().max()) == 1.0  # scaled to [-1, 1], clipped at the bound
+
+
+def test_actions_on_the_bound_up_to_rounding_are_accepted(minari_root):
+    episodes = pendulum_buffers([(4, True)])
+    episodes[0].actions[:] = 2.0 + 1e-6  # float rounding of an action recorded at the bound
+    dataset = minari.create_dataset_from_buffers(
+        "test/pendulum/on-bound-v0",
+        episodes,
+        env=gym.make("Pendulum-v1"),
+        author="t",
+        author_email="t@t",
+        code_permalink="t",
+    )
+    CQL("MlpPolicy", None, dataset, policy_kwargs={"net_arch": [16]})
+
+
+def test_refused_set_dataset_changes_nothing(pendulum_random, wide_actions, tmp_path):
+    model = CQL("MlpPolicy", None, pendulum_random, batch_size=16, policy_kwargs={"net_arch": [16]}, seed=0)
+    before = (model.dataset, model.dataset_id, model.ref_scores, model.ref_scores_source, model.replay_buffer)
+    mean = model.policy.obs_normalizer.mean.clone()
+    with pytest.raises(DatasetError, match="outside the action space's bounds"):
+        model.set_dataset(wide_actions)
+    assert (model.dataset, model.dataset_id, model.ref_scores, model.ref_scores_source, model.replay_buffer) == before
+    assert th.equal(model.policy.obs_normalizer.mean, mean)
+    model.save(tmp_path / "model")
+    assert CQL.load(tmp_path / "model").dataset_id == pendulum_random.id
+
+
+# ---------------------------------------------------------------------------------------------- loading
+@pytest.fixture(scope="module")
+def saved_models(pendulum_random, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("models")
+    small = {"policy_kwargs": {"net_arch": [16]}, "batch_size": 16, "seed": 0}
+    CQL("MlpPolicy", None, pendulum_random, **small).save(folder / "cql")
+    BCQL("MlpPolicy", None, pendulum_random, reference_policy="bc", reference_steps=1, **small).save(folder / "bcql")
+    SAC("MlpPolicy", "Pendulum-v1", policy_kwargs={"net_arch": [16]}, buffer_size=10).save(folder / "sac")
+    return folder
+
+
+@pytest.mark.parametrize(
+    ("cls", "saved", "found"),
+    [(CQL, "sac", "SAC"), (CQL, "bcql", "BCQL"), (BCQL, "cql", "CQL"), (BCQL, "sac", "SAC")],
+)
+def test_load_of_another_algorithms_file_names_both(saved_models, cls, saved, found):
+    with pytest.raises(ModelFileError, match=f"holds a {found} model, not a {cls.__name__}"):
+        cls.load(saved_models / saved)
+
+
+def test_load_of_its_own_file_and_of_a_file_object(saved_models):
+    assert type(BCQL.load(saved_models / "bcql")) is BCQL
+    with open(saved_models / "cql.zip", "rb") as file:
+        assert type(CQL.load(file)) is CQL
+
+
+def test_load_model_picks_the_class_of_the_file(saved_models):
+    for name, cls in (("cql", CQL), ("bcql", BCQL), ("sac", SAC)):
+        assert type(load_model(saved_models / name, (CQL, BCQL, SAC))) is cls
+    with pytest.raises(ModelFileError, match="holds a BCQL model"):
+        load_model(saved_models / "bcql", (CQL, SAC))
+
+
+def test_a_saved_bcql_works_as_reference_policy(pendulum_random, saved_models):
+    model = BCQL(
+        "MlpPolicy",
+        None,
+        pendulum_random,
+        reference_policy=str(saved_models / "bcql"),
+        policy_kwargs={"net_arch": [16]},
+    )
+    reference = model._obtain_reference()
+    expected = BCQL.load(saved_models / "bcql").policy
+    assert all(th.equal(a, b) for a, b in zip(reference.actor.parameters(), expected.actor.parameters()))
+
+
+# ---------------------------------------------------------------------------------------------- the builder
+def test_builder_does_not_train_an_expert_unasked(minari_root, capsys):
+    with pytest.raises(ValueError, match="--sac-steps") as error:
+        build_datasets("Pendulum-v1", ["random"], n_steps=200, namespace="unasked", progress=False)
+    assert "--ref-min" in str(error.value) and "--behavior-policy" in str(error.value)
+    assert not (minari_root / "unasked").exists()
+    # no SAC of the default recipe trained and kept
+    assert not behavior_cache_dir("Pendulum-v1", DEFAULT_SAC_TIMESTEPS, 0, 5, None).exists()
+
+
+def test_builder_command_line_says_it_before_any_work(minari_root):
+    run = subprocess.run(
+        [sys.executable, "-m", "sb3_bcql.datasets", "build", "--env", "Pendulum-v1", "--levels", "random"]
+        + ["--steps", "200", "--namespace", "unasked", "--quiet"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "MINARI_DATASETS_PATH": str(minari_root)},
+        timeout=120,
+    )
+    assert run.returncode != 0 and "error:" in run.stderr and "--sac-steps" in run.stderr
+    assert "Traceback" not in run.stderr
+
+
+@pytest.mark.parametrize("ref_scores", [(10.0, 10.0), (5.0, -5.0), (0.0, float("nan"))])
+def test_inverted_or_broken_reference_returns_are_refused(minari_root, ref_scores):
+    with pytest.raises(ValueError, match="ref_scores"):
+        build_datasets("Pendulum-v1", ["random"], n_steps=200, namespace="inverted", ref_scores=ref_scores)
+    assert not (minari_root / "inverted").exists()
+
+
+def test_a_measured_expert_return_below_the_random_one_is_refused(minari_root):
+    # a 600-step SAC on Pendulum returns less than the random policy (measured: -1373 against -1068)
+    with pytest.raises(ValueError, match="is not above the random return") as error:
+        build_datasets(
+            "Pendulum-v1", ["random"], n_steps=200, sac_timesteps=600, namespace="weak", eval_episodes=1,
+            sac_kwargs=dict(policy_kwargs=dict(net_arch=[32, 32])), progress=False,
+        )  # fmt: skip
+    assert "--sac-steps" in str(error.value)
+    assert not (minari_root / "weak").exists()
+
+
+def test_a_dataset_with_inverted_references_gets_no_normalised_score(minari_root):
+    dataset = minari.create_dataset_from_buffers(
+        "test/pendulum/inverted-refs-v0",
+        pendulum_buffers([(3, True)]),
+        env=gym.make("Pendulum-v1"),
+        ref_min_score=100.0,
+        ref_max_score=-100.0,
+        author="t",
+        author_email="t@t",
+        code_permalink="t",
+    )
+    with pytest.warns(UserWarning, match="not above the random return"):
+        assert reference_scores_and_source(dataset) == (None, None)
+    assert check_reference_returns((1, 2)) == (1.0, 2.0)
+
+
+@pytest.mark.parametrize("namespace", ["../escaped", "a/../../escaped", "/tmp/escaped", "a b"])
+def test_ids_leaving_the_dataset_root_are_refused_before_writing(minari_root, namespace):
+    with pytest.raises(DatasetError, match="dataset id"):
+        build_datasets("Pendulum-v1", ["random"], n_steps=200, namespace=namespace, ref_scores=PENDULUM_REF)
+    assert not (minari_root.parent / "escaped").exists() and not pathlib.Path("/tmp/escaped").exists()
+
+
+def test_combine_refuses_an_id_out_of_the_root(pendulum_random, handmade, minari_root):
+    with pytest.raises(DatasetError, match="dataset id"):
+        combine_datasets([pendulum_random, handmade], "../../combined-v0")
+    assert check_new_dataset_id("local/pendulum/combined-v0") == (minari_root / "local/pendulum/combined-v0").resolve()
+
+
+# ---------------------------------------------------------------------------------------------- files read
+def test_unsafe_yaml_in_a_run_config_is_not_executed(tmp_path):
+    marker = tmp_path / "ran"
+    run = tmp_path / "logs" / "cql" / "Pendulum-v1_1"
+    (run / "Pendulum-v1").mkdir(parents=True)
+    (run / "Pendulum-v1" / "config.yml").write_text(f"!!python/object/apply:os.system ['touch {marker}']\n")
+    np.savez(run / "evaluations.npz", timesteps=np.array([1]), normalized_results=np.zeros((1, 1)))
+    with pytest.raises(UnsafeConfigError, match="python/object/apply:os.system"):
+        collect_curves(str(tmp_path / "logs"), ["cql"], "Pendulum-v1")
+    assert not marker.exists()
+
+
+def test_rl_zoo3_configs_are_read_back():
+    saved = {"policy_kwargs": "dict(net_arch=[64, 64])", "train_freq": (1, "step"), "dataset": "local/x-v0"}
+    from collections import OrderedDict
+
+    text = yaml.dump(OrderedDict(saved))  # how rl_zoo3 writes config.yml and args.yml
+    assert "python/object/apply:collections.OrderedDict" in text and "python/tuple" in text
+    assert load_yaml(text) == OrderedDict(saved)
+
+
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [
+        ("dict(net_arch=[64, 64], activation_fn=nn.ReLU)", {"net_arch": [64, 64], "activation_fn": th.nn.ReLU}),
+        ("dict(net_arch=dict(pi=[64], qf=[64]), optimizer_class=th.optim.AdamW)", None),
+        ("{'log_std_init': -3, 'n_critics': 2}", {"log_std_init": -3, "n_critics": 2}),
+        ("3e-4", 3e-4),
+        ("'local/hopper/medium-v0'", "local/hopper/medium-v0"),
+        ("(1, 'episode')", (1, "episode")),
+    ],
+)
+def test_hyperparameter_expressions_are_evaluated_without_eval(text, value):
+    result = evaluate(text)
+    if value is not None:
+        assert result == value
+    else:
+        assert result["optimizer_class"] is th.optim.AdamW and result["net_arch"]["qf"] == [64]
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "__import__('os').system('touch {marker}')",
+        "dict(x=open('{marker}', 'w'))",
+        "nn.ReLU.__subclasses__()",
+        "[c for c in ().__class__.__base__.__subclasses__()]",
+        "(lambda: 1)()",
+        "dict(**{{'a': 1}})",
+    ],
+)
+def test_code_in_hyperparameter_strings_is_refused(tmp_path, text):
+    marker = tmp_path / "ran"
+    with pytest.raises(UnsafeConfigError, match="not allowed|not a Python expression"):
+        evaluate(text.format(marker=marker))
+    assert not marker.exists()
+
+
+def test_params_of_the_zoo_command_line_are_parsed_safely(tmp_path):
+    safe_config.harden_rl_zoo3()
+    import rl_zoo3.train
+    import rl_zoo3.utils
+
+    assert rl_zoo3.train.StoreDict is safe_config.SafeStoreDict
+    assert rl_zoo3.utils.yaml.load("!!python/tuple [1, 2]", Loader=yaml.UnsafeLoader) == (1, 2)
+    parser = argparse.ArgumentParser(exit_on_error=False)
+    parser.add_argument("-params", nargs="+", action=safe_config.SafeStoreDict)
+    args = parser.parse_args(["-params", "batch_size:64", "policy_kwargs:dict(net_arch=[32])"])
+    assert args.params == {"batch_size": 64, "policy_kwargs": {"net_arch": [32]}}
+    marker = tmp_path / "ran"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["-params", f"x:__import__('os').system('touch {marker}')"])
+    assert not marker.exists()
+
+
+# ---------------------------------------------------------------------------------------------- files written
+@pytest.fixture(scope="module")
+def tiny_model(pendulum_random):
+    return CQL("MlpPolicy", None, pendulum_random, batch_size=16, policy_kwargs={"net_arch": [8]}, seed=0)
+
+
+def test_save_honours_the_umask_and_an_existing_files_mode(tiny_model, tmp_path):
+    old = os.umask(0o027)
+    try:
+        tiny_model.save(tmp_path / "new")
+        assert stat.S_IMODE((tmp_path / "new.zip").stat().st_mode) == 0o640
+    finally:
+        os.umask(old)
+    (tmp_path / "kept.zip").write_bytes(b"")
+    os.chmod(tmp_path / "kept.zip", 0o604)
+    tiny_model.save(tmp_path / "kept.zip")
+    assert stat.S_IMODE((tmp_path / "kept.zip").stat().st_mode) == 0o604
+    assert type(CQL.load(tmp_path / "kept.zip")) is CQL
+
+
+def test_save_through_a_symbolic_link_writes_its_target(tiny_model, tmp_path):
+    (tmp_path / "store").mkdir()
+    target = tmp_path / "store" / "model.zip"
+    target.write_bytes(b"old")
+    link = tmp_path / "latest.zip"
+    link.symlink_to(target)
+    tiny_model.save(link)
+    assert link.is_symlink() and link.resolve() == target
+    assert target.read_bytes()[:2] == b"PK" and type(CQL.load(link)) is CQL
+    assert [p.name for p in (tmp_path / "store").iterdir()] == ["model.zip"]  # no temporary file left
+
+
+def test_save_removes_the_temporary_files_of_killed_saves_only(tiny_model, tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".model.zip.{dead.pid}-abc123.tmp"
+    live = tmp_path / f".model.zip.{os.getppid()}-def456.tmp"  # a save of a running process
+    other = tmp_path / ".other.zip.1-x.tmp"
+    for path in (stale, live, other):
+        path.write_bytes(b"partial")
+    tiny_model.save(tmp_path / "model")
+    assert not stale.exists() and live.exists() and other.exists()
+    assert remove_stale_temporary_files(tmp_path / "model.zip") == []
