@@ -291,3 +291,19 @@ def test_zoo_fine_tunes_after_the_offline_phase(pendulum_random, tmp_path):
         assert int(log["finetune_start"]) == 100 and log["normalized_results"].shape == (4, 1)
     model = CQL.load(tmp_path / "logs" / "cql" / "Pendulum-v1_1" / "Pendulum-v1.zip")
     assert model.num_timesteps == 200 and model.offline_fraction == 0.25
+
+
+def test_the_logs_say_what_a_timestep_is(handmade, tmp_path):
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    model = model_on(handmade)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(4, log_interval=2)
+    model.finetune(StepEnv(), 10, log_interval=1, progress_bar=True)
+    with open(tmp_path / "progress.csv") as file:
+        rows = list(csv.DictReader(file))
+    units = [(row["time/timestep_unit"], int(row["time/total_timesteps"])) for row in rows]
+    assert units[:2] == [("gradient steps", 2), ("gradient steps", 4)]
+    assert [unit for unit, _ in units[2:]] == ["env steps"] * (len(units) - 2) and units[-1][1] == 4 + 10

@@ -102,10 +102,19 @@ class NonFiniteLossError(FloatingPointError):
 
 
 class OfflineProgressBarCallback(ProgressBarCallback):
-    """SB3's progress bar, counting gradient steps (there is no training env to count envs of)."""
+    """SB3's progress bar, labelled with what it counts: gradient steps offline (one per call: there is no
+    training env to count envs of), env steps while fine-tuning (``num_envs`` per call, as SB3's)."""
+
+    def __init__(self, env_steps: bool = False):
+        super().__init__()
+        self.env_steps = env_steps
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        self.pbar.set_description("env steps" if self.env_steps else "gradient steps")
 
     def _on_step(self) -> bool:
-        self.pbar.update(1)
+        self.pbar.update(self.training_env.num_envs if self.env_steps else 1)
         return True
 
 
@@ -364,14 +373,12 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
 
     # ------------------------------------------------------------------ the offline loop
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        if self._finetuning:  # env steps: SB3's own callbacks and progress bar
-            return super()._init_callback(callback, progress_bar)
         if isinstance(callback, list):
             callback = CallbackList(callback)
         if not isinstance(callback, BaseCallback):
             callback = ConvertCallback(callback)
         if progress_bar:
-            callback = CallbackList([callback, OfflineProgressBarCallback()])
+            callback = CallbackList([callback, OfflineProgressBarCallback(env_steps=self._finetuning)])
         callback.init_callback(self)
         return callback
 
@@ -765,6 +772,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 self.logger.record(name, value)
             self._metric_sums, self._metric_counts = {}, {}
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        # what time/total_timesteps counts: gradient steps offline, env steps while fine-tuning
+        unit = "env steps" if self._finetuning else "gradient steps"
+        self.logger.record("time/timestep_unit", unit, exclude="tensorboard")
         super().dump_logs()
 
     # ------------------------------------------------------------------ saving
