@@ -6,7 +6,8 @@ action-diff and min-Q, first-order, ``epsilon`` in dataset standard deviations) 
 CQL trained separately on the same data (its own seed), whose critic judges both models' fooled actions, the fair
 comparison. Writes a table (mean ± std over seeds of the per-seed mean normalised score) per task and a plot.
 
-Run: ``python benchmarks/bench_attacks.py [--tasks InvertedPendulum-v5:medium Hopper-v5:medium] [--seeds 0 1 2]``.
+Run: ``python benchmarks/bench_attacks.py [--tasks InvertedPendulum-v5:medium Hopper-v5:medium] [--seeds 0 1 2]
+[--tag NAME]``.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ def main() -> None:
     parser.add_argument("--epsilons", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3])
     parser.add_argument("--attack-steps", type=int, default=5, help="projected gradient steps of each attack")
     parser.add_argument("--episodes", type=int, default=3, help="evaluation episodes per seed and perturbation")
+    parser.add_argument("--tag", default="", help="write results/attacks_<tag>.md (default: attacks.md)")
     run_tasks(parser.parse_args(), run_task, report)
 
 
@@ -115,8 +117,9 @@ def report(results: dict, args: argparse.Namespace) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         lines.append("")
+    name = f"attacks_{args.tag}" if args.tag else "attacks"
     write_results_with_figure(
-        "attacks", lines, {"args": vars(args), "results": results}, fig, "normalised score against epsilon"
+        name, lines, {"args": vars(args), "results": results}, fig, "normalised score against epsilon"
     )
 
 
