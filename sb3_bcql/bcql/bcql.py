@@ -139,7 +139,6 @@ class BCQL(CQL):
         self.reference_kwargs = dict(reference_kwargs or {})
         self.boundary_weight = boundary_weight
         self.finetune_boundary_weight = finetune_boundary_weight
-        self._boundary_weight_now = float(boundary_weight)
         self.boundary_entropy_estimator = boundary_entropy_estimator
         self.boundary_entropy_samples = boundary_entropy_samples
         self.generator_class = generator_class
@@ -260,11 +259,12 @@ class BCQL(CQL):
         metrics["train/boundary_entropy"] = entropy
         return -self._boundary_weight_now * entropy
 
-    def _set_phase(self, finetuning: bool) -> None:
-        """CQL's, and ``finetune_boundary_weight`` (when given) as lambda while fine-tuning."""
-        super()._set_phase(finetuning)
-        online = finetuning and self.finetune_boundary_weight is not None
-        self._boundary_weight_now = float(self.finetune_boundary_weight if online else self.boundary_weight)  # type: ignore[arg-type]
+    @property
+    def _boundary_weight_now(self) -> float:
+        """lambda of the phase: ``finetune_boundary_weight`` (when given) while fine-tuning, else
+        ``boundary_weight``."""
+        online = self._finetuning and self.finetune_boundary_weight is not None
+        return float(self.finetune_boundary_weight if online else self.boundary_weight)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ diagnostics (paper Sec. 5.3-5.4)
     @th.no_grad()

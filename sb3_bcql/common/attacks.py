@@ -104,7 +104,8 @@ class AdversarialObservation(gym.ObservationWrapper):
         self.epsilon, self.attack, self.solver = float(epsilon), attack, solver
         self.steps, self.samples = steps, samples
         self.step_size = 2.5 * self.epsilon / steps if step_size is None else float(step_size)
-        self.radius = self.epsilon * unit  # per dimension, raw units
+        self.unit = unit  # the ball's per-dimension unit, raw units
+        self.radius = self.epsilon * unit
         self.last_delta = np.zeros(shape)
         self._seed(seed)
 
@@ -159,7 +160,7 @@ class AdversarialObservation(gym.ObservationWrapper):
                 best = candidates[th.arange(len(obs)), scores.argmax(dim=1)]
             return best.cpu().numpy().astype(np.float64)
         delta = self._uniform(len(obs), obs)
-        step = th.as_tensor(self.step_size * self.radius / max(self.epsilon, 1e-12), dtype=th.float32, device=device)
+        step = th.as_tensor(self.step_size * self.unit, dtype=th.float32, device=device)
         for _ in range(self.steps):
             delta.requires_grad_(True)
             with th.enable_grad():

@@ -222,11 +222,10 @@ class OnlineReplayBuffer(ReplayBuffer):
             rows.append(row)
             del rows[: max(len(rows) - self.buffer_size, 0)]  # rows written over are not the episode's
             if done[env]:
-                following = 0.0
-                for step in reversed(rows):
-                    reward_trained = float(self.rewards[step, env]) * self.reward_scale + self.reward_bias
-                    following = reward_trained + self.gamma * following
-                    self.returns_to_go[step, env] = following
+                rewards = self.rewards[rows, env].astype(np.float64) * self.reward_scale + self.reward_bias
+                ends = np.zeros(len(rows), dtype=bool)
+                ends[-1] = True
+                self.returns_to_go[rows, env] = discounted_returns_to_go(rewards, ends, self.gamma)
                 rows.clear()
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]

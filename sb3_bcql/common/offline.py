@@ -670,9 +670,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         return concatenate_samples(parts)  # type: ignore[arg-type]
 
     def _normalized_online(self, batch: OfflineSamples) -> OfflineSamples:
-        """Online rows as the dataset's are stored: observations normalised with the saved statistics (if the
-        model normalises), rewards scaled and shifted."""
-        normalize = self.policy.obs_normalizer if self.normalize_observations else (lambda obs: obs.float())
+        """Online rows as the dataset's are stored: observations normalised with the saved statistics (the
+        normaliser is the identity when the model does not normalise), rewards scaled and shifted."""
+        normalize = self.policy.obs_normalizer
         rewards = batch.rewards
         if self.reward_scale != 1.0 or self.reward_bias != 0.0:
             rewards = rewards * self.reward_scale + self.reward_bias

@@ -241,17 +241,13 @@ class CQL(OfflineAlgorithm):
             self.target_entropy = float(self.target_entropy)
 
         if isinstance(self.ent_coef, str) and self.ent_coef.startswith("auto"):
-            init_value = float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0
-            if init_value <= 0.0:
-                raise ValueError(f"The initial value of `ent_coef` must be > 0, got {init_value}.")
+            init_value = float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0  # checked in __init__
             self.log_ent_coef = th.log(th.ones(1, device=self.device) * init_value).requires_grad_(True)
             self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1), fused=True)
         else:
             self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
 
-        # the alpha of the phase (offline: cql_alpha; fine-tuning: finetune_cql_alpha if given), see _set_phase
-        self._alpha_now = float(self.cql_alpha)
-        self._cql_alpha_tensor = th.tensor(self._alpha_now, device=self.device)
+        self._cql_alpha_tensor = th.tensor(self._alpha_now, device=self.device)  # refilled by _set_phase
         if self.cql_lagrange:
             self.log_cql_alpha = th.zeros(1, device=self.device, requires_grad=True)
             self.cql_alpha_optimizer = th.optim.Adam([self.log_cql_alpha], lr=self.lr_schedule(1), fused=True)
@@ -425,11 +421,15 @@ class CQL(OfflineAlgorithm):
         )
         return q[:, 0], q_sampled
 
+    @property
+    def _alpha_now(self) -> float:
+        """The alpha of the phase: ``finetune_cql_alpha`` (when given) while fine-tuning, else ``cql_alpha``."""
+        online = self._finetuning and self.finetune_cql_alpha is not None
+        return float(self.finetune_cql_alpha if online else self.cql_alpha)  # type: ignore[arg-type]
+
     def _set_phase(self, finetuning: bool) -> None:
-        """Use ``finetune_cql_alpha`` (when given) while fine-tuning, ``cql_alpha`` otherwise."""
+        """The conservative weight's tensor follows the phase's alpha."""
         super()._set_phase(finetuning)
-        online = finetuning and self.finetune_cql_alpha is not None
-        self._alpha_now = float(self.finetune_cql_alpha if online else self.cql_alpha)  # type: ignore[arg-type]
         self._cql_alpha_tensor.fill_(self._alpha_now)
 
     def _returns_to_go_gamma(self) -> float | None:
