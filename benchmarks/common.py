@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
+import hashlib
 import json
 import os
 import pathlib
 import platform
 import sys
+from typing import Any
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 #: where the benchmarks build their datasets and logs (ignored by git)
 WORK = pathlib.Path(__file__).parent / "_work"
-#: nets and batch of the small-task benchmarks (lambda sweep, robustness)
+#: nets and batch of the fine-tuning benchmark
 SMALL_TASK_MODEL = {"policy_kwargs": {"net_arch": [64, 64]}, "batch_size": 256}
 
 
@@ -60,29 +63,80 @@ def write_results(name: str, markdown: str, data: dict) -> pathlib.Path:
     return path
 
 
-def add_small_task_arguments(parser) -> None:  # type: ignore[no-untyped-def]
-    """The task, budget and evaluation arguments of the small-task benchmarks, with their defaults."""
-    parser.add_argument("--env", default="InvertedPendulum-v5")
-    parser.add_argument("--level", default="medium")
-    parser.add_argument("--data-steps", type=int, default=10000)
-    parser.add_argument("--sac-steps", type=int, default=10000)
-    parser.add_argument("--steps", type=int, default=3000, help="gradient steps of each CQL and BCQL run")
+def add_scale_arguments(
+    parser: Any, tasks: tuple[str, ...] = ("InvertedPendulum-v5:medium",), steps: int = 2000, episodes: int = 5
+) -> None:
+    """The options of a benchmark that runs one experiment of ``sb3_bcql.reproduce``: its tasks, data, budget,
+    evaluation, and the tag of its results file."""
+    parser.add_argument("--tasks", nargs="+", default=list(tasks), help="ENV:LEVEL pairs, e.g. Hopper-v5:medium")
+    parser.add_argument("--data-steps", type=int, default=10_000, help="steps of each built dataset")
+    parser.add_argument("--sac-steps", type=int, default=10_000, help="SAC steps of the behaviour learner")
+    parser.add_argument("--steps", type=int, default=steps, help="gradient steps of each CQL and BCQL")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--episodes", type=int, default=10, help="evaluation episodes per seed (and perturbation)")
+    parser.add_argument("--episodes", type=int, default=episodes, help="evaluation episodes per model and case")
+    parser.add_argument("--generator-steps", type=int, default=1000, help="K, BCQL's generator steps")
+    parser.add_argument("--hidden", type=int, nargs="+", default=[64, 64], help="hidden layers of every network")
+    parser.add_argument("--tag", default="", help="suffix of the results files")
 
 
-def small_task_dataset(args) -> str:  # type: ignore[no-untyped-def]
-    """Point Minari at ``_work/minari``, build the task's dataset there if it is missing, return its id."""
+def bench_scale(args: Any, experiment: str, **fields: Any) -> Any:
+    """The cpu scale of ``sb3_bcql.reproduce`` with the benchmark's options, running ``experiment`` only."""
+    from sb3_bcql.reproduce import SCALES
+
+    settings = dict(
+        name=f"bench-{experiment}", tasks=tuple(tuple(task.split(":")) for task in args.tasks),
+        seeds=tuple(args.seeds), steps=args.steps, reference_steps=args.steps, generator_steps=args.generator_steps,
+        episodes=args.episodes, eval_every=None, data_steps=args.data_steps, sac_steps=args.sac_steps,
+        net_arch=tuple(args.hidden), namespace=f"bench-sac{args.sac_steps // 1000}k-data{args.data_steps // 1000}k",
+        experiments=(experiment,),
+    )  # fmt: skip
+    return dataclasses.replace(SCALES["cpu"], **{**settings, **fields})
+
+
+def results_name(base: str, args: Any) -> str:
+    """``<base>[_<env>_<level> where one task][_<tag>]``: the results files' name."""
+    from sb3_bcql.datasets import env_short_name
+
+    name = base
+    if len(args.tasks) == 1:
+        env_id, level = args.tasks[0].split(":")
+        name += f"_{env_short_name(env_id)}_{level}"
+    return name + (f"_{args.tag}" if args.tag else "")
+
+
+def run_experiment(name: str, scale: Any, intro: list[str]) -> pathlib.Path:
+    """Run the jobs of ``scale``'s one experiment (datasets and job results under ``_work/``, in a folder of these
+    settings: a rerun with the same options continues), then write its report section as ``results/<name>.md``
+    (and its plot, if it has one, as ``results/<name>.png``)."""
     os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
-    import minari
+    import torch as th
 
-    from sb3_bcql.datasets import build_datasets
-    from sb3_bcql.datasets.builder import default_dataset_id
+    from sb3_bcql.reproduce import run_jobs
+    from sb3_bcql.reproduce.report import SECTIONS, load_results
 
-    dataset = default_dataset_id(args.env, args.level)
-    if dataset not in minari.list_local_datasets():
-        build_datasets(args.env, [args.level], n_steps=args.data_steps, sac_timesteps=args.sac_steps, progress=False)
-    return dataset
+    th.set_num_threads(2)
+    settings = hashlib.sha1(json.dumps(dataclasses.asdict(scale), sort_keys=True).encode()).hexdigest()[:8]
+    folder = WORK / "reproduce" / f"{name}-{settings}"
+    run_jobs(scale, folder, log=lambda line: print(line, flush=True))
+    records, _ = load_results(scale, folder)
+    (experiment,) = scale.experiments
+    lines, claims = SECTIONS[experiment](scale, list(records.values()), RESULTS, plot=f"{name}.png")
+    hours = sum(record["seconds"] for record in records.values()) / 3600
+    markdown = [
+        *intro,
+        "",
+        f"Tasks {', '.join(scale.task_names)} (datasets `{scale.namespace}/...`: {scale.data_steps} steps, a "
+        f"{scale.sac_steps}-step SAC behaviour learner); seeds {list(scale.seeds)}; {scale.steps} gradient steps per "
+        f"model, nets {'x'.join(map(str, scale.net_arch))}, batch {scale.batch_size}; {scale.episodes} evaluation "
+        f"episodes. Job results: `{folder.relative_to(WORK.parent)}/`; compute {hours:.2f} h.",
+        "",
+        *claims,
+        "",
+        *lines,
+    ]
+    path = write_results(name, "\n".join(markdown), {"scale": dataclasses.asdict(scale), "records": records})
+    print(path.read_text())
+    return path
 
 
 #: the tasks of the two-task benchmarks (fine-tuning, attacks): env id → (dataset steps, SAC steps of the

@@ -1,14 +1,18 @@
-"""``python -m sb3_bcql.reproduce`` at the tiny scale: every job, the report and its sections, --list/--job/--report."""
+"""``python -m sb3_bcql.reproduce`` at the tiny scale: every job, the report and its sections, --list/--job/--report,
+the models the jobs share, a folder of other settings refused."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
 
-from sb3_bcql.reproduce import SCALES, jobs
+from sb3_bcql.reproduce import SCALES, jobs, run_jobs
 from sb3_bcql.reproduce.__main__ import main
+from sb3_bcql.reproduce.jobs import Job, ResultsFolderError
 from sb3_bcql.reproduce.report import interval_estimates, iqm, verdict
 
 TINY = SCALES["tiny"]
@@ -28,14 +32,62 @@ def test_the_tiny_report_runs_end_to_end_and_holds_every_section(finished):
         "## Table 1",
         "## Table 2",
         "## Table 3",
+        "## Robustness under random perturbations",
         "## Robustness under observation attacks",
     ):
         assert section in report
     assert f"{len(jobs(TINY))} of {len(jobs(TINY))} jobs finished" in report
-    assert report.count("- **") == 5  # a verdict per claim
-    assert "not judged" not in report and (finished / "attacks.png").stat().st_size > 0
+    assert report.count("- **") == 6  # a verdict per claim
+    assert "not judged" not in report
+    for plot in ("learning.png", "robustness.png", "attacks.png"):
+        assert (finished / plot).stat().st_size > 0 and f"]({plot})" in report
     record = json.loads(jobs(TINY)[1].path(finished).read_text())  # main, BCQL
     assert record["variant"] == "bcql" and np.isfinite(record["score"]) and record["diagnostics"]["kl"] >= 0
+    assert [step for step, _ in record["curve"]] == [15, 30] and record["curve"][-1][1] == record["score"]
+
+
+def _score(results, experiment, variant, seed=0):
+    return json.loads(Job(experiment, "InvertedPendulum-v5", "random", variant, seed).path(results).read_text())
+
+
+def test_the_jobs_share_models_and_give_the_same_results_in_any_order(finished, tmp_path):
+    # lambda 0 is the main CQL and lambda 1 the main BCQL: the lambda jobs reused the main jobs' saved models
+    assert _score(finished, "lambda", "lambda0")["score"] == _score(finished, "main", "cql")["score"]
+    assert _score(finished, "lambda", "lambda1")["score"] == _score(finished, "main", "bcql")["score"]
+    # a lambda job run alone, in a fresh folder, trains the models it needs itself and gets the same result
+    alone = Job("lambda", "InvertedPendulum-v5", "random", "lambda0.5", 1)
+    run_jobs(TINY, tmp_path, [alone])
+    assert (tmp_path / "models").is_dir() and not (tmp_path / "main").exists()
+    assert json.loads(alone.path(tmp_path).read_text())["score"] == _score(finished, "lambda", "lambda0.5", 1)["score"]
+    # and so does an attack job, whose models (CQL, BCQL, the attacker) all come from elsewhere
+    shutil.rmtree(tmp_path / "models")
+    attack = Job("attacks", "InvertedPendulum-v5", "random", "cql-bcql", 0)
+    run_jobs(TINY, tmp_path, [attack])
+    assert json.loads(attack.path(tmp_path).read_text())["scores"] == _score(finished, "attacks", "cql-bcql")["scores"]
+    # a main BCQL job that finds its model saved (by a lambda job, say) loads it: the same diagnostics
+    loaded = tmp_path / "loaded"
+    shutil.copytree(finished / "models", loaded / "models")
+    bcql = Job("main", "InvertedPendulum-v5", "random", "bcql", 0)
+    run_jobs(TINY, loaded, [bcql])
+    assert json.loads(bcql.path(loaded).read_text())["diagnostics"] == _score(finished, "main", "bcql")["diagnostics"]
+
+
+def test_a_results_folder_of_other_settings_is_refused(finished, tmp_path, capsys):
+    other = dataclasses.replace(TINY, steps=31)
+    before = sorted(path.name for path in finished.iterdir())
+    with pytest.raises(ResultsFolderError, match=r"steps differ.*another --out"):
+        run_jobs(other, finished)
+    assert sorted(path.name for path in finished.iterdir()) == before  # nothing written
+    stale = tmp_path / "stale"
+    stale.mkdir()
+    settings = json.loads((finished / "scale.json").read_text())
+    (stale / "scale.json").write_text(json.dumps({**settings, "episodes": 7}))
+    with pytest.raises(SystemExit, match=r"error: The results folder .*\(episodes differ"):
+        main(["--scale", "tiny", "--out", str(stale)])
+    # --experiments selects a part of the same settings: the same folder serves
+    main(["--scale", "tiny", "--out", str(finished), "--experiments", "lambda", "--list"])
+    listed = capsys.readouterr().out.strip().splitlines()
+    assert len(listed) == len(TINY.lambdas) * len(TINY.seeds) and all("lambda/" in line for line in listed)
 
 
 def test_list_job_and_report(finished, capsys):

@@ -2,28 +2,39 @@
 
     python -m sb3_bcql.reproduce --scale tiny                 # every job, then the report (seconds)
     python -m sb3_bcql.reproduce --scale cpu --out results/cpu
+    python -m sb3_bcql.reproduce --scale cpu --experiments main lambda   # some experiments only
     python -m sb3_bcql.reproduce --scale paper --list         # the jobs, one per line, numbered
     python -m sb3_bcql.reproduce --scale paper --prepare      # build the datasets once, before spreading jobs
     python -m sb3_bcql.reproduce --scale paper --job 17       # one job (e.g. $SLURM_ARRAY_TASK_ID)
     python -m sb3_bcql.reproduce --scale paper --report       # merge whatever has finished into the report
 
-Every job writes ``<out>/<experiment>/<task>/<variant>/seed<k>.json``; a job whose file exists is skipped.
+Every job writes ``<out>/<experiment>/<task>/<variant>/seed<k>.json``; a job whose file exists is skipped. The
+models the jobs share are saved under ``<out>/models/``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 import sys
 
-from sb3_bcql.reproduce.jobs import SCALES, jobs, prepare, run_job
+from sb3_bcql.reproduce.jobs import ResultsFolderError, check_results_folder, jobs, prepare, run_jobs
 from sb3_bcql.reproduce.report import write_report
+from sb3_bcql.reproduce.scales import EXPERIMENTS, SCALES
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m sb3_bcql.reproduce", description=__doc__.splitlines()[0])
     parser.add_argument("--scale", choices=sorted(SCALES), default="tiny")
     parser.add_argument("--out", default=None, help="the results folder (default: reproduce-<scale>)")
+    parser.add_argument(
+        "--experiments",
+        nargs="+",
+        choices=EXPERIMENTS,
+        default=None,
+        help="run and report only these (the job numbers of --list and --job follow the selection)",
+    )
     what = parser.add_mutually_exclusive_group()
     what.add_argument("--list", action="store_true", help="list the jobs and whether each has finished")
     what.add_argument("--job", type=int, default=None, help="run only the job of this number (see --list)")
@@ -31,7 +42,13 @@ def main(argv: list[str] | None = None) -> None:
     what.add_argument("--report", action="store_true", help="write the report from the finished jobs only")
     args = parser.parse_args(argv)
     scale = SCALES[args.scale]
+    if args.experiments:
+        scale = dataclasses.replace(scale, experiments=tuple(e for e in EXPERIMENTS if e in args.experiments))
     results = pathlib.Path(args.out or f"reproduce-{scale.name}")
+    try:
+        check_results_folder(scale, results, record=False)  # before any work
+    except ResultsFolderError as error:
+        sys.exit(f"error: {error}")
     every = jobs(scale)
     if args.list:
         for number, job in enumerate(every):
@@ -44,19 +61,11 @@ def main(argv: list[str] | None = None) -> None:
     if args.job is not None:
         if not 0 <= args.job < len(every):
             sys.exit(f"error: --job must be in 0..{len(every) - 1} at the {scale.name} scale (see --list)")
-        selected = [every[args.job]]
-    elif args.report:
-        selected = []
-    else:
-        selected = every
-    for job in selected:
-        if job.path(results).is_file():
-            print(f"skip {job.name} (done)")
-            continue
-        record = run_job(scale, job, results)
-        print(f"done {job.name} in {record['seconds']:.0f} s")
-    if args.job is None:
-        print(f"report: {write_report(scale, results)}")
+        run_jobs(scale, results, [every[args.job]])
+        return
+    if not args.report:
+        run_jobs(scale, results)
+    print(f"report: {write_report(scale, results)}")
 
 
 if __name__ == "__main__":

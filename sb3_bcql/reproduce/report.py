@@ -3,10 +3,13 @@
 Scores are D4RL-normalised. Each table gives the mean ± std over seeds per task; the aggregates over tasks and
 seeds are the interquartile mean (IQM) and the mean with 95% stratified-bootstrap confidence intervals, as Agarwal et
 al. ("Deep RL at the Edge of the Statistical Precipice", NeurIPS 2021) recommend and their ``rliable`` library
-computes (computed here with NumPy: rliable's release imports ``arch``, which fails with pandas 3). A
-claim "holds"
-when the intervals of the two sides do not overlap in its favour, "does not hold" when they do not overlap
+computes (computed here with NumPy: rliable's release imports ``arch``, which fails with pandas 3). A claim
+"holds" when the intervals of the two sides do not overlap in its favour, "does not hold" when they do not overlap
 against it, and is "not resolved at this scale" when they overlap.
+
+Each experiment has a section function, ``(scale, its records, the folder of its plot, the plot's file name)`` →
+``(markdown lines, a verdict line per claim)`` (:data:`SECTIONS`); :func:`write_report` puts them
+together, and a benchmark of one experiment writes its section alone.
 """
 
 from __future__ import annotations
@@ -18,16 +21,20 @@ from typing import Any
 
 import numpy as np
 
-from sb3_bcql.reproduce.jobs import Scale, jobs
+from sb3_bcql.reproduce.jobs import check_results_folder, jobs
+from sb3_bcql.reproduce.scales import Scale
 
 #: bootstrap replications of the confidence intervals
 BOOTSTRAP_REPS = 2000
 #: an aggregate and its interval: (point, low, high)
 Estimate = tuple[float, float, float]
+#: what a section function returns: its markdown lines, and one verdict line per claim
+Section = tuple[list[str], list[str]]
 
 
 def load_results(scale: Scale, results: pathlib.Path) -> tuple[dict[str, dict[str, Any]], list[str]]:
     """The records of the finished jobs of ``scale`` by job name, and the names of the missing ones."""
+    check_results_folder(scale, results, record=False)
     found, missing = {}, []
     for job in jobs(scale):
         path = job.path(results)
@@ -95,35 +102,52 @@ def _matrix(by_task_seed: dict[tuple[str, int], float], tasks: list[str], seeds:
     return np.array([[by_task_seed[(task, seed)] for task in tasks] for seed in seeds], dtype=np.float64)
 
 
-def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
-    """Write ``<results>/report.md`` (and its plots) from the finished jobs; return its path."""
-    records, missing = load_results(scale, results)
-    tasks = [f"{env_id}-{level}" for env_id, level in scale.tasks]
-    seeds = list(scale.seeds)
-    lines = [
-        f"# The paper's claims at the `{scale.name}` scale",
-        "",
-        f"{len(records)} of {len(records) + len(missing)} jobs finished"
-        + (f" (missing: {', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''})" if missing else "")
-        + f". Tasks: {', '.join(tasks)}; seeds {seeds}; {scale.steps} gradient steps per model, nets "
-        f"{'x'.join(map(str, scale.net_arch))}, {scale.episodes} evaluation episodes. Scores are D4RL-normalised; "
-        f"aggregates are over tasks and seeds, with 95% stratified-bootstrap intervals ({BOOTSTRAP_REPS} "
-        "replications).",
-        "",
-    ]
-    claims: list[str] = []
-    by_kind: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for record in records.values():
-        by_kind[record["experiment"]].append(record)
+def _pyplot() -> Any:
+    try:
+        import matplotlib
+    except ImportError:
+        raise ImportError("The report's plots need matplotlib: pip install 'sb3_bcql[reproduce]'.") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
 
-    # --- Table 1
-    lines += ["## Table 1: BCQL against CQL", "", "| task | CQL | BCQL |", "|---|---|---|"]
-    main = {(r["variant"], f"{r['env_id']}-{r['level']}", r["seed"]): r["score"] for r in by_kind["main"]}
+    return plt
+
+
+def _save_figure(fig: Any, folder: pathlib.Path, name: str, caption: str) -> list[str]:
+    fig.tight_layout()
+    folder.mkdir(parents=True, exist_ok=True)
+    fig.savefig(folder / name, dpi=100)
+    _pyplot().close(fig)
+    return ["", f"![{caption}]({name})"]
+
+
+def _difference_claim(claim: str, differences: list[float]) -> str:
+    """``claim`` judged by the 95% bootstrap interval of the mean of the paired ``differences`` (BCQL - CQL)."""
+    if not differences:
+        return f"- **{claim}**: not judged (jobs missing)."
+    rng = np.random.default_rng(0)
+    diffs = np.asarray(differences)
+    means = rng.choice(diffs, size=(BOOTSTRAP_REPS, len(diffs))).mean(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    result = (
+        "holds" if low > 0 else "does not hold" if high < 0 else "not resolved at this scale (0 is in the interval)"
+    )
+    return f"- **{claim}**: {result} (BCQL - CQL: {diffs.mean():+.1f} [{low:+.1f}, {high:+.1f}])."
+
+
+def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
+    """Table 1: CQL and BCQL per task, the aggregates with intervals, the learning curves."""
+    tasks, seeds = scale.task_names, list(scale.seeds)
+    lines = ["## Table 1: BCQL against CQL", "", "| task | CQL | BCQL |", "|---|---|---|"]
+    claims = []
+    main = {(r["variant"], f"{r['env_id']}-{r['level']}", r["seed"]): r for r in records}
     for task in tasks:
-        cells = [_mean_std([main[(a, task, s)] for s in seeds if (a, task, s) in main]) for a in ("cql", "bcql")]
+        cells = [
+            _mean_std([main[(a, task, s)]["score"] for s in seeds if (a, task, s) in main]) for a in ("cql", "bcql")
+        ]
         lines.append(f"| {task} | {cells[0]} | {cells[1]} |")
     matrices = {
-        algo: _matrix({(t, s): v for (a, t, s), v in main.items() if a == algo}, tasks, seeds)
+        algo: _matrix({(t, s): r["score"] for (a, t, s), r in main.items() if a == algo}, tasks, seeds)
         for algo in ("cql", "bcql")
     }
     if all(m is not None for m in matrices.values()):
@@ -137,22 +161,38 @@ def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
         )
     else:
         claims.append("- **BCQL scores above CQL** (paper Table 1): not judged (jobs missing).")
-    lines.append("")
+    if records:
+        plt = _pyplot()
+        fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.5), squeeze=False)
+        for ax, task in zip(axes[0], tasks):
+            for algo in ("cql", "bcql"):
+                curves = [main[(algo, task, s)]["curve"] for s in seeds if (algo, task, s) in main]
+                if not curves or len({len(c) for c in curves}) != 1:
+                    continue
+                steps = [point[0] for point in curves[0]]
+                values = np.array([[point[1] for point in curve] for curve in curves])
+                ax.plot(steps, values.mean(0), marker="o", label=algo.upper())
+                ax.fill_between(steps, values.mean(0) - values.std(0), values.mean(0) + values.std(0), alpha=0.2)
+            ax.set(title=task, xlabel="gradient steps", ylabel="normalised score")
+            ax.grid(alpha=0.3)
+            ax.legend()
+        lines += _save_figure(fig, folder, plot or "learning.png", "normalised score along training, mean ± std")
+    return [*lines, ""], claims
 
-    # --- Table 2
-    lines += [
+
+def beta_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
+    """Table 2: per task and beta_G, the KL to the data and the reference policy's entropy."""
+    lines = [
         "## Table 2: beta_G, the boundary states' distance and the reference policy's uncertainty",
         "",
-        "| task | beta_G | KL to the data | reference entropy on boundary states | on data states |",
-        "|---|---|---|---|---|",
+        "| task | beta_G | KL to the data | reference entropy on boundary states | on data states | mean distance |",
+        "|---|---|---|---|---|---|",
     ]
     monotone, uncertain = [], []
-    for task in tasks:
+    for task in scale.task_names:
         kls = []
         for beta in scale.betas:
-            rows = [
-                r["diagnostics"] for r in by_kind["beta"] if f"{r['env_id']}-{r['level']}" == task and r["beta"] == beta
-            ]
+            rows = [r["diagnostics"] for r in records if f"{r['env_id']}-{r['level']}" == task and r["beta"] == beta]
             if not rows:
                 continue
             kl = [row["kl"] for row in rows]
@@ -162,34 +202,35 @@ def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
             uncertain.append(np.mean(generated) > np.mean(data))
             lines.append(
                 f"| {task} | {beta:g} | {np.mean(kl):.3f} ± {np.std(kl):.3f} | {_mean_std(generated, 3)} | "
-                f"{_mean_std(data, 3)} |"
+                f"{_mean_std(data, 3)} | {_mean_std([row['mean_distance'] for row in rows], 3)} |"
             )
         if len(kls) == len(scale.betas):
             monotone.append(bool(np.all(np.diff(kls) > 0)))
-    claims.append(
+    claims = [
         "- **A larger beta_G moves the boundary states further from the data** (paper Table 2): "
         + (
             "not judged (jobs missing)."
             if not monotone
             else f"{'holds' if all(monotone) else 'does not hold'} (the KL grows with beta_G on "
             f"{sum(monotone)} of {len(monotone)} tasks)."
-        )
-    )
-    claims.append(
+        ),
         "- **The reference policy is less certain on boundary states than on data states** (paper Sec. 4.1, Fig. 5): "
         + (
             "not judged (jobs missing)."
             if not uncertain
             else f"{'holds' if all(uncertain) else 'does not hold'} (higher entropy on {sum(uncertain)} of "
             f"{len(uncertain)} task and beta_G pairs)."
-        )
-    )
-    lines.append("")
+        ),
+    ]
+    return [*lines, ""], claims
 
-    # --- Table 3
-    lines += ["## Table 3: lambda", "", "| task | " + " | ".join(f"lambda {x:g}" for x in scale.lambdas) + " |"]
+
+def lambda_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
+    """Table 3: BCQL's score per lambda, the aggregates with intervals."""
+    tasks, seeds = scale.task_names, list(scale.seeds)
+    lines = ["## Table 3: lambda", "", "| task | " + " | ".join(f"lambda {x:g}" for x in scale.lambdas) + " |"]
     lines.append("|---|" + "---|" * len(scale.lambdas))
-    sweep = {(r["lambda"], f"{r['env_id']}-{r['level']}", r["seed"]): r["score"] for r in by_kind["lambda"]}
+    sweep = {(r["lambda"], f"{r['env_id']}-{r['level']}", r["seed"]): r["score"] for r in records}
     for task in tasks:
         cells = [_mean_std([sweep[(x, task, s)] for s in seeds if (x, task, s) in sweep]) for x in scale.lambdas]
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
@@ -198,88 +239,136 @@ def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
         for x in scale.lambdas
     }
     positive = [x for x in scale.lambdas if x > 0]
+    claim = "- **The boundary term helps (lambda > 0 beats lambda = 0)** (paper Table 3): "
     if 0.0 in scale.lambdas and positive and all(m is not None for m in lambda_matrices.values()):
         estimates = interval_estimates(lambda_matrices)  # type: ignore[arg-type]
         lines += ["", "| aggregate | " + " | ".join(estimates) + " |", "|---|" + "---|" * len(estimates)]
         for name in ("IQM", "mean"):
             lines.append(f"| {name} | " + " | ".join(_interval(e[name]) for e in estimates.values()) + " |")
         best = max(positive, key=lambda x: estimates[f"lambda {x:g}"]["IQM"][0])
-        claims.append(
-            f"- **The boundary term helps (lambda > 0 beats lambda = 0)** (paper Table 3): the best lambda, {best:g}, "
-            f"against 0: {verdict(estimates[f'lambda {best:g}']['IQM'], estimates['lambda 0']['IQM'])}."
+        claim += (
+            f"the best lambda, {best:g}, against 0: "
+            f"{verdict(estimates[f'lambda {best:g}']['IQM'], estimates['lambda 0']['IQM'])}."
         )
     else:
-        claims.append("- **The boundary term helps (lambda > 0 beats lambda = 0)** (paper Table 3): not judged.")
-    lines.append("")
-
-    # --- attacks
-    lines += _attack_section(by_kind["attacks"], tasks, results, claims)
-
-    lines[4:4] = ["## The claims", "", *claims, ""]  # after the title and the description
-    path = results / "report.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+        claim += "not judged (jobs missing)."
+    return [*lines, ""], [claim]
 
 
-def _attack_section(
-    records: list[dict[str, Any]], tasks: list[str], results: pathlib.Path, claims: list[str]
-) -> list[str]:
-    try:
-        import matplotlib
-    except ImportError:
-        raise ImportError("The report's plots need matplotlib: pip install 'sb3_bcql[reproduce]'.") from None
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def _sweep_section(
+    records: list[dict],
+    tasks: list[str],
+    heading: list[str],
+    claim: str,
+    folder: pathlib.Path,
+    plot: str,
+    columns: tuple[str, str],
+) -> Section:
+    """A perturbation sweep's section: ``heading``, a row (task, kind, strength, CQL, BCQL) per point, the plot,
+    and ``claim`` judged on the paired BCQL - CQL differences at strengths above 0; ``columns``: the names of
+    the kind and strength columns. The records' perturbation
+    names are those of :func:`~sb3_bcql.common.attacks.sweep_curves` (``"none"`` and ``"<kind> <strength>"``)."""
     from sb3_bcql.common.attacks import sweep_curves
 
-    lines = [
-        "## Robustness under observation attacks",
-        "",
-        "RORL's attacks (one shared attacker, a CQL of its own seed, judges both models), epsilon in dataset "
-        "standard deviations.",
-        "",
-        "| task | attack | epsilon | CQL | BCQL |",
-        "|---|---|---|---|---|",
-    ]
+    kind_column, xlabel = columns
+    lines = [*heading, "", f"| task | {kind_column} | {xlabel} | CQL | BCQL |", "|---|---|---|---|---|"]
+    differences: list[float] = []
     if not records:
-        claims.append("- **BCQL is more robust than CQL under observation attacks**: not judged (jobs missing).")
-        return [*lines, ""]
-    differences = []
+        return [*lines, ""], [_difference_claim(claim, [])]
+    plt = _pyplot()
     fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.8), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         mine = [r["scores"] for r in records if f"{r['env_id']}-{r['level']}" == task]
         if not mine:
             continue
-        for attack, points in sweep_curves(list(mine[0]["cql"])).items():
+        for kind, points in sweep_curves(list(mine[0]["cql"])).items():
             for model, style in (("cql", "-"), ("bcql", "--")):
                 ax.plot(
-                    [e for e, _ in points],
-                    [np.mean([m[model][name] for m in mine]) for _, name in points],
+                    [strength for strength, _ in points],
+                    [np.mean([m[model][label] for m in mine]) for _, label in points],
                     style,
                     marker="o",
-                    label=f"{model.upper()} {attack}",
+                    label=f"{model.upper()} {kind}",
                 )
-            for epsilon, name in points:
-                cql, bcql = ([m[model][name] for m in mine] for model in ("cql", "bcql"))
-                lines.append(f"| {task} | {attack} | {epsilon:g} | {_mean_std(cql)} | {_mean_std(bcql)} |")
-                if epsilon > 0:
+            for strength, label in points:
+                cql, bcql = ([m[model][label] for m in mine] for model in ("cql", "bcql"))
+                lines.append(f"| {task} | {kind} | {strength:g} | {_mean_std(cql)} | {_mean_std(bcql)} |")
+                if strength > 0:
                     differences += [b - c for b, c in zip(bcql, cql)]
-        ax.set(title=task, xlabel="epsilon", ylabel="normalised score")
+        ax.set(title=task, xlabel=xlabel, ylabel="normalised score")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(results / "attacks.png", dpi=100)
-    lines += ["", "![normalised score against epsilon](attacks.png)", ""]
-    rng = np.random.default_rng(0)
-    diffs = np.asarray(differences)
-    means = rng.choice(diffs, size=(BOOTSTRAP_REPS, len(diffs))).mean(axis=1)
-    low, high = np.percentile(means, [2.5, 97.5])
-    result = (
-        "holds" if low > 0 else "does not hold" if high < 0 else "not resolved at this scale (0 is in the interval)"
+    lines += _save_figure(fig, folder, plot, f"normalised score against {xlabel}")
+    return [*lines, ""], [_difference_claim(claim, differences)]
+
+
+def robustness_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
+    """CQL and BCQL under observation noise, initial-state noise and pushes."""
+    heading = [
+        "## Robustness under random perturbations",
+        "",
+        "Observation noise in dataset standard deviations (`obs`), initial `qpos`/`qvel` noise (`init`), random "
+        "velocity pushes with probability 0.05 per step (`push`).",
+    ]
+    claim = "BCQL is more robust than CQL under random perturbations (over kinds, strengths > 0, tasks and seeds)"
+    return _sweep_section(
+        records, scale.task_names, heading, claim, folder, plot or "robustness.png", ("perturbation", "strength")
     )
-    claims.append(
-        f"- **BCQL is more robust than CQL under observation attacks** (the paper's motivation, Sec. 1): {result} "
-        f"(BCQL - CQL over attacks, epsilon > 0, tasks and seeds: {diffs.mean():+.1f} [{low:+.1f}, {high:+.1f}])."
+
+
+def attacks_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
+    """CQL and BCQL under RORL's attacks across epsilon."""
+    heading = [
+        "## Robustness under observation attacks",
+        "",
+        "RORL's attacks (one shared attacker, a CQL of its own seed, judges both models), epsilon in dataset "
+        "standard deviations.",
+    ]
+    claim = "BCQL is more robust than CQL under observation attacks (the paper's motivation, Sec. 1; over attacks, "
+    claim += "epsilon > 0, tasks and seeds)"
+    return _sweep_section(
+        records, scale.task_names, heading, claim, folder, plot or "attacks.png", ("attack", "epsilon")
     )
-    return lines
+
+
+#: each experiment's section of the report
+SECTIONS = {
+    "main": main_section,
+    "beta": beta_section,
+    "lambda": lambda_section,
+    "robustness": robustness_section,
+    "attacks": attacks_section,
+}
+#: the order of the sections in the report
+SECTION_ORDER = ("main", "beta", "lambda", "robustness", "attacks")
+
+
+def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
+    """Write ``<results>/report.md`` (and its plots) from the finished jobs; return its path."""
+    records, missing = load_results(scale, results)
+    lines = [
+        f"# The paper's claims at the `{scale.name}` scale",
+        "",
+        f"{len(records)} of {len(records) + len(missing)} jobs finished"
+        + (f" (missing: {', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''})" if missing else "")
+        + f". Tasks: {', '.join(scale.task_names)}; seeds {list(scale.seeds)}; {scale.steps} gradient steps per "
+        f"model, nets {'x'.join(map(str, scale.net_arch))}, {scale.episodes} evaluation episodes. Scores are "
+        f"D4RL-normalised; aggregates are over tasks and seeds, with 95% stratified-bootstrap intervals "
+        f"({BOOTSTRAP_REPS} replications).",
+        "",
+    ]
+    claims: list[str] = []
+    by_kind: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for record in records.values():
+        by_kind[record["experiment"]].append(record)
+    body = []
+    for experiment in SECTION_ORDER:
+        if experiment in scale.experiments:
+            section, verdicts = SECTIONS[experiment](scale, by_kind[experiment], results)
+            body += section
+            claims += verdicts
+    seconds = sum(record["seconds"] for record in records.values())
+    lines += ["## The claims", "", *claims, "", *body, f"Compute: {seconds / 3600:.2f} h over the finished jobs.", ""]
+    path = results / "report.md"
+    path.write_text("\n".join(lines))
+    return path

@@ -1,0 +1,208 @@
+"""What the experiments train and measure: the models they share, and one function per experiment.
+
+Models are trained by :func:`cql_model` and :func:`bcql_model` only, and saved under
+``<results>/models/<task>/`` with their learning curve. An experiment that needs a model loads it when it is
+there and trains (and saves) it otherwise: the same function with the same seed gives the same weights on a CPU,
+so a result does not depend on which job ran first, and the ``main`` jobs, listed first, save the models that the
+others reuse. Every function returns plain JSON-able data; :mod:`sb3_bcql.reproduce.jobs` writes it.
+
+- ``main`` (paper Table 1): CQL and BCQL (lambda 1, beta_G 1, the CQL of the same seed as the reference): the
+  normalised score along training, and BCQL's boundary diagnostics;
+- ``lambda`` (Table 3): BCQL's normalised score for a ``boundary_weight`` (0 is CQL exactly, so CQL's score);
+- ``beta`` (Table 2): the generator alone, fitted with that reference for a ``beta_G``: the KL divergence of the
+  boundary states from the data, the reference policy's entropy on them and on data states;
+- ``robustness``: CQL and BCQL under random observation noise, initial-state noise and velocity pushes;
+- ``attacks``: CQL and BCQL under RORL's attacks (random, action-diff, min-Q) across epsilon, one shared attacker
+  (a CQL of its own seed) judging both.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import pathlib
+from typing import Any
+
+from sb3_bcql.reproduce.scales import Scale, dataset_id
+
+#: the seed of the shared attacker is the job's seed plus this
+ATTACKER_SEED_OFFSET = 1000
+#: a learning curve: ``[(gradient steps, normalised score), ...]``
+Curve = list[tuple[int, float]]
+
+
+def model_settings(scale: Scale, env_id: str, level: str, seed: int) -> dict[str, Any]:
+    """The keyword arguments every CQL and BCQL of the scale takes."""
+    return {
+        "dataset": dataset_id(scale, env_id, level),
+        "seed": seed,
+        "batch_size": scale.batch_size,
+        "policy_kwargs": {"net_arch": list(scale.net_arch)},
+    }
+
+
+def normalized_score(model: Any, scale: Scale, seed: int) -> float:
+    """The mean D4RL-normalised score of ``scale.episodes`` episodes, the first reset seeded with ``seed``."""
+    from sb3_bcql import evaluate_normalized
+
+    return float(evaluate_normalized(model, n_eval_episodes=scale.episodes, seed=seed).mean_normalized)
+
+
+def train_with_curve(model: Any, scale: Scale, steps: int, seed: int) -> Curve:
+    """Train ``model`` for ``steps`` gradient steps, evaluating every ``scale.eval_every`` steps and at the end."""
+    every = scale.eval_every or steps
+    curve: Curve = []
+    while model.num_timesteps < steps:
+        model.learn(min(every, steps - model.num_timesteps), reset_num_timesteps=False)
+        curve.append((int(model.num_timesteps), normalized_score(model, scale, seed)))
+    return curve
+
+
+def _saved_model(cls: type, path: pathlib.Path, dataset: str, train: Any) -> tuple[Any, Curve]:
+    """The model saved at ``path`` (with its dataset attached) and its curve, or ``train()``'s, saved there."""
+    curve_path = path.with_suffix(".curve.json")
+    if path.is_file() and curve_path.is_file():
+        return cls.load(path, dataset=dataset), [tuple(point) for point in json.loads(curve_path.read_text())]
+    model, curve = train()
+    model.save(path)  # atomic; then the curve, whose presence says the pair is complete
+    partial = curve_path.with_name(f".{curve_path.name}.{os.getpid()}.tmp")
+    partial.write_text(json.dumps(curve))
+    os.replace(partial, curve_path)
+    return model, curve
+
+
+def _model_path(results: pathlib.Path, env_id: str, level: str, name: str) -> pathlib.Path:
+    return results / "models" / f"{env_id}-{level}" / f"{name}.zip"
+
+
+def cql_model(
+    scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int, steps: int | None = None
+) -> tuple[Any, Curve]:
+    """The CQL of ``seed`` trained ``steps`` (default ``scale.steps``) gradient steps, and its curve."""
+    from sb3_bcql import CQL
+
+    steps = scale.steps if steps is None else steps
+    settings = model_settings(scale, env_id, level, seed)
+
+    def train() -> tuple[Any, Curve]:
+        model = CQL("MlpPolicy", None, **settings)
+        return model, train_with_curve(model, scale, steps, seed)
+
+    path = _model_path(results, env_id, level, f"cql-steps{steps}-seed{seed}")
+    return _saved_model(CQL, path, settings["dataset"], train)
+
+
+def bcql_model(
+    scale: Scale,
+    results: pathlib.Path,
+    env_id: str,
+    level: str,
+    seed: int,
+    boundary_weight: float = 1.0,
+    beta: float = 1.0,
+    fit_only: bool = False,
+) -> tuple[Any, Curve]:
+    """The BCQL of ``seed`` (its reference: the CQL of ``seed`` trained ``scale.reference_steps`` steps), and its
+    curve. ``boundary_weight=0`` is CQL exactly (the same seed gives the same weights), so it is that CQL;
+    ``fit_only``: the generator fitted, no RL step taken, not saved (Table 2's runs)."""
+    from sb3_bcql import BCQL
+
+    if boundary_weight == 0 and not fit_only:
+        return cql_model(scale, results, env_id, level, seed)
+    reference, _ = cql_model(scale, results, env_id, level, seed, scale.reference_steps)
+    settings = model_settings(scale, env_id, level, seed)
+
+    def build() -> Any:
+        return BCQL(
+            "MlpPolicy", None, reference_policy=reference, boundary_weight=boundary_weight,
+            generator_kwargs={"entropy_weight": beta}, generator_steps=scale.generator_steps, **settings,
+        )  # fmt: skip
+
+    if fit_only:
+        model = build()
+        model.fit_boundary_generator()
+        return model, []
+
+    def train() -> tuple[Any, Curve]:
+        model = build()
+        return model, train_with_curve(model, scale, scale.steps, seed)
+
+    path = _model_path(results, env_id, level, f"bcql-lambda{boundary_weight:g}-beta{beta:g}-seed{seed}")
+    return _saved_model(BCQL, path, settings["dataset"], train)
+
+
+def run_main(scale: Scale, results: pathlib.Path, env_id: str, level: str, variant: str, seed: int) -> dict:
+    """Table 1: ``variant`` ``"cql"`` or ``"bcql"``: the final score, the curve, BCQL's boundary diagnostics."""
+    if variant == "cql":
+        model, curve = cql_model(scale, results, env_id, level, seed)
+        return {"score": curve[-1][1], "curve": curve}
+    model, curve = bcql_model(scale, results, env_id, level, seed)
+    diagnostics = model.boundary_diagnostics(n_states=scale.diagnostic_states)
+    return {"score": curve[-1][1], "curve": curve, "diagnostics": diagnostics}
+
+
+def run_lambda(scale: Scale, results: pathlib.Path, env_id: str, level: str, boundary_weight: float, seed: int) -> dict:
+    """Table 3: BCQL's final score with ``boundary_weight`` (beta_G 1)."""
+    _, curve = bcql_model(scale, results, env_id, level, seed, boundary_weight=boundary_weight)
+    return {"lambda": boundary_weight, "score": curve[-1][1]}
+
+
+def run_beta(scale: Scale, results: pathlib.Path, env_id: str, level: str, beta: float, seed: int) -> dict:
+    """Table 2: the boundary diagnostics of the generator fitted with ``beta_G = beta``."""
+    model, _ = bcql_model(scale, results, env_id, level, seed, beta=beta, fit_only=True)
+    return {"beta": beta, "diagnostics": model.boundary_diagnostics(n_states=scale.diagnostic_states)}
+
+
+def random_perturbations(scale: Scale, std: Any, seed: int) -> dict[str, Any]:
+    """``"none"`` (the unperturbed env) and ``"<kind> <strength>"`` for each kind (``obs``, ``init``, ``push``)
+    and non-zero strength of the scale."""
+    from sb3_bcql.wrappers import InitialStateNoise, ObservationNoise, RandomPush
+
+    kinds = {
+        "obs": (scale.obs_noise, lambda s: functools.partial(ObservationNoise, scale=s, std=std, seed=seed)),
+        "init": (scale.init_noise, lambda s: functools.partial(InitialStateNoise, qpos_scale=s, seed=seed)),
+        "push": (scale.pushes, lambda s: functools.partial(RandomPush, scale=s, probability=0.05, seed=seed)),
+    }
+    sweep: dict[str, Any] = {"none": None}
+    for kind, (strengths, make) in kinds.items():
+        sweep.update({f"{kind} {s:g}": make(s) for s in strengths if s > 0})
+    return sweep
+
+
+def _scores_under(models: dict[str, Any], env_id: str, perturbations: dict, scale: Scale, seed: int) -> dict:
+    """Model name → perturbation name → mean normalised score."""
+    from sb3_bcql import evaluate_robustness
+
+    scores = {}
+    for name, model in models.items():
+        result = evaluate_robustness(model, env_id, perturbations, n_eval_episodes=scale.episodes, seed=seed)
+        scores[name] = {perturbation: float(row.mean_normalized) for perturbation, row in result.rows.items()}
+    return scores
+
+
+def _main_models(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict[str, Any]:
+    return {
+        "cql": cql_model(scale, results, env_id, level, seed)[0],
+        "bcql": bcql_model(scale, results, env_id, level, seed)[0],
+    }
+
+
+def run_robustness(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict:
+    """The main CQL and BCQL under observation noise, initial-state noise and pushes."""
+    from sb3_bcql.wrappers import dataset_observation_std
+
+    models = _main_models(scale, results, env_id, level, seed)
+    std = dataset_observation_std(dataset_id(scale, env_id, level))
+    return {"scores": _scores_under(models, env_id, random_perturbations(scale, std, seed), scale, seed)}
+
+
+def run_attacks(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict:
+    """The main CQL and BCQL under RORL's attack sweep, one CQL of seed ``seed + 1000`` attacking both."""
+    from sb3_bcql.wrappers import attack_sweep, dataset_observation_std
+
+    models = _main_models(scale, results, env_id, level, seed)
+    attacker, _ = cql_model(scale, results, env_id, level, seed + ATTACKER_SEED_OFFSET)
+    std = dataset_observation_std(dataset_id(scale, env_id, level))
+    sweep = attack_sweep(epsilons=scale.epsilons, attacker=attacker, std=std, seed=seed, steps=scale.attack_steps)
+    return {"scores": _scores_under(models, env_id, sweep, scale, seed)}
