@@ -293,6 +293,13 @@ def test_zoo_fine_tunes_after_the_offline_phase(pendulum_random, tmp_path):
     assert model.num_timesteps == 200 and model.offline_fraction == 0.25
 
 
+def test_the_zoo_maps_log_interval_as_rl_zoo3_does():
+    from sb3_bcql.zoo.experiment import log_interval_kwargs
+
+    assert log_interval_kwargs(-1) == {} and log_interval_kwargs(0) == {}
+    assert log_interval_kwargs(-2) == {"log_interval": None} and log_interval_kwargs(7) == {"log_interval": 7}
+
+
 def test_the_logs_say_what_a_timestep_is(handmade, tmp_path):
     import csv
 

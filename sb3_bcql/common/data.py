@@ -151,6 +151,16 @@ def dataset_env_id(dataset: MinariDataset) -> str | None:
     return None if spec is None else spec.id
 
 
+def box_mismatch(mine: gym.Space, theirs: gym.Space) -> str | None:
+    """How the Box space ``theirs`` differs from ``mine``: ``"shape"`` (also where it is no Box), ``"bounds"``,
+    or ``None`` where they match (bounds compared with ``np.allclose``)."""
+    if not isinstance(theirs, spaces.Box) or mine.shape != theirs.shape:
+        return "shape"
+    if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):  # type: ignore[attr-defined]
+        return "bounds"
+    return None
+
+
 def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_space: gym.Space) -> None:
     """Refuse a dataset whose spaces the model cannot use, or that differ from the env's."""
     for name, space in (
@@ -166,13 +176,14 @@ def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_sp
         ("observation", dataset.observation_space, observation_space),
         ("action", dataset.action_space, action_space),
     ):
-        if not isinstance(theirs, spaces.Box) or mine.shape != theirs.shape:
+        mismatch = box_mismatch(mine, theirs)
+        if mismatch == "shape":
             raise DatasetError(
                 f"The {name} space of dataset '{dataset.id}' is {mine}, but the env's is {theirs}: "
                 f"their shapes differ. Use the env the dataset was recorded on "
                 f"({dataset_env_id(dataset) or 'unknown'}) or pass env=None to take it from the dataset."
             )
-        if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):
+        if mismatch == "bounds":
             raise DatasetError(
                 f"The {name} space bounds of dataset '{dataset.id}' ({mine}) differ from the env's ({theirs}). "
                 f"Use the env the dataset was recorded on ({dataset_env_id(dataset) or 'unknown'})."

@@ -46,6 +46,7 @@ from sb3_bcql.common.data import (
     DatasetError,
     DatasetLike,
     TransitionArrays,
+    box_mismatch,
     check_action_bounds,
     check_spaces,
     dataset_env_id,
@@ -605,8 +606,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             )
         for name, ours in (("observation", self.observation_space), ("action", self.action_space)):
             theirs = getattr(vec_env, f"{name}_space")
-            same = isinstance(theirs, spaces.Box) and theirs.shape == ours.shape  # type: ignore[union-attr]
-            if not (same and np.allclose(theirs.low, ours.low) and np.allclose(theirs.high, ours.high)):  # type: ignore[union-attr]
+            if box_mismatch(ours, theirs) is not None:  # type: ignore[arg-type]
                 vec_env.close()
                 raise DatasetError(
                     f"The env's {name} space {theirs} differs from the model's {ours} (the dataset's"

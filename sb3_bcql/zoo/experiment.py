@@ -85,6 +85,15 @@ class _NormalizedTrial:
         return getattr(self._trial, name)
 
 
+def log_interval_kwargs(log_interval: int) -> dict[str, Any]:
+    """``learn()``'s keyword for rl_zoo3's ``--log-interval``, as rl_zoo3 maps it: -1 (its default) the
+    algorithm's default, below -1 no logging (``None``), a positive value itself (0, which rl_zoo3 passes on and
+    which would divide by zero, is the default too)."""
+    if log_interval < -1:
+        return {"log_interval": None}
+    return {"log_interval": log_interval} if log_interval > 0 else {}
+
+
 class OfflineExperimentManager(ExperimentManager):
     """rl_zoo3's experiment manager for the offline algorithms (``cql``, ``bcql``).
 
@@ -158,9 +167,7 @@ class OfflineExperimentManager(ExperimentManager):
             return
         kwargs: dict[str, Any] = {"callback": self.callbacks} if self.callbacks else {}
         try:
-            model.learn(
-                self.n_timesteps, **kwargs, **({"log_interval": self.log_interval} if self.log_interval > 0 else {})
-            )
+            model.learn(self.n_timesteps, **kwargs, **log_interval_kwargs(self.log_interval))
             print(f"Fine-tuning online for {self.finetune_timesteps} env steps")
             model.finetune(model.env, self.finetune_timesteps, **kwargs, **self.finetune_kwargs)
         except KeyboardInterrupt:
