@@ -95,10 +95,10 @@ SCALES = {
     # two pendulum tasks on 2 CPU cores, in about two hours
     "cpu": Scale(
         "cpu", (("InvertedPendulum-v5", "medium"), ("InvertedDoublePendulum-v5", "medium")), (0, 1, 2),
-        steps=2000, reference_steps=2000, generator_steps=1000, episodes=5, eval_every=1000,
+        steps=4000, reference_steps=4000, generator_steps=1000, episodes=5, eval_every=2000,
         lambdas=(0.0, 0.5, 1.0, 1.5), betas=(0.2, 0.5, 1.0, 2.0), diagnostic_states=2048,
         epsilons=(0.0, 0.1, 0.2, 0.3), attack_steps=5, obs_noise=(0.0, 0.1, 0.3, 1.0),
-        init_noise=(0.0, 0.05, 0.1, 0.2), pushes=(0.0, 0.5, 1.0, 2.0), data_steps=20_000, sac_steps=20_000,
+        init_noise=(0.0, 0.05, 0.1, 0.2), pushes=(0.0, 0.5, 1.0, 2.0), data_steps=10_000, sac_steps=10_000,
         net_arch=(64, 64), batch_size=256, namespace="reproduce-cpu",
     ),
     # the paper's protocol: 12 D4RL-style tasks, 1M steps, 4 seeds (GPU-sized: 48+ GPU-hours)
