@@ -16,9 +16,6 @@ budget of a small CPU machine, not against the published scores.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import hashlib
-import json
 import os
 import pathlib
 import sys
@@ -27,7 +24,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from common import RESULTS, WORK, write_results  # noqa: E402
+from common import RESULTS, WORK, bench_scale, settings_folder, write_results  # noqa: E402
 
 
 class D3rlpyPolicy:
@@ -118,23 +115,19 @@ def main() -> None:
     from sb3_bcql.common.data import resolve_dataset
     from sb3_bcql.common.reference_scores import reference_scores
     from sb3_bcql.datasets import env_short_name
-    from sb3_bcql.reproduce import SCALES, jobs, prepare, run_jobs
+    from sb3_bcql.reproduce import jobs, prepare, run_jobs
     from sb3_bcql.reproduce.report import load_results
     from sb3_bcql.reproduce.scales import dataset_id
 
-    scale = dataclasses.replace(
-        SCALES["cpu"], name="bench-learning", tasks=((args.env, args.level),), seeds=tuple(args.seeds),
-        steps=args.steps, reference_steps=args.steps, generator_steps=args.generator_steps,
-        episodes=args.eval_episodes, eval_every=args.eval_every, data_steps=args.data_steps,
-        sac_steps=args.sac_steps, net_arch=tuple(args.hidden), namespace=f"cpu-sac{args.sac_steps // 1000}k",
-        experiments=("main",),
+    scale = bench_scale(
+        argparse.Namespace(**{**vars(args), "tasks": [f"{args.env}:{args.level}"], "episodes": args.eval_episodes}),
+        "main", name="bench-learning", eval_every=args.eval_every, namespace=f"cpu-sac{args.sac_steps // 1000}k",
     )  # fmt: skip
     prepare(scale)
     data_id = dataset_id(scale, args.env, args.level)
     dataset = resolve_dataset(data_id)
     ref = reference_scores(dataset)
-    settings = hashlib.sha1(json.dumps(dataclasses.asdict(scale), sort_keys=True).encode()).hexdigest()[:8]
-    folder = WORK / "reproduce" / f"learning-{settings}"
+    folder = settings_folder("learning", scale)
     ours = [job for job in jobs(scale) if job.variant in args.algos]
     run_jobs(scale, folder, ours, log=lambda line: print(line, flush=True))
     records, _ = load_results(scale, folder)

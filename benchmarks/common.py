@@ -104,6 +104,13 @@ def results_name(base: str, args: Any) -> str:
     return name + (f"_{args.tag}" if args.tag else "")
 
 
+def settings_folder(name: str, scale: Any) -> pathlib.Path:
+    """``_work/reproduce/<name>-<hash of the scale's settings>``: the job results of one benchmark's settings, so
+    that a rerun with the same options continues and other options start a folder of their own."""
+    settings = hashlib.sha1(json.dumps(dataclasses.asdict(scale), sort_keys=True).encode()).hexdigest()[:8]
+    return WORK / "reproduce" / f"{name}-{settings}"
+
+
 def run_experiment(name: str, scale: Any, intro: list[str]) -> pathlib.Path:
     """Run the jobs of ``scale``'s one experiment (datasets and job results under ``_work/``, in a folder of these
     settings: a rerun with the same options continues), then write its report section as ``results/<name>.md``
@@ -115,8 +122,7 @@ def run_experiment(name: str, scale: Any, intro: list[str]) -> pathlib.Path:
     from sb3_bcql.reproduce.report import SECTIONS, load_results
 
     th.set_num_threads(2)
-    settings = hashlib.sha1(json.dumps(dataclasses.asdict(scale), sort_keys=True).encode()).hexdigest()[:8]
-    folder = WORK / "reproduce" / f"{name}-{settings}"
+    folder = settings_folder(name, scale)
     run_jobs(scale, folder, log=lambda line: print(line, flush=True))
     records, _ = load_results(scale, folder)
     (experiment,) = scale.experiments

@@ -67,9 +67,12 @@ def test_the_jobs_share_models_and_give_the_same_results_in_any_order(finished, 
     # a main BCQL job that finds its model saved (by a lambda job, say) loads it: the same diagnostics
     loaded = tmp_path / "loaded"
     shutil.copytree(finished / "models", loaded / "models")
+    for reference in (loaded / "models").rglob("cql-*"):
+        reference.unlink()  # a saved BCQL holds its reference: the CQL is neither loaded nor trained again
     bcql = Job("main", "InvertedPendulum-v5", "random", "bcql", 0)
     run_jobs(TINY, loaded, [bcql])
     assert json.loads(bcql.path(loaded).read_text())["diagnostics"] == _score(finished, "main", "bcql")["diagnostics"]
+    assert not list((loaded / "models").rglob("cql-*"))
 
 
 def test_a_results_folder_of_other_settings_is_refused(finished, tmp_path, capsys):

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import functools
 import json
-import os
 import pathlib
 from typing import Any
 
 from sb3_bcql.reproduce.scales import Scale, dataset_id
+from sb3_bcql.reproduce.storage import write_json
 
 #: the seed of the shared attacker is the job's seed plus this
 ATTACKER_SEED_OFFSET = 1000
@@ -66,9 +66,7 @@ def _saved_model(cls: type, path: pathlib.Path, dataset: str, train: Any) -> tup
         return cls.load(path, dataset=dataset), [tuple(point) for point in json.loads(curve_path.read_text())]
     model, curve = train()
     model.save(path)  # atomic; then the curve, whose presence says the pair is complete
-    partial = curve_path.with_name(f".{curve_path.name}.{os.getpid()}.tmp")
-    partial.write_text(json.dumps(curve))
-    os.replace(partial, curve_path)
+    write_json(curve_path, curve, indent=None)
     return model, curve
 
 
@@ -110,10 +108,10 @@ def bcql_model(
 
     if boundary_weight == 0 and not fit_only:
         return cql_model(scale, results, env_id, level, seed)
-    reference, _ = cql_model(scale, results, env_id, level, seed, scale.reference_steps)
     settings = model_settings(scale, env_id, level, seed)
 
-    def build() -> Any:
+    def build() -> Any:  # the reference is obtained only for a model to train (a saved BCQL holds its own)
+        reference, _ = cql_model(scale, results, env_id, level, seed, scale.reference_steps)
         return BCQL(
             "MlpPolicy", None, reference_policy=reference, boundary_weight=boundary_weight,
             generator_kwargs={"entropy_weight": beta}, generator_steps=scale.generator_steps, **settings,

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import pathlib
 import time
 from typing import Any
 
 from sb3_bcql.reproduce import experiments
 from sb3_bcql.reproduce.scales import Scale, dataset_id
+from sb3_bcql.reproduce.storage import write_json
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,11 +112,7 @@ def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     record.update(measure(scale, job, results))
     record["seconds"] = time.perf_counter() - start
     record["torch_threads"] = th.get_num_threads()
-    path = job.path(results)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    partial.write_text(json.dumps(record, indent=1))
-    os.replace(partial, path)
+    write_json(job.path(results), record)
     return record
 
 
@@ -141,12 +137,8 @@ def check_results_folder(scale: Scale, results: pathlib.Path, record: bool = Tru
                 "another --out, or remove that folder to start again."
             )
         return
-    if not record:
-        return
-    results.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    partial.write_text(json.dumps(settings, indent=1))
-    os.replace(partial, path)
+    if record:
+        write_json(path, settings)
 
 
 def run_jobs(scale: Scale, results: pathlib.Path, selected: list[Job] | None = None, log: Any = print) -> None:
