@@ -1,18 +1,22 @@
-"""The main job's margins: CQL's and BCQL's normalised scores against the behaviour policy's, over seeds.
+"""The main job over seeds: BC's, CQL's and BCQL's normalised scores against the behaviour policy's, and the
+job's wall time.
 
-Runs ``python -m sb3_bcql.quickstart``'s job (its defaults: ``InvertedPendulum-v5`` medium data from a 10,000-step
-SAC behaviour learner, 10,000 steps; CQL and BCQL 3000 gradient steps each) once per seed, each seed with a
-dataset of its own (built with that seed under ``benchmarks/_work/quickstart/seed<N>``), and writes each seed's
-scores, the margins over the behaviour policy and the wall time of each job.
+Runs ``python -m sb3_bcql.quickstart --seed N`` as a user would, one process per seed, each on a fresh
+``MINARI_DATASETS_PATH`` (``benchmarks/_work/quickstart/seed<N>``, emptied first), so that the wall time
+includes building the dataset (the SAC expert, then its noisy episodes). Writes each seed's references, scores,
+margins over the behaviour policy and wall time into ``results/quickstart_margins.md``.
 
-Run: ``python benchmarks/bench_quickstart.py [--seeds 0 1 2]``.
+Run: ``python benchmarks/bench_quickstart.py [--seeds 0 1 2 3 4]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
+import shutil
+import subprocess
 import sys
 import time
 
@@ -21,81 +25,76 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from common import WORK, write_results  # noqa: E402
 
-NAMES = {"behaviour policy (the data)": "behaviour", "CQL": "CQL", "BCQL": "BCQL"}
+NAMES = {"behaviour policy (the data)": "behaviour", "BC": "BC", "CQL": "CQL", "BCQL": "BCQL"}
+LEARNED = ("BC", "CQL", "BCQL")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     args = parser.parse_args()
 
-    import torch as th
-
-    from sb3_bcql import quickstart
-
-    th.set_num_threads(2)
-    scores: dict[str, list[float]] = {name: [] for name in NAMES.values()}
-    seconds: list[float] = []
-    references: list[tuple[float, float]] = []
+    runs: list[dict] = []
     for seed in args.seeds:
-        os.environ["MINARI_DATASETS_PATH"] = str(WORK / "quickstart" / f"seed{seed}")
+        root, out = WORK / "quickstart" / f"seed{seed}", WORK / "quickstart" / f"run{seed}"
+        shutil.rmtree(root, ignore_errors=True)
+        shutil.rmtree(out, ignore_errors=True)
+        env = {**os.environ, "MINARI_DATASETS_PATH": str(root), "PYTHONWARNINGS": "ignore"}
+        command = [sys.executable, "-m", "sb3_bcql.quickstart", "--seed", str(seed), "--out", str(out)]
         start = time.perf_counter()
-        results = quickstart.run(quickstart.parse_args(["--seed", str(seed), "--out", str(WORK / f"qs{seed}")]))
-        seconds.append(time.perf_counter() - start)
-        for name, result in results.items():
-            scores[NAMES[name]].append(float(result.mean_normalized))
-        references.append(tuple(float(x) for x in results["CQL"].ref_scores))
-        source = results["CQL"].ref_source
+        with open(WORK / "quickstart" / f"seed{seed}.log", "w") as log:
+            subprocess.run(command, env=env, stdout=log, stderr=subprocess.STDOUT, check=True)
+        summary = json.loads((out / "results.json").read_text())
+        summary["wall_seconds"] = time.perf_counter() - start
+        summary["seed"] = seed
+        runs.append(summary)
         # written after every seed, so that an interrupted run keeps the seeds it finished
-        path = write_report(args.seeds[: len(seconds)], scores, seconds, references, source)
+        path = write_report(runs)
     print(path.read_text())
 
 
-def write_report(
-    seeds: list[int],
-    scores: dict[str, list[float]],
-    seconds: list[float],
-    references: list[tuple[float, float]],
-    source: str,
-) -> pathlib.Path:
-    """The results table of the seeds run so far (each seed's dataset has reference returns of its own)."""
+def write_report(runs: list[dict]) -> pathlib.Path:
+    """The results table of the seeds run so far (each seed's dataset has its own random return)."""
 
     def mean_std(values) -> str:  # type: ignore[no-untyped-def]
         return f"{np.mean(values):.1f} ± {np.std(values):.1f}"
 
-    margins = {name: np.asarray(scores[name]) - np.asarray(scores["behaviour"]) for name in ("CQL", "BCQL")}
+    scores = {
+        short: np.asarray([run["policies"][name]["mean_normalized"] for run in runs]) for name, short in NAMES.items()
+    }
+    margins = {name: scores[name] - scores["behaviour"] for name in LEARNED}
+    seconds = [run["wall_seconds"] for run in runs]
     lines = [
-        "`python -m sb3_bcql.quickstart`'s job at its defaults, one dataset per seed (the SAC behaviour learner and "
-        "the data built with that seed). Normalised scores (the behaviour policy's: the mean over the data's "
-        f"episodes; CQL's and BCQL's: 10 evaluation episodes); the returns that score 0 and 100 are each seed's "
-        f"({source}).",
+        "`python -m sb3_bcql.quickstart --seed N` at its defaults, one process per seed on a fresh "
+        "`MINARI_DATASETS_PATH` (the SAC expert and its noisy-expert data built with that seed; the wall time "
+        "includes the build). Normalised scores: the behaviour policy's is the mean over the data's episodes; "
+        "BC's, CQL's and BCQL's over 10 evaluation episodes.",
         "",
-        "| seed | returns at 0 / 100 | behaviour policy | CQL | BCQL | CQL - behaviour | BCQL - behaviour "
+        "| seed | returns at 0 / 100 | behaviour policy | BC | CQL | BCQL | CQL - behaviour | BCQL - behaviour "
         "| wall time |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for i, seed in enumerate(seeds):
+    for i, run in enumerate(runs):
+        low, high = run["ref_scores"]
         lines.append(
-            f"| {seed} | {references[i][0]:.1f} / {references[i][1]:.1f} "
-            f"| {scores['behaviour'][i]:.1f} | {scores['CQL'][i]:.1f} | {scores['BCQL'][i]:.1f} | "
-            f"{margins['CQL'][i]:+.1f} | {margins['BCQL'][i]:+.1f} | {seconds[i]:.0f} s |"
+            f"| {run['seed']} | {low:.1f} / {high:.1f} | {scores['behaviour'][i]:.1f} | {scores['BC'][i]:.1f} "
+            f"| {scores['CQL'][i]:.1f} | {scores['BCQL'][i]:.1f} | {margins['CQL'][i]:+.1f} "
+            f"| {margins['BCQL'][i]:+.1f} | {seconds[i]:.0f} s |"
         )
     lines.append(
-        f"| mean ± std | | {mean_std(scores['behaviour'])} | {mean_std(scores['CQL'])} | {mean_std(scores['BCQL'])} | "
-        f"{mean_std(margins['CQL'])} | {mean_std(margins['BCQL'])} | {np.mean(seconds):.0f} s |"
+        f"| mean ± std | | {mean_std(scores['behaviour'])} | {mean_std(scores['BC'])} | {mean_std(scores['CQL'])} "
+        f"| {mean_std(scores['BCQL'])} | {mean_std(margins['CQL'])} | {mean_std(margins['BCQL'])} "
+        f"| {np.mean(seconds):.0f} s (max {np.max(seconds):.0f} s) |"
     )
+    sources = sorted({run["ref_source"] for run in runs})
     lines += [
         "",
-        f"CQL above the behaviour policy in {int((margins['CQL'] > 0).sum())} of {len(seeds)} seeds, "
-        f"BCQL in {int((margins['BCQL'] > 0).sum())} of {len(seeds)}.",
+        "The references of each seed's dataset: " + " / ".join(sources) + ".",
+        "",
+        f"Smallest margin over the behaviour policy: CQL {margins['CQL'].min():+.1f}, BCQL "
+        f"{margins['BCQL'].min():+.1f} (of {len(runs)} seeds).",
     ]
-    data = {
-        "seeds": seeds,
-        "scores": scores,
-        "seconds": seconds,
-        "ref_scores": [list(pair) for pair in references],
-        "ref_source": source,
-    }
+    data = {"runs": runs}
     return write_results("quickstart_margins", "\n".join(lines), data)
 
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 
+import gymnasium as gym
 import minari
 import numpy as np
 import pytest
@@ -13,8 +15,9 @@ from conftest import PENDULUM_REF
 from stable_baselines3 import SAC
 
 from sb3_bcql.common.data import load_transitions
+from sb3_bcql.common.evaluation import evaluate_dataset
 from sb3_bcql.datasets import build_datasets, default_dataset_id, env_short_name
-from sb3_bcql.datasets.builder import BEHAVIOR_CACHE, load_behavior
+from sb3_bcql.datasets.builder import BEHAVIOR_CACHE, load_behavior, noisy_policy, train_behavior
 
 
 def test_names():
@@ -72,6 +75,12 @@ def test_a_later_build_reuses_the_behaviour_learner(minari_root, monkeypatch):
     def no_training(*args, **kwargs):
         raise AssertionError("SAC trained again")
 
+    # every level of a recipe is normalised by the same expert: the final SAC, not the medium checkpoint
+    returns = json.loads((minari_root / BEHAVIOR_CACHE / kept[0] / "returns.json").read_text())
+    meta = first.storage.metadata
+    assert (meta["ref_min_score"], meta["ref_max_score"]) == (returns["random_return"], returns["expert_return"])
+    assert meta["ref_max_score"] != returns["medium_return"]
+    assert "the SB3 SAC expert after 500 steps" in meta["ref_source"]
     monkeypatch.setattr(SAC, "learn", no_training)
     later = build_datasets("Pendulum-v1", ["medium-replay", "expert"], namespace="reuse", **recipe)
     for dataset in later.values():  # the same behaviour learner: the same returns and checkpoint
@@ -90,6 +99,51 @@ def test_a_later_build_reuses_the_behaviour_learner(minari_root, monkeypatch):
     with pytest.warns(UserWarning, match="could not be loaded"):  # a damaged save is trained again, then replaced
         build_datasets("Pendulum-v1", ["medium"], namespace="reuse-damaged", **recipe)
     assert load_behavior(minari_root / BEHAVIOR_CACHE / kept[0]) is not None
+
+
+def test_noisy_expert_level_and_the_known_maximum_as_reference(minari_root):
+    recipe = dict(sac_timesteps=400, eval_episodes=1, sac_kwargs=dict(policy_kwargs=dict(net_arch=[16, 16])))
+    with pytest.warns(UserWarning, match="short of the env's maximum 1000"):  # a 400-step SAC balances briefly
+        built = build_datasets(
+            "InvertedPendulum-v5", ["medium", "noisy-expert"], n_steps=300, namespace="noisy", progress=False, **recipe
+        )
+    (kept,) = (minari_root / BEHAVIOR_CACHE).glob("InvertedPendulum-v5-sac400-*")
+    returns = json.loads((kept / "returns.json").read_text())
+    for dataset in built.values():  # both levels: random actions at 0, the env's maximum at 100
+        meta = dataset.storage.metadata
+        assert (meta["ref_min_score"], meta["ref_max_score"]) == (returns["random_return"], 1000.0)
+        assert meta["ref_max_score"] >= returns["expert_return"]  # never the return of a learner stopped early
+        assert "InvertedPendulum's maximum return" in meta["ref_source"]
+        assert "InvertedPendulum's maximum return" in evaluate_dataset(dataset).ref_source
+    noisy = built["noisy-expert"]
+    assert (
+        noisy.total_steps == 300 and "probability 0.3, a uniform random action" in noisy.storage.metadata["description"]
+    )
+    assert np.all(np.abs(load_transitions(noisy).actions) <= 3.0)  # unscaled to InvertedPendulum's [-3, 3]
+
+
+def test_noisy_policy_is_the_expert_plus_its_noise(minari_root):
+    env = gym.make("InvertedPendulum-v5")
+    agent = SAC("MlpPolicy", env, seed=0, policy_kwargs=dict(net_arch=[8]))
+    obs = np.stack([env.observation_space.sample() for _ in range(400)])
+    expert = agent.predict(obs, deterministic=True)[0]
+    clean = noisy_policy(agent, env.action_space, noise_std=0.0, random_prob=0.0, seed=0)
+    np.testing.assert_allclose(np.stack([clean(o) for o in obs]), expert, atol=1e-5)
+    gaussian = noisy_policy(agent, env.action_space, 0.3, 0.0, seed=0)
+    noisy = np.stack([gaussian(o) for o in obs])
+    assert np.all(np.abs(noisy) <= 3.0) and 0.5 < np.std(noisy - expert) < 1.0  # std 0.3 of [-1, 1] is 0.9 here
+    random = noisy_policy(agent, env.action_space, 0.0, 1.0, seed=0)
+    uniform = np.stack([random(o) for o in obs])
+    assert np.all(np.abs(uniform) <= 3.0) and abs(np.mean(np.abs(uniform)) - 1.5) < 0.2  # uniform on [-3, 3]
+
+
+def test_behaviour_learner_stops_at_the_known_maximum():
+    behavior = train_behavior(
+        "InvertedPendulum-v5", 2000, eval_freq=200, eval_episodes=1, max_return=1.0, progress=False,
+        sac_kwargs=dict(policy_kwargs=dict(net_arch=[8])),
+    )  # fmt: skip
+    # every episode returns at least 1, so the first evaluation ends the training
+    assert behavior.expert.num_timesteps == 200 and [step for step, _ in behavior.log] == [200]
 
 
 def test_builds_are_reproducible(minari_root):
@@ -140,12 +194,20 @@ def test_main_job_end_to_end(tmp_path):
         capture_output=True, text=True, env=env, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
-    assert "building local/invertedpendulum/medium-v0" in result.stdout  # the default: medium data
-    assert "CQL: normalized score" in result.stdout and "BCQL: normalized score" in result.stdout
+    assert "building local/invertedpendulum/noisy-expert-v0" in result.stdout  # the default: noisy expert data
+    for name in ("BC", "CQL", "BCQL"):
+        assert f"{name}: normalized score" in result.stdout
     assert "BCQL boundary states: KL" in result.stdout
-    # the closing table: the behaviour policy's score from the data's episodes, then CQL's and BCQL's
+    # the closing table: the behaviour policy's score from the data's episodes, then BC's, CQL's and BCQL's
     table = result.stdout[result.stdout.index("| policy | normalised score |") :]
-    rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines()[2:5]]
-    assert rows == ["behaviour policy (the data)", "CQL", "BCQL"]
-    assert "Normalised: 0 = return" in table
+    rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines()[2:6]]
+    assert rows == ["behaviour policy (the data)", "BC", "CQL", "BCQL"]
+    assert "Normalised: 0 = return" in table and "100 = return 1000.0" in table
+    assert "InvertedPendulum's maximum return" in table  # the footer says where the references come from
     assert (tmp_path / "run" / "cql.zip").is_file() and (tmp_path / "run" / "bcql.zip").is_file()
+    summary = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert list(summary["policies"]) == ["behaviour policy (the data)", "BC", "CQL", "BCQL"]
+    # the scale is a converged one: the dataset's 100 is at least what the builder's SAC expert scored
+    (kept,) = (tmp_path / "data" / BEHAVIOR_CACHE).glob("InvertedPendulum-v5-sac300-*")
+    expert_return = json.loads((kept / "returns.json").read_text())["expert_return"]
+    assert summary["ref_scores"][1] == 1000.0 >= expert_return

@@ -29,6 +29,8 @@ D4RL_REF_SCORES = {
 }
 #: the source of a score made with the dataset's own references
 DATASET_SOURCE = "the dataset's ref_min_score / ref_max_score"
+#: the metadata key where this package's builder records how the dataset's references were made
+REF_SOURCE_KEY = "ref_source"
 #: the ids of the public Minari MuJoCo datasets: ``mujoco/<robot>/<level>-v<version>``
 PUBLIC_MUJOCO_ID = re.compile(r"^mujoco/(?P<robot>[a-z0-9]+)/[a-z-]+-v\d+$")
 
@@ -78,9 +80,9 @@ def reference_scores_and_source(dataset: MinariDataset) -> tuple[tuple[float, fl
     low, high = meta.get("ref_min_score"), meta.get("ref_max_score")
     if low is not None and high is not None:
         try:
-            return check_reference_returns((low, high), f"Dataset '{dataset.id}''s ref_min_score / ref_max_score"), (
-                DATASET_SOURCE
-            )
+            checked = check_reference_returns((low, high), f"Dataset '{dataset.id}''s ref_min_score / ref_max_score")
+            how = meta.get(REF_SOURCE_KEY)
+            return checked, DATASET_SOURCE if not isinstance(how, str) else f"{DATASET_SOURCE}; {how}"
         except ValueError as error:
             warnings.warn(f"{error} Its scores are not normalised.", stacklevel=2)
             return None, None

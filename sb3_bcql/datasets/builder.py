@@ -6,7 +6,16 @@ The recipes follow D4RL's MuJoCo datasets, with SB3's SAC as the behaviour learn
 - ``expert``: the fully trained SAC agent (or a saved SB3 agent you give), stochastic actions;
 - ``medium``: a SAC checkpoint whose return is about one third of the way from random to expert;
 - ``medium-replay``: every transition SAC collected while training up to that checkpoint;
-- ``medium-expert``: medium and expert episodes, half of the steps each.
+- ``medium-expert``: medium and expert episodes, half of the steps each;
+- ``noisy-expert``: the expert's deterministic actions with heavy noise, the "imperfect demonstrations" of
+  Fujimoto, Meger and Precup (BCQ, ICML 2019): Gaussian noise of std 0.3 on the actions scaled to [-1, 1] and,
+  with probability 0.3, a uniform random action instead. A good policy is hidden in data that scores poorly.
+
+The normalised score's references are the same for every level of an env: 0 is the mean return of uniform
+random actions, 100 a converged policy's return. That is D4RL's expert return for the robots D4RL has, the
+env's known maximum where a policy reaches it (InvertedPendulum: 1000), else the return the SAC expert measured
+at the end of its training (trained ``sac_timesteps`` steps: only as converged as that; the builder warns where
+the expert was still improving). The dataset's metadata says which (``ref_source``).
 """
 
 from __future__ import annotations
@@ -35,17 +44,27 @@ from tqdm.auto import tqdm
 
 from sb3_bcql.common.data import check_new_dataset_id
 from sb3_bcql.common.loading import load_model
-from sb3_bcql.common.reference_scores import D4RL_REF_SCORES, check_reference_returns
+from sb3_bcql.common.reference_scores import (
+    D4RL_REF_SCORES,
+    REF_SOURCE_KEY,
+    check_reference_returns,
+)
 from sb3_bcql.common.validation import check_integer
 
-LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert", "noisy-expert")
+
+#: the ``noisy-expert`` level's noise: the std of the Gaussian noise on the actions scaled to [-1, 1], and the
+#: probability of a uniform random action instead (the "imperfect" data of Fujimoto et al., 2019)
+NOISY_EXPERT_NOISE = (0.3, 0.3)
 
 #: online SAC steps of the behaviour learner where a level needs one (D4RL's experts trained for 1M steps)
 DEFAULT_SAC_TIMESTEPS = 1_000_000
 
-#: returns known exactly without training an expert: the maximum return of the env
-#: (InvertedPendulum pays 1 per step for at most 1000 steps)
+#: returns known exactly without training an expert: the maximum return of the env, which a trained
+#: policy reaches (InvertedPendulum pays 1 per step for at most 1000 steps)
 KNOWN_MAX_RETURNS = {"invertedpendulum": 1000.0}
+#: where each known maximum comes from (the dataset's ``ref_source`` says it)
+KNOWN_MAX_SOURCES = {"invertedpendulum": "InvertedPendulum's maximum return, 1 a step for 1000 steps"}
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -151,6 +170,26 @@ def agent_policy(agent: BaseAlgorithm, deterministic: bool = False) -> PolicyFn:
     return lambda obs: agent.predict(obs, deterministic=deterministic)[0]
 
 
+def noisy_policy(
+    agent: BaseAlgorithm, action_space: gym.spaces.Box, noise_std: float, random_prob: float, seed: int
+) -> PolicyFn:
+    """``agent``'s deterministic action, scaled to [-1, 1], plus Gaussian noise of std ``noise_std`` and clipped;
+    with probability ``random_prob`` a uniform random action instead (the ``noisy-expert`` level)."""
+    rng = np.random.default_rng(seed)
+    low, high = action_space.low, action_space.high
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        if rng.random() < random_prob:
+            scaled = rng.uniform(-1.0, 1.0, size=low.shape)
+        else:
+            action = agent.predict(obs, deterministic=True)[0]
+            scaled = 2.0 * (action - low) / (high - low) - 1.0
+            scaled = np.clip(scaled + noise_std * rng.standard_normal(low.shape), -1.0, 1.0)
+        return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(action_space.dtype)
+
+    return policy
+
+
 def replay_episodes(buffer: ReplayBuffer, agent: BaseAlgorithm, n_steps: int) -> list[EpisodeBuffer]:
     """The first ``n_steps`` transitions of a SAC replay buffer, split into Minari episodes.
 
@@ -190,12 +229,23 @@ class _CheckpointReturns(BaseCallback):
 
     :param report: print a line at each evaluation (the step, the return, the time so far and left), so
         that a long training says how far it is also where no progress bar shows (output to a file)
+    :param stop_return: stop the training at the first evaluation whose mean return reaches it (the env's
+        known maximum: a policy that reaches it has converged); ``None``: train for every step
     """
 
-    def __init__(self, env: gym.Env, eval_freq: int, n_episodes: int, seed: int, report: bool = False):
+    def __init__(
+        self,
+        env: gym.Env,
+        eval_freq: int,
+        n_episodes: int,
+        seed: int,
+        report: bool = False,
+        stop_return: float | None = None,
+    ):
         super().__init__()
         self.eval_env, self.eval_freq, self.n_episodes, self.seed = env, eval_freq, n_episodes, seed
         self.report = report
+        self.stop_return = stop_return
         self.checkpoints: list[tuple[int, float, dict]] = []
         self._start = 0.0
 
@@ -221,6 +271,10 @@ class _CheckpointReturns(BaseCallback):
                     f"{elapsed / 60:.1f} min so far, about {left / 60:.1f} min left",
                     flush=True,
                 )
+            if self.stop_return is not None and ret >= self.stop_return:
+                if self.report:
+                    print(f"SAC reached the return {self.stop_return:g}, the env's maximum: stopping", flush=True)
+                return False
         return True
 
 
@@ -246,9 +300,14 @@ def train_behavior(
     eval_episodes: int = 5,
     sac_kwargs: dict | None = None,
     progress: bool = True,
+    max_return: float | None = None,
 ) -> BehaviorAgents:
     """Train SB3 SAC online; the final agent is the expert, the checkpoint nearest one third of the
-    way from random to expert return is the medium agent, its replay buffer up to then medium-replay."""
+    way from random to expert return is the medium agent, its replay buffer up to then medium-replay.
+
+    :param max_return: the env's known maximum return: the training stops at the first evaluation that
+        reaches it (the expert has converged), and the medium checkpoint is the one nearest a third of the
+        way to it"""
     env = gym.make(env_id)
     eval_env = gym.make(env_id)
     random_ret = random_return(eval_env, seed, eval_episodes)
@@ -256,10 +315,13 @@ def train_behavior(
     kwargs = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
     kwargs.update(copy.deepcopy(sac_kwargs or {}))  # SAC adds keys to policy_kwargs: keep the caller's intact
     agent = SAC("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
-    checkpoints = _CheckpointReturns(eval_env, eval_freq, eval_episodes, seed + 20_000, report=progress)
+    checkpoints = _CheckpointReturns(
+        eval_env, eval_freq, eval_episodes, seed + 20_000, report=progress, stop_return=max_return
+    )
     agent.learn(sac_timesteps, callback=checkpoints, progress_bar=progress)
     expert_ret = mean_return(eval_env, agent_policy(agent), eval_episodes, seed=seed + 30_000)
-    target = random_ret + (expert_ret - random_ret) / 3.0
+    top = expert_ret if max_return is None else max_return
+    target = random_ret + (top - random_ret) / 3.0
     step, medium_ret, state = min(checkpoints.checkpoints, key=lambda c: abs(c[1] - target))
     medium = SAC("MlpPolicy", env, seed=seed, verbose=0, **{**kwargs, "buffer_size": 1, "learning_starts": 0})
     medium.policy.actor.load_state_dict(state)
@@ -276,11 +338,19 @@ def train_behavior(
 
 
 def behavior_cache_dir(
-    env_id: str, sac_timesteps: int, seed: int, eval_episodes: int, sac_kwargs: dict | None
+    env_id: str,
+    sac_timesteps: int,
+    seed: int,
+    eval_episodes: int,
+    sac_kwargs: dict | None,
+    max_return: float | None = None,
 ) -> pathlib.Path:
     """The folder that keeps the behaviour learner of one recipe, under ``MINARI_DATASETS_PATH``: its
-    name holds everything that changes the training (a hash of ``sac_kwargs`` and ``eval_episodes``)."""
+    name holds everything that changes the training (a hash of ``sac_kwargs``, ``eval_episodes`` and the
+    return that stops it early)."""
     recipe = repr((eval_episodes, sorted((sac_kwargs or {}).items())))
+    if max_return is not None:
+        recipe += f" stop at {max_return!r}"
     digest = hashlib.sha256(recipe.encode()).hexdigest()[:12]
     name = f"{env_id}-sac{sac_timesteps}-seed{seed}-{digest}"
     return pathlib.Path(minari.storage.get_dataset_path()) / BEHAVIOR_CACHE / name
@@ -410,8 +480,9 @@ def build_datasets(
     short = env_short_name(env_id)
     wanted = set(levels)
     needed_by = sorted(wanted & {"medium", "medium-replay", "medium-expert"})
-    if behavior_policy is None and "expert" in wanted:
-        needed_by.append("expert")
+    if behavior_policy is None:
+        needed_by += sorted(wanted & {"expert", "noisy-expert"})
+    max_return = KNOWN_MAX_RETURNS.get(short)
     for_reference = behavior_policy is None and ref_scores is None and short not in D4RL_REF_SCORES | KNOWN_MAX_RETURNS
     if for_reference and not needed_by and sac_timesteps is None:
         raise ValueError(
@@ -427,7 +498,7 @@ def build_datasets(
         why = f"the behaviour learner of {', '.join(needed_by)}" if needed_by else ""
         if for_reference:
             why += (" and " if why else "") + f"the expert return of the normalised score ({env_id} has none known)"
-        cache = behavior_cache_dir(env_id, sac_timesteps, seed, eval_episodes, sac_kwargs)
+        cache = behavior_cache_dir(env_id, sac_timesteps, seed, eval_episodes, sac_kwargs, max_return)
         behavior = load_behavior(cache) if reuse_behavior else None
         if behavior is not None and progress:
             print(f"Reusing the SAC behaviour learner kept in {cache}")
@@ -445,6 +516,7 @@ def build_datasets(
                 eval_episodes=eval_episodes,
                 sac_kwargs=sac_kwargs,
                 progress=progress,
+                max_return=max_return,
             )
             if reuse_behavior:
                 save_behavior(behavior, cache)
@@ -452,21 +524,42 @@ def build_datasets(
     if behavior_policy is not None:
         expert = behavior_policy if isinstance(behavior_policy, BaseAlgorithm) else load_agent(behavior_policy)
 
-    if ref_scores is None:
-        if short in D4RL_REF_SCORES:
-            ref_scores = D4RL_REF_SCORES[short]
-        elif short in KNOWN_MAX_RETURNS and behavior is None:
-            random_ret = random_return(env, seed, eval_episodes)
-            ref_scores = (random_ret, KNOWN_MAX_RETURNS[short])
+    random_episodes = max(eval_episodes, 10)
+    if ref_scores is not None:
+        ref_source = "given to the builder (ref_scores, or --ref-min / --ref-max)"
+    elif short in D4RL_REF_SCORES:
+        ref_scores = D4RL_REF_SCORES[short]
+        ref_source = f"D4RL's random and expert returns for {short} (Fu et al., 2020)"
+    else:
+        if behavior is not None:
+            low = behavior.random_return
+        else:
+            low = random_return(env, seed, eval_episodes)
+        random_source = f"0: uniform random actions' mean return over {random_episodes} episodes"
+        if max_return is not None:
+            ref_scores = (low, max_return)
+            ref_source = f"{random_source}; 100: {KNOWN_MAX_SOURCES[short]}"
         else:
             assert expert is not None
             if behavior is not None and expert is behavior.expert:
-                low, high = behavior.random_return, behavior.expert_return
+                high = behavior.expert_return
+                trained = f"the SB3 SAC expert after {sac_timesteps:,} steps"
+                _warn_if_still_improving(env_id, behavior)
             else:
-                low = random_return(env, seed, eval_episodes)
                 high = mean_return(env, agent_policy(expert), eval_episodes, seed=seed + 30_000)
-            where = f"the returns measured for {env_id} (random {low:g}, expert {high:g})"
-            ref_scores = check_reference_returns((low, high), where)
+                trained = "the given expert"
+            ref_scores = check_reference_returns(
+                (low, high), f"the returns measured for {env_id} (random {low:g}, expert {high:g})"
+            )
+            ref_source = f"{random_source}; 100: the mean return of {trained} over {eval_episodes} episodes"
+    if behavior is not None and expert is behavior.expert and max_return is not None:
+        if behavior.expert_return < 0.95 * max_return:
+            warnings.warn(
+                f"The SAC expert of {env_id} returned {behavior.expert_return:.1f} after {sac_timesteps:,} steps, "
+                f"short of the env's maximum {max_return:g} that scores 100: the expert and medium levels are "
+                "weaker than their names say. Train it longer (--sac-steps, sac_timesteps=).",
+                stacklevel=2,
+            )
 
     def rollout(policy: PolicyFn, steps: int, offset: int, desc: str) -> list[EpisodeBuffer]:
         return collect_episodes(env, policy, steps, seed=seed + offset, desc=desc, progress=progress)
@@ -481,6 +574,10 @@ def build_datasets(
         elif level == "expert":
             assert expert is not None
             eps = rollout(agent_policy(expert), n_steps, 2, "expert")
+        elif level == "noisy-expert":
+            assert expert is not None
+            noisy = noisy_policy(expert, env.action_space, *NOISY_EXPERT_NOISE, seed=seed + 4)
+            eps = rollout(noisy, n_steps, 4, "noisy expert")
         elif level == "medium":
             assert behavior is not None and behavior.medium is not None
             eps = rollout(agent_policy(behavior.medium), n_steps, 3, "medium")
@@ -515,7 +612,26 @@ def build_datasets(
                 description=_description(env_id, level, n_steps, sac_timesteps, seed, behavior),
                 data_format="hdf5",
             )
+        built[level].storage.update_metadata({REF_SOURCE_KEY: ref_source})
     return built
+
+
+def _warn_if_still_improving(env_id: str, behavior: BehaviorAgents) -> None:
+    """Warn where the SAC expert's return was still rising at the end of its training: its return, the
+    normalised score's 100, is then not a converged policy's."""
+    returns = [ret for _, ret in behavior.log]
+    if len(returns) < 4:
+        return
+    split = (3 * len(returns)) // 4
+    earlier, last = max(returns[:split]), max(returns[split:])
+    if last - earlier > 0.05 * abs(behavior.expert_return - behavior.random_return):
+        warnings.warn(
+            f"The SAC expert of {env_id} was still improving at the end of its training (best return "
+            f"{earlier:.1f} in its first three quarters, {last:.1f} in the last), so the expert return that scores "
+            "100 is not a converged policy's: train it longer (--sac-steps, sac_timesteps=) or give the "
+            "references (--ref-min / --ref-max).",
+            stacklevel=3,
+        )
 
 
 def _create(**kwargs) -> MinariDataset:  # type: ignore[no-untyped-def]
@@ -535,6 +651,12 @@ def _renumber(episode: EpisodeBuffer, index: int) -> EpisodeBuffer:
 
 def _description(env_id: str, level: str, n_steps: int, sac_timesteps: int, seed: int, behavior) -> str:  # type: ignore[no-untyped-def]
     text = f"D4RL-style '{level}' data on {env_id}, {n_steps} steps, seed {seed}, built by sb3_bcql."
+    if level == "noisy-expert":
+        noise_std, random_prob = NOISY_EXPERT_NOISE
+        text += (
+            f" The expert's deterministic actions with Gaussian noise of std {noise_std} (actions scaled to [-1, 1]) "
+            f"and, with probability {random_prob}, a uniform random action."
+        )
     if behavior is not None:
         text += (
             f" Behaviour learner: SB3 SAC, {sac_timesteps} steps; random return {behavior.random_return:.1f}, "
