@@ -314,3 +314,117 @@ def test_the_logs_say_what_a_timestep_is(handmade, tmp_path):
     units = [(row["time/timestep_unit"], int(row["time/total_timesteps"])) for row in rows]
     assert units[:2] == [("gradient steps", 2), ("gradient steps", 4)]
     assert [unit for unit, _ in units[2:]] == ["env steps"] * (len(units) - 2) and units[-1][1] == 4 + 10
+
+
+def own_returns_to_go(buffer: OnlineReplayBuffer, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each stored row's return-to-go recomputed from the rows of its own episode (the observation names it)."""
+    n = buffer.size()
+    obs = buffer.observations[:n, 0]
+    rewards = buffer.rewards[:n, 0].astype(np.float64)
+    expected = np.empty(n)
+    for t in range(n):
+        same = np.flatnonzero(obs[:, 0] == obs[t, 0])
+        later = same[same >= t]
+        expected[t] = sum(gamma**k * rewards[row] for k, row in enumerate(later))
+    return buffer.returns_to_go[:n, 0], expected
+
+
+def test_chunked_finetune_closes_a_cut_episode_on_its_own_steps(handmade):
+    model = model_on(handmade, gamma=0.5)
+    model.finetune(StepEnv(), 12, learning_starts=100)  # episodes 100, 101 and 2 steps of 102
+    model.finetune(StepEnv(first_episode=200), 12, learning_starts=100)  # a new env: 102 is cut
+    buffer = model.online_buffer
+    assert buffer.size() == 24  # the first call's capacity grew: every step kept
+    returns, expected = own_returns_to_go(buffer, 0.5)
+    closed = np.isfinite(returns)
+    assert closed[:12].all()  # episode 102 closed when its env was replaced, on its own two rewards
+    np.testing.assert_allclose(returns[closed], expected[closed], rtol=1e-6)
+    assert buffer.observations[12, 0, 0] == 200 and buffer.dones[11, 0] == 0  # a cut, not a termination
+
+
+def test_the_same_env_passed_again_continues_its_episodes(handmade):
+    model = model_on(handmade, gamma=0.5)
+    env = StepEnv()
+    model.finetune(env, 12, learning_starts=100)
+    model.finetune(env, 12, learning_starts=100)
+    obs = model.online_buffer.observations[:24, 0]
+    assert list(obs[10:14, 0]) == [102] * 4 and list(obs[10:14, 1]) == [0, 1, 2, 3]  # not reset between calls
+    returns, expected = own_returns_to_go(model.online_buffer, 0.5)  # episodes 100-104, the last ends at step 24
+    np.testing.assert_allclose(returns, expected, rtol=1e-6)  # 102's return spans both calls, and only 102's
+
+
+def test_a_forced_reset_after_load_closes_the_open_episode(handmade, tmp_path):
+    model = model_on(handmade, gamma=0.5)
+    model.finetune(StepEnv(), 12, learning_starts=100)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "online.pkl")
+    loaded = CQL.load(tmp_path / "model", env=StepEnv(first_episode=300), force_reset=True, dataset=handmade)
+    loaded.load_replay_buffer(tmp_path / "online.pkl")
+    assert np.all(np.isneginf(loaded.online_buffer.returns_to_go[10:12, 0]))  # open when saved
+    loaded.finetune(loaded.env, 3, learning_starts=100)
+    returns, expected = own_returns_to_go(loaded.online_buffer, 0.5)
+    np.testing.assert_allclose(returns[:12], expected[:12], rtol=1e-6)
+    assert loaded.online_buffer.observations[12, 0, 0] == 300
+
+
+def test_a_given_buffer_size_is_kept_and_writes_over_the_oldest(handmade):
+    model = model_on(handmade)
+    env = StepEnv()
+    model.finetune(env, 8, learning_starts=100, buffer_size=8)
+    model.finetune(env, 4, learning_starts=100)
+    buffer = model.online_buffer
+    assert buffer.buffer_size == 8 and buffer.full and buffer.pos == 4
+    assert list(buffer.observations[:4, 0, 0]) == [101, 101, 102, 102]  # steps 9-12 over steps 1-4
+
+
+def test_the_grown_buffer_keeps_its_rows_in_order_and_its_open_episode():
+    env = StepEnv()
+    buffer = OnlineReplayBuffer(4, env.observation_space, env.action_space, device="cpu", gamma=0.5, grows=True)
+    obs, _ = env.reset()
+    for _ in range(6):  # 6 steps into 4 rows: the oldest two written over
+        next_obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        buffer.add(obs, next_obs, np.zeros(1), reward, np.array([terminated or truncated]), [{}])
+        obs = next_obs if not (terminated or truncated) else env.reset()[0]
+    before = buffer.observations[[2, 3, 0, 1], 0].copy()  # oldest first
+    buffer.reserve(3)
+    assert buffer.buffer_size == 7 and buffer.pos == 4 and not buffer.full
+    np.testing.assert_array_equal(buffer.observations[:4, 0], before)
+    assert buffer.episode_rows[0] == [2, 3] and buffer.n_open == 2  # the two steps of episode 101 so far
+    buffer.close_episodes()
+    rewards = buffer.rewards[2:4, 0]
+    np.testing.assert_allclose(buffer.returns_to_go[2:4, 0], [rewards[0] + 0.5 * rewards[1], rewards[1]])
+
+
+def test_calql_trains_on_online_rows_only_once_their_episode_has_closed(handmade, monkeypatch):
+    drawn = []
+    sample = OnlineReplayBuffer.sample
+
+    def recording(self, batch_size, env=None, closed_only=False):  # type: ignore[no-untyped-def]
+        batch = sample(self, batch_size, env, closed_only)
+        drawn.append(batch.returns_to_go)
+        return batch
+
+    monkeypatch.setattr(OnlineReplayBuffer, "sample", recording)
+    calql = model_on(handmade, cql_calibrated=True)
+    calql.finetune(StepEnv(), 12)
+    assert calql.wait_for_episode_end and calql._n_updates == 12
+    # episode 100 closes at the 4th step: until then the batches are the dataset's rows only
+    assert len(drawn) == 12 - 3 and all(th.isfinite(returns).all() for returns in drawn)
+    drawn.clear()
+    plain = model_on(handmade, cql_calibrated=True)
+    plain.finetune(StepEnv(), 12, wait_for_episode_end=False)  # open episodes' rows drawn, without a bound
+    assert len(drawn) == 12 and any(th.isneginf(returns).any() for returns in drawn)
+    assert not model_on(handmade).finetune(StepEnv(), 2).wait_for_episode_end  # plain CQL needs no bound
+
+
+def test_a_new_env_in_a_later_call_does_not_repeat_the_first_episode(handmade):
+    model = model_on(handmade)
+    model.finetune(gym.make("Pendulum-v1"), 5, learning_starts=100)
+    model.finetune(gym.make("Pendulum-v1"), 5, learning_starts=100)
+    first, later = model.online_buffer.observations[0, 0], model.online_buffer.observations[5, 0]
+    assert not np.allclose(first, later)  # reseeded with the model's seed plus the timestep count
+    again = model_on(handmade)
+    again.finetune(gym.make("Pendulum-v1"), 5, learning_starts=100)
+    np.testing.assert_array_equal(again.online_buffer.observations[0, 0], first)  # the first call: the model's seed
+    again.finetune(gym.make("Pendulum-v1"), 5, learning_starts=100, seed=model.seed)  # reseeded when asked
+    np.testing.assert_array_equal(again.online_buffer.observations[5, 0], first)

@@ -181,8 +181,11 @@ class OfflineReplayBuffer(BaseBuffer):
 class OnlineReplayBuffer(ReplayBuffer):
     """The buffer of online fine-tuning: SB3's ``ReplayBuffer`` (raw observations, actions scaled to
     ``[-1, 1]``, ``dones`` the terminations only: SB3's timeout handling), plus the discounted return-to-go of
-    every step of a finished episode, computed when the episode ends (Cal-QL's lower bound; ``-inf``, no bound,
-    until then).
+    every step of a closed episode (Cal-QL's lower bound; ``-inf``, no bound, while the episode is open).
+
+    An episode closes when it ends (``done``), or when its env is reset without one (:meth:`close_episodes`: a
+    new ``finetune()`` env, ``reset_num_timesteps``, a forced reset after a load): its returns-to-go then count
+    its own recorded steps only, as a truncated episode's do, never the steps of the episode after it.
 
     Batches are drawn with a NumPy generator of the buffer's own (pickled with it by ``save_replay_buffer``),
     so a saved and reloaded buffer draws what the original would have. :meth:`sample` returns raw rows;
@@ -192,6 +195,7 @@ class OnlineReplayBuffer(ReplayBuffer):
     :param reward_scale: returns-to-go are of ``reward * reward_scale + reward_bias`` (the rewards trained on)
     :param reward_bias: see ``reward_scale``
     :param seed: seed of the sampling generator
+    :param grows: let :meth:`reserve` enlarge the buffer (a buffer whose size was not chosen by the user)
     Other parameters: SB3's ``ReplayBuffer``.
     """
 
@@ -206,12 +210,14 @@ class OnlineReplayBuffer(ReplayBuffer):
         reward_scale: float = 1.0,
         reward_bias: float = 0.0,
         seed: int | None = None,
+        grows: bool = False,
     ):
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs)
         self.gamma, self.reward_scale, self.reward_bias = gamma, reward_scale, reward_bias
         self.returns_to_go = np.full((self.buffer_size, self.n_envs), -np.inf, dtype=np.float32)
         self.episode_rows: list[list[int]] = [[] for _ in range(self.n_envs)]
         self.rng = np.random.default_rng(seed)
+        self.grows = grows
 
     def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:  # type: ignore[no-untyped-def,override]
         row = self.pos
@@ -222,23 +228,80 @@ class OnlineReplayBuffer(ReplayBuffer):
             rows.append(row)
             del rows[: max(len(rows) - self.buffer_size, 0)]  # rows written over are not the episode's
             if done[env]:
-                rewards = self.rewards[rows, env].astype(np.float64) * self.reward_scale + self.reward_bias
-                ends = np.zeros(len(rows), dtype=bool)
-                ends[-1] = True
-                self.returns_to_go[rows, env] = discounted_returns_to_go(rewards, ends, self.gamma)
-                rows.clear()
+                self._close(env)
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
-        """Draw ``batch_size`` transitions uniformly, with replacement, with the buffer's own generator."""
+    def _close(self, env: int) -> None:
+        """Give the open episode of ``env`` the returns-to-go of its recorded steps, and start a new one."""
+        rows = self.episode_rows[env]
+        if rows:
+            rewards = self.rewards[rows, env].astype(np.float64) * self.reward_scale + self.reward_bias
+            ends = np.zeros(len(rows), dtype=bool)
+            ends[-1] = True
+            self.returns_to_go[rows, env] = discounted_returns_to_go(rewards, ends, self.gamma)
+            rows.clear()
+
+    def close_episodes(self) -> None:
+        """Close every open episode where it stands, as truncated: its env is about to be reset without a
+        ``done``. Its last row keeps ``done = 0`` (a truncation: the target bootstraps from the recorded next
+        observation) and its returns-to-go count its own steps."""
+        for env in range(self.n_envs):
+            self._close(env)
+
+    @property
+    def n_open(self) -> int:
+        """Rows of episodes not yet closed (no return-to-go yet)."""
+        return sum(len(rows) for rows in self.episode_rows)
+
+    def closed_rows(self) -> int:
+        """Rows (over all envs) whose episode has closed."""
+        upper = self.buffer_size if self.full else self.pos
+        return int(np.isfinite(self.returns_to_go[:upper]).sum())
+
+    def reserve(self, n_more: int) -> None:
+        """Make room for ``n_more`` more steps of each env without writing over old ones, where the buffer
+        :attr:`grows` (its size was not chosen by the user): rows keep their order, open episodes their rows."""
+        stored = self.buffer_size if self.full else self.pos
+        if not self.grows or stored + n_more <= self.buffer_size:
+            return
+        order = np.arange(stored)
+        if self.full:  # the oldest row first
+            order = (order + self.pos) % self.buffer_size
+        new_size = stored + n_more
+        for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts", "returns_to_go"):
+            old = getattr(self, name)
+            fill = -np.inf if name == "returns_to_go" else 0
+            grown = np.full((new_size, *old.shape[1:]), fill, dtype=old.dtype)
+            grown[:stored] = old[order]
+            setattr(self, name, grown)
+        where = np.empty(self.buffer_size, dtype=np.int64)
+        where[order] = np.arange(stored)
+        self.episode_rows = [[int(where[row]) for row in rows] for rows in self.episode_rows]
+        self.buffer_size, self.pos, self.full = new_size, stored, False
+
+    def sample(  # type: ignore[override]
+        self, batch_size: int, env: VecNormalize | None = None, closed_only: bool = False
+    ) -> OfflineSamples:
+        """Draw ``batch_size`` transitions uniformly, with replacement, with the buffer's own generator.
+
+        :param closed_only: draw only rows whose episode has closed (whose return-to-go is known)
+        """
         if env is not None:
             raise ValueError("The online buffer is normalised by the algorithm; VecNormalize is not supported.")
         upper = self.buffer_size if self.full else self.pos
         if upper == 0:
             raise ValueError("The online buffer is empty: collect env steps before sampling it.")
+        if closed_only:
+            flat = np.flatnonzero(np.isfinite(self.returns_to_go[:upper]).ravel())
+            if len(flat) == 0:
+                raise ValueError("No online episode has closed yet: no row has a return-to-go to draw.")
+            picked = flat[self.rng.integers(0, len(flat), size=batch_size)]
+            return self._rows(picked // self.n_envs, picked % self.n_envs)
         return self._get_samples(self.rng.integers(0, upper, size=batch_size))
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
-        envs = self.rng.integers(0, self.n_envs, size=len(batch_inds))
+        return self._rows(batch_inds, self.rng.integers(0, self.n_envs, size=len(batch_inds)))
+
+    def _rows(self, batch_inds: np.ndarray, envs: np.ndarray) -> OfflineSamples:
         dones = self.dones[batch_inds, envs] * (1 - self.timeouts[batch_inds, envs])  # terminations only
         return OfflineSamples(
             observations=self.to_torch(self.observations[batch_inds, envs, :]),

@@ -292,6 +292,10 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self._finetuning = False
         self.online_buffer: OnlineReplayBuffer | None = getattr(self, "online_buffer", None)
         self.offline_fraction: float = getattr(self, "offline_fraction", 0.5)
+        #: train on online rows only once their episode has closed (see ``finetune``)
+        self.wait_for_episode_end: bool = getattr(self, "wait_for_episode_end", False)
+        #: the env last given to ``finetune()`` (not saved): given again, its episodes continue
+        self._finetune_source: Any = None
         #: the timestep where the first fine-tuning began (``None``: never fine-tuned)
         self.finetune_start_timesteps: int | None = getattr(self, "finetune_start_timesteps", None)
         if self.dataset is not None:
@@ -370,6 +374,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             "_check_every",
             "online_buffer",
             "_finetuning",
+            "_finetune_source",
         ]
 
     # ------------------------------------------------------------------ the offline loop
@@ -496,6 +501,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         tb_log_name: str | None = None,
         reset_num_timesteps: bool = False,
         progress_bar: bool = False,
+        seed: int | None = None,
+        wait_for_episode_end: bool | None = None,
     ) -> SelfOfflineAlgorithm:
         """Keep training online: SB3's off-policy loop (``OffPolicyAlgorithm.learn``) on ``env``.
 
@@ -510,20 +517,31 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         the model), so on CPU the training draws are those offline training would make.
 
         :param env: an env id, a Gym env or a VecEnv (several envs work as in SB3); its spaces must be the
-            model's (the dataset's)
+            model's (the dataset's). Passing the same env object (or VecEnv) as the last call continues its
+            episodes where they stand; another env (an id always makes a new one) is reset, and the episodes
+            in progress are closed as truncated on their recorded steps (their returns-to-go never include
+            another episode's rewards)
         :param total_timesteps: env steps to take
         :param offline_fraction: the fraction of each batch drawn from the dataset, in ``[0, 1]``
         :param learning_starts: env steps (of this call) before the first gradient step; the policy acts from
             the first step (no uniform warm-up: it is trained already)
         :param train_freq: train every ``train_freq`` env steps (of each env)
         :param gradient_steps: gradient steps per training (``-1``: as many as the env steps since the last)
-        :param buffer_size: capacity of :attr:`online_buffer` when it is created (default: ``total_timesteps``,
-            every transition kept)
+        :param buffer_size: capacity of :attr:`online_buffer` when it is created; when full, new steps write
+            over the oldest. Default: every transition kept, the buffer growing with each call as needed
         :param callback: callback(s) called after every env step (SB3's)
         :param log_interval: write the logs every ``log_interval`` episodes (SB3's online convention)
         :param tb_log_name: the name of the run for TensorBoard logging (default: ``<class>_finetune``)
         :param reset_num_timesteps: start counting timesteps at 0 (default: continue from the offline phase)
         :param progress_bar: show a progress bar of the env steps
+        :param seed: seed of a new env's first reset. Default: the model's seed at the first fine-tuning, the
+            model's seed plus the timestep count for a new env later (so that a later call's first episode does
+            not repeat the first call's); an env continued from the last call is not reset
+        :param wait_for_episode_end: train on an online row only once its episode has closed, so that every
+            online row has its return-to-go (Cal-QL's lower bound; the rule of Cal-QL's reference code, which
+            collects whole episodes before training on them): until an episode closes, the batches take their
+            rows from the dataset. ``False``: train on every row, the rows of open episodes without a bound.
+            Default: ``True`` for a calibrated model (``cql_calibrated=True``), ``False`` otherwise
         :return: the fine-tuned model
         """
         check_integer("total_timesteps", total_timesteps, low=0)
@@ -534,6 +552,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         check_integer("buffer_size", buffer_size, allow_none=True)
         check_integer("log_interval", log_interval, allow_none=True)
         check_flag("reset_num_timesteps", reset_num_timesteps)
+        check_integer("seed", seed, low=0, allow_none=True)
+        if wait_for_episode_end is not None:
+            check_flag("wait_for_episode_end", wait_for_episode_end)
         if offline_fraction > 0 and not isinstance(self.replay_buffer, OfflineReplayBuffer):
             raise DatasetError(
                 f"`offline_fraction={offline_fraction}` draws rows from the dataset, but this "
@@ -549,11 +570,15 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 "fine-tune with as many envs, or start a new buffer (`model.online_buffer = None`)."
             )
         if vec_env is not self.env:
+            first = self.finetune_start_timesteps is None
             self.env, self.n_envs, self._last_obs = vec_env, n_envs, None  # type: ignore[assignment]
             self._vec_normalize_env = None
-            if self.seed is not None:
-                vec_env.seed(self.seed)
-                vec_env.action_space.seed(self.seed)
+            if seed is None and self.seed is not None:
+                seed = self.seed if first else self.seed + self.num_timesteps
+        if seed is not None:
+            vec_env.seed(seed)
+            vec_env.action_space.seed(seed)
+            self._last_obs = None  # type: ignore[assignment]  # a seed takes effect at a reset
         if self.online_buffer is None:
             self.online_buffer = OnlineReplayBuffer(
                 buffer_size or max(total_timesteps, 1),
@@ -565,7 +590,16 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 reward_scale=self.reward_scale,
                 reward_bias=self.reward_bias,
                 seed=self.seed,
+                grows=buffer_size is None,
             )
+        else:
+            self.online_buffer.reserve(-(-total_timesteps // n_envs))
+        if reset_num_timesteps or self._last_obs is None:
+            # SB3's _setup_learn resets the env: the episodes in progress end here, cut short
+            self.online_buffer.close_episodes()
+        if wait_for_episode_end is None:
+            wait_for_episode_end = self._returns_to_go_gamma() is not None
+        self.wait_for_episode_end = wait_for_episode_end
         self.offline_fraction = offline_fraction
         # SB3 compares learning_starts with num_timesteps, which continues from the offline phase
         self.learning_starts = learning_starts + (0 if reset_num_timesteps else self.num_timesteps)
@@ -595,9 +629,12 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         """Switch the settings that differ between the offline phase and fine-tuning (none here)."""
 
     def _finetune_env(self, env: GymEnv | str) -> VecEnv:
-        """``env`` as a VecEnv, refused (before any step) where its spaces are not the model's."""
+        """``env`` as a VecEnv, refused (before any step) where its spaces are not the model's. The env of the
+        last call, passed again, is the same VecEnv (its episodes continue)."""
         if env is self.env and isinstance(env, VecEnv):
             return env
+        if not isinstance(env, str) and env is self._finetune_source and self.env is not None:
+            return self.env
         vec_env = self._wrap_env(maybe_make_env(env, self.verbose), self.verbose)  # type: ignore[arg-type]
         if unwrap_vec_normalize(vec_env) is not None:
             raise ValueError(
@@ -613,6 +650,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                     f"{' ' + repr(self.dataset_id) if self.dataset_id else ''}): fine-tune on the env the data "
                     f"was recorded on ({self.eval_env_id or 'unknown'})."
                 )
+        self._finetune_source = env
         return vec_env
 
     def _setup_finetune(
@@ -661,12 +699,16 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         if not self._finetuning:
             return self.replay_buffer.sample(batch_size)  # type: ignore[union-attr,return-value]
         n_offline = round(self.offline_fraction * batch_size)
+        assert self.online_buffer is not None
+        closed_only = self.wait_for_episode_end
+        if closed_only and n_offline < batch_size and self.online_buffer.closed_rows() == 0:
+            n_offline = batch_size  # no online episode has closed yet: the dataset's rows only
         parts = []
         if n_offline > 0:
             parts.append(self.replay_buffer.sample(n_offline))  # type: ignore[union-attr]
         if batch_size - n_offline > 0:
-            assert self.online_buffer is not None
-            parts.append(self._normalized_online(self.online_buffer.sample(batch_size - n_offline)))
+            online = self.online_buffer.sample(batch_size - n_offline, closed_only=closed_only)
+            parts.append(self._normalized_online(online))
         return concatenate_samples(parts)  # type: ignore[arg-type]
 
     def _normalized_online(self, batch: OfflineSamples) -> OfflineSamples:
