@@ -261,3 +261,37 @@ def test_bad_values(pendulum_random, tmp_path, minari_root):
     wrong = CQL("MlpPolicy", None, dataset=other, **NETS)
     with pytest.raises(ValueError, match="observation space .* differs"):
         BCQL("MlpPolicy", None, dataset=pendulum_random, reference_policy=wrong)
+
+
+def test_the_spread_estimator_moves_the_spread_and_never_the_mean():
+    from sb3_bcql.bcql.generators import policy_entropy
+
+    mean = th.tensor([[0.8, -1.5]], requires_grad=True)
+    log_std = th.tensor([[-0.5, 0.3]], requires_grad=True)
+    th.manual_seed(0)
+    spread = policy_entropy(mean, log_std, n_samples=64, estimator="spread").sum()
+    th.manual_seed(0)
+    sampled = policy_entropy(mean, log_std, n_samples=64, estimator="sampled").sum()
+    assert float(spread) == pytest.approx(float(sampled))  # the same estimate ...
+    grad_mean, grad_std = th.autograd.grad(spread, (mean, log_std))
+    assert th.equal(grad_mean, th.zeros_like(mean)) and (grad_std.abs() > 1e-3).all()  # ... through the spread only
+    grad_mean, _ = th.autograd.grad(sampled, (mean, log_std))
+    assert (grad_mean.abs() > 1e-3).all()  # the plain estimate moves the mean too
+
+
+def test_the_spread_estimate_rises_then_falls_below_the_uniforms_entropy():
+    from sb3_bcql.bcql.generators import policy_entropy
+
+    th.manual_seed(0)
+    log_stds = th.linspace(-2.0, 2.0, 9)
+    values = [
+        float(policy_entropy(th.zeros(1, 1), th.full((1, 1), float(s)), 20_000, estimator="spread")) for s in log_stds
+    ]
+    peak = int(np.argmax(values))
+    assert 0 < peak < len(values) - 1  # bounded: a spread past the tanh's range lowers it
+    assert max(values) <= np.log(2.0) + 0.02  # the uniform on [-1, 1] has the largest entropy there
+    assert values[-1] < values[peak] - 0.3
+    gaussian = [
+        float(policy_entropy(th.zeros(1, 1), th.full((1, 1), float(s)), estimator="gaussian")) for s in log_stds
+    ]
+    assert np.all(np.diff(gaussian) > 0)  # the pre-tanh entropy keeps rising: the unbounded one

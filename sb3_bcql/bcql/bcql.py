@@ -15,7 +15,13 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
 from stable_baselines3.common.utils import ConstantSchedule, configure_logger
 
-from sb3_bcql.bcql.generators import BaseBoundaryGenerator, BoundaryStateGenerator, gaussian_kl, policy_entropy
+from sb3_bcql.bcql.generators import (
+    ENTROPY_ESTIMATORS,
+    BaseBoundaryGenerator,
+    BoundaryStateGenerator,
+    gaussian_kl,
+    policy_entropy,
+)
 from sb3_bcql.bcql.reference import (
     check_reference_spaces,
     check_reference_spec,
@@ -77,7 +83,10 @@ class BCQL(CQL):
         (default) keeps ``boundary_weight``. The generator stays frozen while fine-tuning. The paper is about
         offline learning only and says nothing about fine-tuning
     :param boundary_entropy_estimator: how ``H[pi(.|s_hat)]`` is estimated: ``"sampled"``
-        (``-mean_m log pi(a_m|s_hat)``, reparameterised) or ``"gaussian"`` (closed-form pre-tanh entropy)
+        (``-mean_m log pi(a_m|s_hat)``, reparameterised; raising it also pulls the policy's mean toward 0),
+        ``"spread"`` (the same estimate with the mean held fixed: the term widens the policy's spread at the
+        boundary states and leaves its mean alone) or ``"gaussian"`` (closed-form pre-tanh entropy, unbounded);
+        see :func:`~sb3_bcql.bcql.generators.policy_entropy`
     :param boundary_entropy_samples: actions per boundary state of the sampled estimator
     :param generator_class: the boundary-state generator (a
         :class:`~sb3_bcql.bcql.generators.BaseBoundaryGenerator`); ``GaussianNoiseGenerator`` is the
@@ -117,7 +126,7 @@ class BCQL(CQL):
         check_number("boundary_weight", boundary_weight, low=0.0)
         if finetune_boundary_weight is not None:
             check_number("finetune_boundary_weight", finetune_boundary_weight, low=0.0)
-        check_choice("boundary_entropy_estimator", boundary_entropy_estimator, ("sampled", "gaussian"))
+        check_choice("boundary_entropy_estimator", boundary_entropy_estimator, ENTROPY_ESTIMATORS)
         check_integer("boundary_entropy_samples", boundary_entropy_samples)
         check_integer("generator_steps", generator_steps, low=0)
         check_integer("generator_batch_size", generator_batch_size)

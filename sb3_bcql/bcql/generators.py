@@ -26,6 +26,9 @@ from tqdm.auto import tqdm
 from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.policies import sample_squashed_gaussian, stepped_parameters
 
+#: the estimators of a tanh-squashed Gaussian's entropy (:func:`policy_entropy`)
+ENTROPY_ESTIMATORS = ("sampled", "spread", "gaussian")
+
 #: a frozen reference policy as the generator sees it: states → (pre-tanh mean, log std)
 ReferenceFn = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
 
@@ -35,13 +38,19 @@ def policy_entropy(mean: th.Tensor, log_std: th.Tensor, n_samples: int = 1, esti
 
     :param estimator: ``"sampled"``: ``-mean_m log pi(a_m|s)`` over ``n_samples`` reparameterised
         actions (differentiable in the state and the policy parameters; the tanh entropy has no closed
-        form); ``"gaussian"``: the closed-form entropy of the pre-tanh Gaussian,
-        ``sum(log_std) + dim/2 * log(2 pi e)`` (cheaper, ignores the squashing)
+        form). The squashed entropy is largest at mean 0, so raising it moves the mean toward 0 as well as
+        widening the spread. ``"spread"``: the same estimate with the mean held fixed (its gradient reaches
+        the policy and the state only through the log std): it measures the spread around the policy's own
+        mean, and stays bounded (a spread past the tanh's range lowers the squashed entropy).
+        ``"gaussian"``: the closed-form entropy of the pre-tanh Gaussian, ``sum(log_std) + dim/2 * log(2 pi e)``
+        (cheaper, ignores the squashing: unbounded in the log std)
     """
     if estimator == "gaussian":
         return log_std.sum(-1) + 0.5 * log_std.shape[-1] * (1.0 + math.log(2.0 * math.pi))
-    if estimator != "sampled":
-        raise ValueError(f"Unknown entropy estimator {estimator!r}; use 'sampled' or 'gaussian'.")
+    if estimator not in ENTROPY_ESTIMATORS:
+        raise ValueError(f"Unknown entropy estimator {estimator!r}; use one of {ENTROPY_ESTIMATORS}.")
+    if estimator == "spread":
+        mean = mean.detach()
     _, log_prob = sample_squashed_gaussian(mean, log_std, n_samples)
     return -log_prob.mean(0)
 
@@ -170,8 +179,10 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
     :param noise_dim: dimension of ``z``
     :param net_arch: hidden layers of the generator and of the discriminator
     :param learning_rate: learning rate of both (Adam, PyTorch's fused implementation)
-    :param entropy_estimator: ``"sampled"`` (reparameterised tanh-Gaussian estimate) or ``"gaussian"``
-        (closed-form pre-tanh entropy)
+    :param entropy_estimator: ``"sampled"`` (reparameterised tanh-Gaussian estimate), ``"spread"`` (the same
+        with the reference's mean held fixed: the generator seeks states where the reference's spread is wide,
+        not where its mean is near 0) or ``"gaussian"`` (closed-form pre-tanh entropy); see
+        :func:`policy_entropy`
     :param entropy_samples: actions per state of the sampled estimator
     :param seed: seed of the generator's noise stream
     """
@@ -191,7 +202,7 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         check_number("entropy_weight (beta_G)", entropy_weight, low=0.0)
         check_integer("noise_dim", noise_dim, allow_none=True)
         check_number("learning_rate", learning_rate, low=0.0, low_open=True)
-        check_choice("entropy_estimator", entropy_estimator, ("sampled", "gaussian"))
+        check_choice("entropy_estimator", entropy_estimator, ENTROPY_ESTIMATORS)
         check_integer("entropy_samples", entropy_samples)
         if net_arch is not None:
             for width in net_arch:
