@@ -10,12 +10,14 @@ import subprocess
 import sys
 
 import gymnasium as gym
+import h5py
 import minari
 import numpy as np
 import pytest
 import torch as th
 import yaml
 from conftest import PENDULUM_REF, pendulum_buffers
+from minari.data_collector import EpisodeBuffer
 from stable_baselines3 import SAC
 
 from sb3_bcql import BCQL, CQL
@@ -26,6 +28,7 @@ from sb3_bcql.common.reference_scores import check_reference_returns, reference_
 from sb3_bcql.datasets import build_datasets
 from sb3_bcql.datasets.builder import DEFAULT_SAC_TIMESTEPS, behavior_cache_dir
 from sb3_bcql.datasets.combine import combine_datasets
+from sb3_bcql.datasets.d4rl_import import import_d4rl
 from sb3_bcql.zoo import safe_config
 from sb3_bcql.zoo.plots import collect_curves
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, evaluate, load_yaml
@@ -418,3 +421,76 @@ def test_save_removes_the_temporary_files_of_killed_saves_only(tiny_model, tmp_p
     tiny_model.save(tmp_path / "model")
     assert not stale.exists() and live.exists() and other.exists()
     assert remove_stale_temporary_files(tmp_path / "model.zip") == []
+
+
+def small_pendulum_dataset(dataset_id, episodes):  # type: ignore[no-untyped-def]
+    return minari.create_dataset_from_buffers(
+        dataset_id, pendulum_buffers(episodes), env=gym.make("Pendulum-v1"), ref_min_score=PENDULUM_REF[0],
+        ref_max_score=PENDULUM_REF[1], author="t", author_email="t@t", code_permalink="t",
+    )  # fmt: skip
+
+
+def test_combining_a_dataset_into_itself_appends(minari_root):
+    small_pendulum_dataset("append/pendulum/a-v0", [(3, True), (2, False)])
+    small_pendulum_dataset("append/pendulum/b-v0", [(4, True)])
+    combined = combine_datasets(
+        ["append/pendulum/a-v0", "append/pendulum/b-v0"], "append/pendulum/a-v0", overwrite=True
+    )
+    assert combined.total_episodes == 3 and combined.total_steps == 9  # A's two episodes, then B's
+    reopened = minari.load_dataset("append/pendulum/a-v0")
+    assert reopened.total_steps == 9 and reopened.storage.metadata["dataset_id"] == "append/pendulum/a-v0"
+    assert not any((minari_root / ".sb3_bcql_replaced").iterdir())  # the old copy is gone once the new one is whole
+    with pytest.warns(UserWarning, match="more than once"):
+        twice = combine_datasets(["append/pendulum/b-v0", "append/pendulum/b-v0"], "append/pendulum/bb-v0")
+    assert twice.total_episodes == 2
+
+
+def test_a_failed_overwrite_keeps_the_dataset_it_was_to_replace(minari_root, tmp_path):
+    kept = small_pendulum_dataset("keep/pendulum/target-v0", [(3, True)])
+    steps = kept.total_steps
+    other = minari.create_dataset_from_buffers(
+        "keep/mountaincar/other-v0", [
+            EpisodeBuffer(
+                id=0, observations=np.zeros((3, 2), np.float32), actions=np.zeros((2, 1), np.float32),
+                rewards=np.zeros(2), terminations=np.array([False, True]), truncations=np.zeros(2, bool),
+            )
+        ], env=gym.make("MountainCarContinuous-v0"), author="t", author_email="t@t", code_permalink="t",
+    )  # fmt: skip
+    with pytest.raises(Exception):  # noqa: B017 - Minari's own error for datasets of different spaces
+        combine_datasets([kept, other], "keep/pendulum/target-v0", ref_scores=PENDULUM_REF, overwrite=True)
+    assert minari.load_dataset("keep/pendulum/target-v0").total_steps == steps
+    with h5py.File(tmp_path / "bad.hdf5", "w") as f:  # arrays of different lengths
+        f["observations"] = np.zeros((5, 3), np.float32)
+        f["actions"] = np.zeros((4, 1), np.float32)
+        f["rewards"] = np.zeros(5, np.float32)
+        f["terminals"] = np.zeros(5, bool)
+        f["timeouts"] = np.zeros(5, bool)
+    with pytest.raises(ValueError, match="different lengths"):
+        import_d4rl(tmp_path / "bad.hdf5", "Pendulum-v1", "keep/pendulum/target-v0", PENDULUM_REF, overwrite=True)
+    assert minari.load_dataset("keep/pendulum/target-v0").total_steps == steps
+
+
+def test_an_import_with_no_step_is_refused(minari_root, tmp_path):
+    with h5py.File(tmp_path / "empty.hdf5", "w") as f:
+        for key, shape in (("observations", (0, 3)), ("actions", (0, 1))):
+            f[key] = np.zeros(shape, np.float32)
+        for key in ("rewards", "terminals", "timeouts"):
+            f[key] = np.zeros(0, np.float32)
+    with pytest.raises(ValueError, match="no step"):
+        import_d4rl(tmp_path / "empty.hdf5", "Pendulum-v1", "empty/pendulum/none-v0", PENDULUM_REF)
+    assert "empty/pendulum/none-v0" not in minari.list_local_datasets()
+
+
+def test_a_failed_build_keeps_the_dataset_it_was_to_replace(pendulum_random, monkeypatch):
+    import sb3_bcql.datasets.builder as builder
+
+    steps = pendulum_random.total_steps
+
+    def broken(**kwargs):  # type: ignore[no-untyped-def]
+        minari.create_dataset_from_buffers(author="t", **kwargs)  # half written, then it fails
+        raise OSError("disk full")
+
+    monkeypatch.setattr(builder, "_create", broken)
+    with pytest.raises(OSError, match="disk full"):
+        build_datasets("Pendulum-v1", ["random"], n_steps=50, ref_scores=PENDULUM_REF, overwrite=True, progress=False)
+    assert minari.load_dataset("local/pendulum/random-v0").total_steps == steps

@@ -10,10 +10,14 @@ to its own final observation, never to the first observation of the next episode
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
 import re
+import shutil
+import time
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Union
 
@@ -111,6 +115,44 @@ def check_new_dataset_id(dataset_id: Any) -> pathlib.Path:
     if root not in folder.parents:
         raise DatasetError(f"The dataset id {dataset_id!r} leads out of the dataset root {root}.")
     return folder
+
+
+#: the hidden folder under the dataset root where a dataset being replaced waits until its successor is whole
+#: (Minari skips hidden folders)
+REPLACED_DATASETS = ".sb3_bcql_replaced"
+
+
+@contextlib.contextmanager
+def replacing_dataset(dataset_id: str, overwrite: bool) -> Iterator[pathlib.Path | None]:
+    """Write the dataset ``dataset_id`` inside the ``with`` block without ever losing the one it replaces.
+
+    A dataset already at that id is moved aside (under :data:`REPLACED_DATASETS`) before the block, and the
+    block receives the folder where it now lies, so that it can still be read (a dataset combined into
+    itself); it is deleted when the block succeeds, and moved back, over whatever the block half wrote, when
+    the block raises. Yields ``None`` where no dataset is there.
+
+    :raises FileExistsError: a dataset is there and ``overwrite`` is false (nothing is touched)
+    """
+    target = check_new_dataset_id(dataset_id)
+    if not target.exists():
+        try:
+            yield None
+        except BaseException:
+            shutil.rmtree(target, ignore_errors=True)
+            raise
+        return
+    if not overwrite:
+        raise FileExistsError(f"Dataset {dataset_id} already exists under {dataset_root()}; pass overwrite=True.")
+    aside = dataset_root() / REPLACED_DATASETS / f"{dataset_id.replace('/', '__')}.{os.getpid()}.{time.time_ns()}"
+    aside.parent.mkdir(parents=True, exist_ok=True)
+    target.rename(aside)
+    try:
+        yield aside
+    except BaseException:
+        shutil.rmtree(target, ignore_errors=True)
+        aside.rename(target)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def resolve_dataset(dataset: DatasetLike, download: bool = False) -> MinariDataset:

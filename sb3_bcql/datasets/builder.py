@@ -42,7 +42,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
-from sb3_bcql.common.data import check_new_dataset_id
+from sb3_bcql.common.data import check_new_dataset_id, replacing_dataset
 from sb3_bcql.common.loading import load_model
 from sb3_bcql.common.reference_scores import (
     D4RL_REF_SCORES,
@@ -594,9 +594,7 @@ def build_datasets(
     for level in levels:
         episodes = episodes_of(level)
         dataset_id = ids[level]
-        if overwrite and folders[level].exists():
-            shutil.rmtree(folders[level])
-        with warnings.catch_warnings():
+        with replacing_dataset(dataset_id, overwrite), warnings.catch_warnings():
             warnings.filterwarnings(
                 "ignore",
                 message=r"`(code_permalink|author|author_email)` is set to None",

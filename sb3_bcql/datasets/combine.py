@@ -8,13 +8,21 @@ builder makes it.)
 
 from __future__ import annotations
 
-import shutil
+import pathlib
+import warnings
 from collections.abc import Sequence
 
 import minari
 from minari import MinariDataset
 
-from sb3_bcql.common.data import DatasetError, DatasetLike, check_new_dataset_id, dataset_root, resolve_dataset
+from sb3_bcql.common.data import (
+    DatasetError,
+    DatasetLike,
+    check_new_dataset_id,
+    dataset_root,
+    replacing_dataset,
+    resolve_dataset,
+)
 from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
 
 
@@ -47,6 +55,12 @@ def combine_datasets(
     if target.exists() and not overwrite:
         raise FileExistsError(f"Dataset {new_id} already exists under {root}; pass overwrite=True to replace it.")
     sources = [resolve_dataset(dataset, download=download) for dataset in datasets]
+    folders = [pathlib.Path(source.storage.data_path).parent.resolve() for source in sources]
+    if len(set(folders)) < len(folders):
+        warnings.warn(
+            "The same dataset is given more than once: its episodes are repeated in the combined dataset.",
+            stacklevel=2,
+        )
     if ref_scores is None:
         found = {reference_scores_and_source(source)[0] for source in sources}
         if len(found) > 1:
@@ -55,12 +69,17 @@ def combine_datasets(
                 "expert) (on the command line --ref-min and --ref-max) for the combined dataset."
             )
         (ref_scores,) = found
-    if target.exists():
-        shutil.rmtree(target)
-    target.parent.mkdir(parents=True, exist_ok=True)  # Minari makes only the last folder of the id
-    combined = minari.combine_datasets(sources, new_id)
-    metadata: dict = {"description": f"The episodes of {', '.join(s.id for s in sources)}, combined by sb3_bcql."}
-    if ref_scores is not None:
-        metadata.update(ref_min_score=float(ref_scores[0]), ref_max_score=float(ref_scores[1]))
-    combined.storage.update_metadata(metadata)
+    names = ", ".join(source.id for source in sources)
+    with replacing_dataset(new_id, overwrite) as aside:
+        if aside is not None:  # a source that is the dataset being replaced is read from where it now lies
+            sources = [
+                MinariDataset(aside / "data") if folder == target else source
+                for folder, source in zip(folders, sources)
+            ]
+        target.parent.mkdir(parents=True, exist_ok=True)  # Minari makes only the last folder of the id
+        combined = minari.combine_datasets(sources, new_id)
+        metadata: dict = {"description": f"The episodes of {names}, combined by sb3_bcql."}
+        if ref_scores is not None:
+            metadata.update(ref_min_score=float(ref_scores[0]), ref_max_score=float(ref_scores[1]))
+        combined.storage.update_metadata(metadata)
     return MinariDataset(combined.storage.data_path)

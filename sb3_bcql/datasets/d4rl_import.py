@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import pathlib
-import shutil
 
 import gymnasium as gym
 import h5py
@@ -13,7 +12,7 @@ import numpy as np
 from minari import MinariDataset
 from minari.data_collector import EpisodeBuffer
 
-from sb3_bcql.common.data import check_new_dataset_id
+from sb3_bcql.common.data import check_new_dataset_id, replacing_dataset
 from sb3_bcql.common.reference_scores import check_reference_returns
 from sb3_bcql.datasets.builder import D4RL_REF_SCORES, env_short_name
 
@@ -110,20 +109,25 @@ def import_d4rl(
         if short not in D4RL_REF_SCORES:
             raise ValueError(f"No D4RL reference scores for {env_id}: pass ref_scores=(random, expert).")
         ref_scores = D4RL_REF_SCORES[short]
-    if folder.exists():
-        if not overwrite:
-            raise FileExistsError(
-                f"Dataset {dataset_id} already exists under {folder.parent}; pass overwrite=True to replace it."
-            )
-        shutil.rmtree(folder)
-    return minari.create_dataset_from_buffers(
-        dataset_id=dataset_id,
-        buffer=d4rl_episodes(data),
-        env=env_id,
-        eval_env=env_id,
-        algorithm_name=f"imported from D4RL file {path.name}",
-        ref_min_score=float(ref_scores[0]),
-        ref_max_score=float(ref_scores[1]),
-        description=f"Imported by sb3_bcql from the D4RL-format file {path.name}.",
-        data_format="hdf5",
-    )
+    if folder.exists() and not overwrite:
+        raise FileExistsError(
+            f"Dataset {dataset_id} already exists under {folder.parent}; pass overwrite=True to replace it."
+        )
+    lengths = {key: len(data[key]) for key in data}
+    if len(set(lengths.values())) > 1:
+        raise ValueError(f"The arrays of {path} have different lengths ({lengths}): the file is damaged.")
+    episodes = d4rl_episodes(data) if len(data["rewards"]) else []
+    if not episodes:
+        raise ValueError(f"{path} holds no step that can be imported: there is nothing to import.")
+    with replacing_dataset(dataset_id, overwrite):
+        return minari.create_dataset_from_buffers(
+            dataset_id=dataset_id,
+            buffer=episodes,
+            env=env_id,
+            eval_env=env_id,
+            algorithm_name=f"imported from D4RL file {path.name}",
+            ref_min_score=float(ref_scores[0]),
+            ref_max_score=float(ref_scores[1]),
+            description=f"Imported by sb3_bcql from the D4RL-format file {path.name}.",
+            data_format="hdf5",
+        )
