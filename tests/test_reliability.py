@@ -6,6 +6,7 @@ import argparse
 import os
 import pathlib
 import stat
+import string
 import subprocess
 import sys
 
@@ -17,6 +18,8 @@ import pytest
 import torch as th
 import yaml
 from conftest import PENDULUM_REF, pendulum_buffers
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from minari.data_collector import EpisodeBuffer
 from stable_baselines3 import SAC
 
@@ -295,6 +298,31 @@ def test_ids_leaving_the_dataset_root_are_refused_before_writing(minari_root, na
     with pytest.raises(DatasetError, match="dataset id"):
         build_datasets("Pendulum-v1", ["random"], n_steps=200, namespace=namespace, ref_scores=PENDULUM_REF)
     assert not (minari_root.parent / "escaped").exists() and not pathlib.Path("/tmp/escaped").exists()
+
+
+ID_PART = st.text(alphabet=string.ascii_letters + string.digits + "_-", min_size=1, max_size=8)
+
+
+@settings(max_examples=200, deadline=None)
+@given(parts=st.lists(ID_PART, min_size=1, max_size=3), version=st.integers(0, 99), tail=st.sampled_from(["", "\n"]))
+def test_the_dataset_id_rule(parts, version, tail):
+    dataset_id = "/".join(parts) + f"-v{version}" + tail
+    if tail:  # anchored at the string's end: a trailing newline is no part of an id
+        with pytest.raises(DatasetError, match="not a dataset id"):
+            check_new_dataset_id(dataset_id)
+    else:
+        folder = check_new_dataset_id(dataset_id)
+        assert folder.name == f"{parts[-1]}-v{version}" and "\n" not in str(folder)
+
+
+@settings(max_examples=200, deadline=None)
+@given(text=st.text(max_size=30))
+def test_an_id_is_accepted_only_inside_the_root(text, minari_root):
+    try:
+        folder = check_new_dataset_id(text)
+    except DatasetError:
+        return
+    assert minari_root.resolve() in folder.parents and text.endswith(folder.name)
 
 
 def test_combine_refuses_an_id_out_of_the_root(pendulum_random, handmade, minari_root):

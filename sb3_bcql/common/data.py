@@ -94,7 +94,7 @@ def dataset_root() -> pathlib.Path:
 
 #: the ids this package writes datasets under: Minari's ``namespace/name-v<version>``, each part made of
 #: letters, digits, ``_`` and ``-`` (Minari's own characters: no ``.``, so no part can be ``..``)
-NEW_DATASET_ID = re.compile(r"^(?:[-\w]+/)*[-\w]+-v\d+$")
+NEW_DATASET_ID = re.compile(r"^(?:[-\w]+/)*[-\w]+-v\d+\Z")
 
 
 def check_new_dataset_id(dataset_id: Any) -> pathlib.Path:

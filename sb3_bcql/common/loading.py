@@ -23,7 +23,7 @@ from typing import Any
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 #: the module of an SB3 policy class, ``stable_baselines3.sac.policies`` → ``sac``
-SB3_POLICY_MODULE = re.compile(r"^stable_baselines3\.(?P<algo>[a-z0-9_]+)\.policies$")
+SB3_POLICY_MODULE = re.compile(r"^stable_baselines3\.(?P<algo>[a-z0-9_]+)\.policies\Z")
 #: SB3's algorithms by the name of their module
 SB3_ALGORITHMS = {"sac": "SAC", "td3": "TD3", "ddpg": "DDPG", "ppo": "PPO", "a2c": "A2C", "dqn": "DQN"}
 

@@ -32,7 +32,7 @@ DATASET_SOURCE = "the dataset's ref_min_score / ref_max_score"
 #: the metadata key where this package's builder records how the dataset's references were made
 REF_SOURCE_KEY = "ref_source"
 #: the ids of the public Minari MuJoCo datasets: ``mujoco/<robot>/<level>-v<version>``
-PUBLIC_MUJOCO_ID = re.compile(r"^mujoco/(?P<robot>[a-z0-9]+)/[a-z-]+-v\d+$")
+PUBLIC_MUJOCO_ID = re.compile(r"^mujoco/(?P<robot>[a-z0-9]+)/[a-z-]+-v\d+\Z")
 
 
 def d4rl_source(robot: str) -> str:
