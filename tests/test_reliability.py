@@ -522,3 +522,40 @@ def test_a_failed_build_keeps_the_dataset_it_was_to_replace(pendulum_random, mon
     with pytest.raises(OSError, match="disk full"):
         build_datasets("Pendulum-v1", ["random"], n_steps=50, ref_scores=PENDULUM_REF, overwrite=True, progress=False)
     assert minari.load_dataset("local/pendulum/random-v0").total_steps == steps
+
+
+@pytest.mark.parametrize("ref_scores", [(10.0, 10.0), (5.0, -5.0), (0.0, float("inf"))])
+def test_given_reference_scores_are_checked_where_they_enter(handmade, ref_scores):
+    from sb3_bcql import evaluate_normalized
+    from sb3_bcql.common.evaluation import NormalizedEvalCallback, evaluate_dataset
+
+    model = CQL("MlpPolicy", None, dataset=handmade, policy_kwargs=dict(net_arch=[8]), seed=0)
+    episodes = []
+    env = gym.wrappers.TransformReward(gym.make("Pendulum-v1"), lambda r: episodes.append(r) or r)
+    with pytest.raises(ValueError, match="ref_scores"):
+        evaluate_normalized(model, env, n_eval_episodes=1, ref_scores=ref_scores)
+    assert episodes == []  # refused before any episode
+    with pytest.raises(ValueError, match="ref_scores"):
+        evaluate_dataset(handmade, ref_scores=ref_scores)
+    with pytest.raises(ValueError, match="ref_scores"):
+        NormalizedEvalCallback(gym.make("Pendulum-v1"), ref_scores=ref_scores)
+    with pytest.raises(ValueError, match="n_eval_episodes` must be an integer"):
+        evaluate_normalized(model, env, n_eval_episodes=2.5)
+    assert episodes == []
+
+
+def test_a_tampered_zip_with_inverted_references_is_refused(handmade, tmp_path):
+    import json
+    import zipfile
+
+    CQL("MlpPolicy", None, dataset=handmade, policy_kwargs=dict(net_arch=[8]), seed=0).save(tmp_path / "model")
+    with zipfile.ZipFile(tmp_path / "model.zip") as source:
+        files = {name: source.read(name) for name in source.namelist()}
+    data = json.loads(files["data"])
+    data["ref_scores"] = [100.0, -100.0]
+    files["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "tampered.zip", "w") as target:
+        for name, content in files.items():
+            target.writestr(name, content)
+    with pytest.raises(ValueError, match="ref_scores saved in"):
+        CQL.load(tmp_path / "tampered.zip")

@@ -14,7 +14,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_bcql.common.data import DatasetLike, load_transitions, normalized_score, resolve_dataset
-from sb3_bcql.common.reference_scores import reference_scores_and_source
+from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
+from sb3_bcql.common.validation import check_integer
 
 
 @dataclass
@@ -95,8 +96,8 @@ def evaluate_normalized(
     :param seed: seed of the evaluation env's first reset
     :return: the returns, the normalised scores and the references used (``ref_scores``, ``ref_source``)
     """
-    if n_eval_episodes < 1:
-        raise ValueError(f"`n_eval_episodes` must be >= 1, got {n_eval_episodes}.")
+    check_integer("n_eval_episodes", n_eval_episodes)  # 2.5 would silently run 2
+    ref, source = references(model, ref_scores)  # checked before any episode
     if env is None:
         env = make_eval_env(model, seed=seed)
     elif isinstance(env, str):
@@ -108,7 +109,6 @@ def evaluate_normalized(
         deterministic=deterministic,
         return_episode_rewards=True,
     )
-    ref, source = references(model, ref_scores)
     returns_arr = np.asarray(returns, dtype=np.float64)
     return EvaluationResult(
         returns=returns_arr,
@@ -129,11 +129,11 @@ def references(
     """The references of a normalised score and their source: ``ref_scores`` where given (with ``source``,
     default "given as ref_scores="), else the model's (from its dataset, saved with it)."""
     if ref_scores is not None:
-        return (float(ref_scores[0]), float(ref_scores[1])), source or GIVEN_SOURCE
+        return check_reference_returns(ref_scores, "`ref_scores`"), source or GIVEN_SOURCE
     ref = getattr(model, "ref_scores", None)
     if ref is None:
         return None, None
-    return (float(ref[0]), float(ref[1])), getattr(model, "ref_scores_source", None)
+    return check_reference_returns(ref, "The model's ref_scores"), getattr(model, "ref_scores_source", None)
 
 
 def evaluate_dataset(dataset: DatasetLike, ref_scores: tuple[float, float] | None = None) -> EvaluationResult:
@@ -180,7 +180,7 @@ class NormalizedEvalCallback(EvalCallback):
         **kwargs: Any,
     ):
         super().__init__(*args, **kwargs)
-        self.ref_scores = ref_scores
+        self.ref_scores = None if ref_scores is None else check_reference_returns(ref_scores, "`ref_scores`")
         self.ref_scores_source = ref_scores_source
         self.evaluations_normalized: list[list[float]] = []
         self.evaluations_phase: list[str] = []

@@ -54,7 +54,7 @@ from sb3_bcql.common.data import (
     resolve_dataset,
 )
 from sb3_bcql.common.loading import check_saved_algorithm
-from sb3_bcql.common.reference_scores import reference_scores_and_source
+from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
 from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
@@ -883,8 +883,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         """
         check_saved_algorithm(cls, path, OfflineAlgorithm)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        if model.ref_scores is not None:  # SB3's JSON gives the saved tuple back as a list
-            model.ref_scores = (float(model.ref_scores[0]), float(model.ref_scores[1]))
+        if model.ref_scores is not None:  # SB3's JSON gives the saved tuple back as a list; a tampered file is refused
+            model.ref_scores = check_reference_returns(model.ref_scores, f"The ref_scores saved in {path}")
         model._restore_rng_on_learn = True
         if dataset is not None:
             model.set_dataset(dataset, download=download)
