@@ -559,3 +559,11 @@ def test_a_tampered_zip_with_inverted_references_is_refused(handmade, tmp_path):
             target.writestr(name, content)
     with pytest.raises(ValueError, match="ref_scores saved in"):
         CQL.load(tmp_path / "tampered.zip")
+
+
+def test_loading_a_missing_file_names_the_paths_tried(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"No saved model at .*missing\.zip:") as error:
+        CQL.load(tmp_path / "missing.zip")
+    assert ".zip.zip" not in str(error.value)
+    with pytest.raises(FileNotFoundError, match=r"missing nor .*missing\.zip"):
+        CQL.load(tmp_path / "missing")

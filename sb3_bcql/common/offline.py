@@ -881,6 +881,11 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         :class:`~sb3_bcql.common.loading.ModelFileError` before anything is loaded. A model zip holds
         pickled objects: load only files from a trusted source.
         """
+        if isinstance(path, (str, os.PathLike)):
+            file = pathlib.Path(path)
+            if not file.is_file() and not (file.suffix != ".zip" and file.with_name(file.name + ".zip").is_file()):
+                tried = str(file) if file.suffix == ".zip" else f"{file} nor {file}.zip"
+                raise FileNotFoundError(f"No saved model at {tried}: give the path `model.save()` wrote.")
         check_saved_algorithm(cls, path, OfflineAlgorithm)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if model.ref_scores is not None:  # SB3's JSON gives the saved tuple back as a list; a tampered file is refused
