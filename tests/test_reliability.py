@@ -544,21 +544,38 @@ def test_given_reference_scores_are_checked_where_they_enter(handmade, ref_score
     assert episodes == []
 
 
-def test_a_tampered_zip_with_inverted_references_is_refused(handmade, tmp_path):
+def tampered_copy(path, tmp_path, **changes):  # type: ignore[no-untyped-def]
+    """A copy of the model zip at ``path`` with entries of its JSON ``data`` changed."""
     import json
     import zipfile
 
-    CQL("MlpPolicy", None, dataset=handmade, policy_kwargs=dict(net_arch=[8]), seed=0).save(tmp_path / "model")
-    with zipfile.ZipFile(tmp_path / "model.zip") as source:
+    with zipfile.ZipFile(path) as source:
         files = {name: source.read(name) for name in source.namelist()}
     data = json.loads(files["data"])
-    data["ref_scores"] = [100.0, -100.0]
+    data.update(changes)
     files["data"] = json.dumps(data).encode()
-    with zipfile.ZipFile(tmp_path / "tampered.zip", "w") as target:
+    target = tmp_path / f"tampered-{'-'.join(changes)}.zip"
+    with zipfile.ZipFile(target, "w") as archive:
         for name, content in files.items():
-            target.writestr(name, content)
+            archive.writestr(name, content)
+    return target
+
+
+def test_a_tampered_zip_with_inverted_references_is_refused(handmade, tmp_path):
+    CQL("MlpPolicy", None, dataset=handmade, policy_kwargs=dict(net_arch=[8]), seed=0).save(tmp_path / "model")
     with pytest.raises(ValueError, match="ref_scores saved in"):
-        CQL.load(tmp_path / "tampered.zip")
+        CQL.load(tampered_copy(tmp_path / "model.zip", tmp_path, ref_scores=[100.0, -100.0]))
+
+
+@pytest.mark.parametrize("cls", [CQL, BCQL])
+@pytest.mark.parametrize(("changes", "name"), [({"cql_alpha": -50.0}, "cql_alpha"), ({"gamma": 7.0}, "gamma")])
+def test_a_loaded_zip_is_checked_as_the_constructor_checks(handmade, tmp_path, cls, changes, name):
+    kwargs = dict(reference_policy="bc", reference_steps=1, generator_steps=1) if cls is BCQL else {}
+    model = cls("MlpPolicy", None, dataset=handmade, policy_kwargs=dict(net_arch=[8]), seed=0, **kwargs)
+    model.save(tmp_path / "model")
+    assert cls.load(tmp_path / "model").gamma == model.gamma  # an unmodified save loads
+    with pytest.raises(ValueError, match=name):
+        cls.load(tampered_copy(tmp_path / "model.zip", tmp_path, **changes))
 
 
 def test_loading_a_missing_file_names_the_paths_tried(tmp_path):

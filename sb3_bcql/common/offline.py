@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import io
 import os
 import pathlib
@@ -340,6 +341,27 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     def _returns_to_go_gamma(self) -> float | None:
         """The discount of the returns-to-go the buffer keeps for the algorithm (``None``: it needs none)."""
         return None
+
+    #: constructor parameters that are no settings to re-check on load
+    _NOT_CHECKED_ON_LOAD = frozenset(("self", "policy", "env", "dataset", "download", "device", "_init_setup_model"))
+
+    def _check_loaded_settings(self) -> None:
+        """Run the constructor's checks again on the settings a zip gave (``load()`` sets them without them):
+        an unmodified save passes; an edited value (``cql_alpha=-50``, ``gamma=7``) is refused as the
+        constructor refuses it."""
+        names: set[str] = set()
+        for klass in type(self).__mro__:
+            if isinstance(klass, type) and issubclass(klass, OfflineAlgorithm):
+                names.update(inspect.signature(klass.__init__).parameters)
+        settings = {
+            name: getattr(self, name)
+            for name in sorted(names - self._NOT_CHECKED_ON_LOAD)
+            if name not in ("args", "kwargs", "speed_options") and hasattr(self, name)
+        }
+        speed = getattr(self, "speed_options", None)
+        if speed is not None:
+            settings.update(speed.as_kwargs())
+        type(self)(self.policy_class, None, _init_setup_model=False, **settings)
 
     def set_dataset(self, dataset: DatasetLike, download: bool = False) -> None:
         """Attach a dataset to a (loaded) model so that ``learn()`` can continue.
@@ -888,6 +910,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 raise FileNotFoundError(f"No saved model at {tried}: give the path `model.save()` wrote.")
         check_saved_algorithm(cls, path, OfflineAlgorithm)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        model._check_loaded_settings()
         if model.ref_scores is not None:  # SB3's JSON gives the saved tuple back as a list; a tampered file is refused
             model.ref_scores = check_reference_returns(model.ref_scores, f"The ref_scores saved in {path}")
         model._restore_rng_on_learn = True
