@@ -272,7 +272,7 @@ def test_the_spread_estimator_moves_the_spread_and_never_the_mean():
     spread = policy_entropy(mean, log_std, n_samples=64, estimator="spread").sum()
     th.manual_seed(0)
     sampled = policy_entropy(mean, log_std, n_samples=64, estimator="sampled").sum()
-    assert float(spread) == pytest.approx(float(sampled))  # the same estimate ...
+    assert spread.item() == pytest.approx(sampled.item())  # the same estimate ...
     grad_mean, grad_std = th.autograd.grad(spread, (mean, log_std), allow_unused=True, materialize_grads=True)
     assert th.equal(grad_mean, th.zeros_like(mean)) and (grad_std.abs() > 1e-3).all()  # ... through the spread only
     grad_mean, _ = th.autograd.grad(sampled, (mean, log_std))
