@@ -171,3 +171,17 @@ def test_evaluate_robustness_bad_input(tiny_model):
         evaluate_robustness(tiny_model, "Pendulum-v1", {"obs": 0.3})
     with pytest.raises(TypeError, match="a function making a fresh env"):
         evaluate_robustness(tiny_model, gym.make("Pendulum-v1"), {"none": None})
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -0.1])
+def test_perturbation_scales_must_be_finite_and_non_negative(bad):
+    with pytest.raises(ValueError, match="`scale` must be a finite number >= 0"):
+        ObservationNoise(gym.make("Pendulum-v1"), scale=bad)
+    with pytest.raises(ValueError, match="`scale` must be a finite number >= 0"):
+        ActionNoise(gym.make("Pendulum-v1"), scale=bad)
+    with pytest.raises(ValueError, match="`qpos_scale` must be a finite number >= 0"):
+        InitialStateNoise(gym.make("InvertedPendulum-v5"), qpos_scale=bad)
+    with pytest.raises(ValueError, match="`scale` must be a finite number >= 0"):
+        RandomPush(gym.make("InvertedPendulum-v5"), scale=bad)
+    with pytest.raises(ValueError, match="`std` must be finite"):
+        ObservationNoise(gym.make("Pendulum-v1"), scale=0.1, std=np.array([1.0, bad, 1.0]))

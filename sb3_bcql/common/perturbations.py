@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_bcql.common.data import DatasetLike, load_transitions, resolve_dataset
+from sb3_bcql.common.validation import check_number
 
 
 def dataset_observation_std(dataset: DatasetLike) -> np.ndarray:
@@ -51,8 +52,8 @@ def _mujoco(env: gym.Env, wrapper: str) -> Any:
 
 
 def _check_scale_and_probability(scale: float, probability: float) -> None:
-    if scale < 0 or not 0 <= probability <= 1:
-        raise ValueError(f"Need scale >= 0 and 0 <= probability <= 1, got {scale}, {probability}.")
+    check_number("scale", scale, low=0.0)  # NaN or inf would turn every score NaN silently
+    check_number("probability", probability, low=0.0, high=1.0)
 
 
 class ObservationNoise(_SeededWrapper):
@@ -72,12 +73,13 @@ class ObservationNoise(_SeededWrapper):
     def __init__(self, env: gym.Env, scale: float, std: np.ndarray | None = None, seed: int | None = None):
         if not isinstance(env.observation_space, spaces.Box):
             raise TypeError(f"ObservationNoise needs a Box observation space, not {env.observation_space}.")
-        if scale < 0:
-            raise ValueError(f"`scale` must be >= 0, got {scale}.")
+        check_number("scale", scale, low=0.0)
         shape = env.observation_space.shape
         unit = np.ones(shape) if std is None else np.asarray(std, dtype=np.float64)
         if unit.shape != shape:
             raise ValueError(f"`std` has shape {unit.shape}, the observations {shape}.")
+        if not (np.all(np.isfinite(unit)) and np.all(unit >= 0)):
+            raise ValueError(f"`std` must be finite and >= 0 in every dimension, got {unit}.")
         super().__init__(env, seed)
         self.scale = float(scale)
         self.std = unit
@@ -112,8 +114,8 @@ class InitialStateNoise(_SeededWrapper):
     def __init__(self, env: gym.Env, qpos_scale: float, qvel_scale: float | None = None, seed: int | None = None):
         _mujoco(env, "InitialStateNoise")
         qvel_scale = qpos_scale if qvel_scale is None else qvel_scale
-        if qpos_scale < 0 or qvel_scale < 0:
-            raise ValueError(f"Scales must be >= 0, got qpos_scale={qpos_scale}, qvel_scale={qvel_scale}.")
+        check_number("qpos_scale", qpos_scale, low=0.0)
+        check_number("qvel_scale", qvel_scale, low=0.0)
         super().__init__(env, seed)
         self.qpos_scale, self.qvel_scale = float(qpos_scale), float(qvel_scale)
 
