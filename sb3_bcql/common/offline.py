@@ -345,17 +345,20 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     #: constructor parameters that are no settings to re-check on load
     _NOT_CHECKED_ON_LOAD = frozenset(("self", "policy", "env", "dataset", "download", "device", "_init_setup_model"))
 
-    def _check_loaded_settings(self) -> None:
+    def _check_loaded_settings(self, skip: set[str]) -> None:
         """Run the constructor's checks again on the settings a zip gave (``load()`` sets them without them):
         an unmodified save passes; an edited value (``cql_alpha=-50``, ``gamma=7``) is refused as the
-        constructor refuses it."""
+        constructor refuses it.
+
+        :param skip: settings the caller replaced (``custom_objects``: rl_zoo3's ``enjoy`` gives
+            ``learning_rate=0.0``), which are not the file's"""
         names: set[str] = set()
         for klass in type(self).__mro__:
             if isinstance(klass, type) and issubclass(klass, OfflineAlgorithm):
                 names.update(inspect.signature(klass.__init__).parameters)
         settings = {
             name: getattr(self, name)
-            for name in sorted(names - self._NOT_CHECKED_ON_LOAD)
+            for name in sorted(names - self._NOT_CHECKED_ON_LOAD - skip)
             if name not in ("args", "kwargs", "speed_options") and hasattr(self, name)
         }
         speed = getattr(self, "speed_options", None)
@@ -910,7 +913,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 raise FileNotFoundError(f"No saved model at {tried}: give the path `model.save()` wrote.")
         check_saved_algorithm(cls, path, OfflineAlgorithm)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        model._check_loaded_settings()
+        model._check_loaded_settings(skip=set(custom_objects or ()))
         if model.ref_scores is not None:  # SB3's JSON gives the saved tuple back as a list; a tampered file is refused
             model.ref_scores = check_reference_returns(model.ref_scores, f"The ref_scores saved in {path}")
         model._restore_rng_on_learn = True
