@@ -92,6 +92,14 @@ def _create(dataset_id, episodes, env="Pendulum-v1"):
     )
 
 
+def test_a_value_beyond_float32_is_refused_naming_it(minari_root):
+    episodes = pendulum_buffers([(3, True), (4, False)])
+    episodes[1].rewards[1] = 1e39  # finite in the file's float64, inf in the float32 buffer
+    _create("test/pendulum/huge-v0", episodes)
+    with pytest.raises(DatasetError, match=r"beyond float32's range .* `rewards` of episode 1 at step 1"):
+        CQL("MlpPolicy", None, dataset="test/pendulum/huge-v0", **SMALL)
+
+
 def test_nan_names_field_and_episode(minari_root):
     episodes = pendulum_buffers([(3, True), (4, False)])
     episodes[1].rewards[2] = np.nan

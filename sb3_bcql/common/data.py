@@ -276,12 +276,21 @@ def check_action_bounds(
     return rows
 
 
+#: the largest magnitude the float32 buffers hold: a larger float64 value would become inf there
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _check_finite(name: str, values: np.ndarray, episode_id: int, dataset_id: str) -> None:
-    if not np.all(np.isfinite(values)):
-        bad = int(np.argwhere(~np.isfinite(values.reshape(len(values), -1)))[0, 0])
+    flat = values.reshape(len(values), -1)
+    ok = np.isfinite(flat)
+    if np.issubdtype(flat.dtype, np.floating) and flat.dtype.itemsize > 4:
+        ok &= np.abs(flat) <= FLOAT32_MAX
+    if not np.all(ok):
+        bad = int(np.argwhere(~ok)[0, 0])
         raise DatasetError(
-            f"Dataset '{dataset_id}' has a non-finite value (NaN or inf) in `{name}` of episode {episode_id} "
-            f"at step {bad}. Clean or drop that episode (e.g. MinariDataset.filter_episodes) before training."
+            f"Dataset '{dataset_id}' has a non-finite value (NaN or inf, or beyond float32's range of "
+            f"{FLOAT32_MAX:.3g}, which the buffer stores) in `{name}` of episode {episode_id} at step {bad}. "
+            "Clean or drop that episode (e.g. MinariDataset.filter_episodes) before training."
         )
 
 
