@@ -128,3 +128,25 @@ def test_intervals_and_verdicts():
     assert verdict(estimates["b"]["IQM"], estimates["a"]["IQM"]) == "holds"
     assert verdict(estimates["a"]["IQM"], estimates["b"]["IQM"]) == "does not hold"
     assert verdict(estimates["a"]["IQM"], estimates["a"]["IQM"]).startswith("not resolved")
+
+
+def test_a_damaged_record_is_named_reported_missing_and_rerun(finished, tmp_path, capsys):
+    folder = tmp_path / "damaged"
+    shutil.copytree(finished, folder)
+    damaged, moved = jobs(TINY)[0], jobs(TINY)[1]
+    damaged.path(folder).write_text('{"job": "trunc')  # a half-written or edited file
+    moved.path(folder).write_text(damaged.path(finished).read_text())  # another job's record at this path
+    with pytest.warns(UserWarning) as caught:
+        main(["--scale", "tiny", "--out", str(folder), "--report"])
+    assert any("cannot be read" in str(w.message) and str(damaged.path(folder)) in str(w.message) for w in caught)
+    assert any("is not job" in str(w.message) and str(moved.path(folder)) in str(w.message) for w in caught)
+    report = (folder / "report.md").read_text()
+    assert f"missing: {damaged.name}" in report and moved.name in report.split("missing:")[1]
+    capsys.readouterr()
+    with pytest.warns(UserWarning):
+        main(["--scale", "tiny", "--out", str(folder), "--experiments", damaged.experiment])  # a rerun repairs them
+    assert json.loads(damaged.path(folder).read_text())["job"] == damaged.name
+    assert json.loads(moved.path(folder).read_text())["job"] == moved.name
+    (folder / "scale.json").write_text("{not json")
+    with pytest.raises(SystemExit, match=r"error: .*scale\.json cannot be read"):
+        main(["--scale", "tiny", "--out", str(folder), "--list"])

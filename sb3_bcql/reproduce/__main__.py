@@ -19,7 +19,7 @@ import dataclasses
 import pathlib
 import sys
 
-from sb3_bcql.reproduce.jobs import ResultsFolderError, check_results_folder, jobs, prepare, run_jobs
+from sb3_bcql.reproduce.jobs import ResultsFolderError, check_results_folder, jobs, prepare, read_record, run_jobs
 from sb3_bcql.reproduce.report import write_report
 from sb3_bcql.reproduce.scales import EXPERIMENTS, SCALES
 
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> None:
     every = jobs(scale)
     if args.list:
         for number, job in enumerate(every):
-            print(f"{number}\t{job.name}\t{'done' if job.path(results).is_file() else 'to run'}")
+            print(f"{number}\t{job.name}\t{'done' if read_record(job, results) is not None else 'to run'}")
         return
     if args.prepare:
         built = prepare(scale)

@@ -13,6 +13,7 @@ import dataclasses
 import json
 import pathlib
 import time
+import warnings
 from typing import Any
 
 from sb3_bcql.reproduce import experiments
@@ -116,6 +117,28 @@ def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     return record
 
 
+def read_record(job: Job, results: pathlib.Path) -> dict[str, Any] | None:
+    """The record of ``job`` in ``results``, or ``None`` where there is none or it is unusable: a file that is no
+    JSON object, or whose ``job`` is not the one its path names, gets a warning naming it and counts as not
+    done (a run repairs it, a report lists it as missing)."""
+    path = job.path(results)
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        warnings.warn(f"The record {path} cannot be read ({error}): job {job.name} counts as not done.", stacklevel=2)
+        return None
+    if not isinstance(record, dict) or record.get("job") != job.name:
+        found = record.get("job") if isinstance(record, dict) else type(record).__name__
+        warnings.warn(
+            f"The record {path} is not job {job.name}'s (it says {found!r}): the job counts as not done.",
+            stacklevel=2,
+        )
+        return None
+    return record
+
+
 class ResultsFolderError(ValueError):
     """A results folder holds the results of other settings than the scale's."""
 
@@ -128,7 +151,14 @@ def check_results_folder(scale: Scale, results: pathlib.Path, record: bool = Tru
     settings = {k: v for k, v in json.loads(json.dumps(dataclasses.asdict(scale))).items() if k != "experiments"}
     path = results / "scale.json"
     if path.is_file():
-        saved = json.loads(path.read_text())
+        try:
+            saved = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise ResultsFolderError(
+                f"{path} cannot be read ({error}): give another --out, or remove that folder to start again."
+            ) from None
+        if not isinstance(saved, dict):
+            raise ResultsFolderError(f"{path} holds no settings: give another --out, or remove that folder.")
         differing = sorted(key for key in settings.keys() | saved.keys() if settings.get(key) != saved.get(key))
         if differing:
             raise ResultsFolderError(
@@ -145,7 +175,7 @@ def run_jobs(scale: Scale, results: pathlib.Path, selected: list[Job] | None = N
     """Run ``selected`` (default: every job of ``scale``), skipping those whose result file exists."""
     check_results_folder(scale, results)
     for job in jobs(scale) if selected is None else selected:
-        if job.path(results).is_file():
+        if read_record(job, results) is not None:
             log(f"skip {job.name} (done)")
             continue
         record = run_job(scale, job, results)

@@ -14,14 +14,13 @@ together, and a benchmark of one experiment writes its section alone.
 
 from __future__ import annotations
 
-import json
 import pathlib
 from collections import defaultdict
 from typing import Any
 
 import numpy as np
 
-from sb3_bcql.reproduce.jobs import check_results_folder, jobs
+from sb3_bcql.reproduce.jobs import check_results_folder, jobs, read_record
 from sb3_bcql.reproduce.scales import Scale
 
 #: bootstrap replications of the confidence intervals
@@ -37,9 +36,9 @@ def load_results(scale: Scale, results: pathlib.Path) -> tuple[dict[str, dict[st
     check_results_folder(scale, results, record=False)
     found, missing = {}, []
     for job in jobs(scale):
-        path = job.path(results)
-        if path.is_file():
-            found[job.name] = json.loads(path.read_text())
+        record = read_record(job, results)
+        if record is not None:
+            found[job.name] = record
         else:
             missing.append(job.name)
     return found, missing
