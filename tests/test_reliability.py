@@ -484,7 +484,7 @@ def test_a_failed_overwrite_keeps_the_dataset_it_was_to_replace(minari_root, tmp
             )
         ], env=gym.make("MountainCarContinuous-v0"), author="t", author_email="t@t", code_permalink="t",
     )  # fmt: skip
-    with pytest.raises(Exception):  # noqa: B017 - Minari's own error for datasets of different spaces
+    with pytest.raises(ValueError, match="different values"):  # Minari's own error for datasets of other envs
         combine_datasets([kept, other], "keep/pendulum/target-v0", ref_scores=PENDULUM_REF, overwrite=True)
     assert minari.load_dataset("keep/pendulum/target-v0").total_steps == steps
     with h5py.File(tmp_path / "bad.hdf5", "w") as f:  # arrays of different lengths

@@ -178,6 +178,10 @@ class OfflineReplayBuffer(BaseBuffer):
         return self.observations[self.obs_index]
 
 
+class NoClosedEpisodeError(ValueError):
+    """No online episode has closed yet, so no row can be drawn among the closed ones."""
+
+
 class OnlineReplayBuffer(ReplayBuffer):
     """The buffer of online fine-tuning: SB3's ``ReplayBuffer`` (raw observations, actions scaled to
     ``[-1, 1]``, ``dones`` the terminations only: SB3's timeout handling), plus the discounted return-to-go of
@@ -252,11 +256,6 @@ class OnlineReplayBuffer(ReplayBuffer):
         """Rows of episodes not yet closed (no return-to-go yet)."""
         return sum(len(rows) for rows in self.episode_rows)
 
-    def closed_rows(self) -> int:
-        """Rows (over all envs) whose episode has closed."""
-        upper = self.buffer_size if self.full else self.pos
-        return int(np.isfinite(self.returns_to_go[:upper]).sum())
-
     def reserve(self, n_more: int) -> None:
         """Make room for ``n_more`` more steps of each env without writing over old ones, where the buffer
         :attr:`grows` (its size was not chosen by the user): rows keep their order, open episodes their rows."""
@@ -284,6 +283,7 @@ class OnlineReplayBuffer(ReplayBuffer):
         """Draw ``batch_size`` transitions uniformly, with replacement, with the buffer's own generator.
 
         :param closed_only: draw only rows whose episode has closed (whose return-to-go is known)
+        :raises NoClosedEpisodeError: ``closed_only`` and no episode has closed yet
         """
         if env is not None:
             raise ValueError("The online buffer is normalised by the algorithm; VecNormalize is not supported.")
@@ -293,7 +293,7 @@ class OnlineReplayBuffer(ReplayBuffer):
         if closed_only:
             flat = np.flatnonzero(np.isfinite(self.returns_to_go[:upper]).ravel())
             if len(flat) == 0:
-                raise ValueError("No online episode has closed yet: no row has a return-to-go to draw.")
+                raise NoClosedEpisodeError("No online episode has closed yet: no row has a return-to-go to draw.")
             picked = flat[self.rng.integers(0, len(flat), size=batch_size)]
             return self._rows(picked // self.n_envs, picked % self.n_envs)
         return self._get_samples(self.rng.integers(0, upper, size=batch_size))

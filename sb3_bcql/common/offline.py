@@ -42,7 +42,13 @@ from stable_baselines3.common.utils import configure_logger
 from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_bcql.accel.nonfinite_guard import NonFiniteGuard, guardable
-from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples, OnlineReplayBuffer, concatenate_samples
+from sb3_bcql.common.buffers import (
+    NoClosedEpisodeError,
+    OfflineReplayBuffer,
+    OfflineSamples,
+    OnlineReplayBuffer,
+    concatenate_samples,
+)
 from sb3_bcql.common.data import (
     DatasetError,
     DatasetLike,
@@ -354,7 +360,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             ``learning_rate=0.0``), which are not the file's"""
         names: set[str] = set()
         for klass in type(self).__mro__:
-            if isinstance(klass, type) and issubclass(klass, OfflineAlgorithm):
+            if issubclass(klass, OfflineAlgorithm):
                 names.update(inspect.signature(klass.__init__).parameters)
         settings = {
             name: getattr(self, name)
@@ -724,15 +730,17 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         if not self._finetuning:
             return self.replay_buffer.sample(batch_size)  # type: ignore[union-attr,return-value]
         n_offline = round(self.offline_fraction * batch_size)
-        assert self.online_buffer is not None
-        closed_only = self.wait_for_episode_end
-        if closed_only and n_offline < batch_size and self.online_buffer.closed_rows() == 0:
-            n_offline = batch_size  # no online episode has closed yet: the dataset's rows only
+        online = None
+        if n_offline < batch_size:
+            assert self.online_buffer is not None
+            try:
+                online = self.online_buffer.sample(batch_size - n_offline, closed_only=self.wait_for_episode_end)
+            except NoClosedEpisodeError:
+                n_offline = batch_size  # no online episode has closed yet: the dataset's rows only
         parts = []
         if n_offline > 0:
             parts.append(self.replay_buffer.sample(n_offline))  # type: ignore[union-attr]
-        if batch_size - n_offline > 0:
-            online = self.online_buffer.sample(batch_size - n_offline, closed_only=closed_only)
+        if online is not None:
             parts.append(self._normalized_online(online))
         return concatenate_samples(parts)  # type: ignore[arg-type]
 

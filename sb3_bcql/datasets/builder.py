@@ -161,9 +161,14 @@ def random_policy(env: gym.Env, seed: int | None = None) -> PolicyFn:
     return lambda _obs: env.action_space.sample()
 
 
+def random_return_episodes(eval_episodes: int) -> int:
+    """Episodes of the random policy's return: ``eval_episodes``, at least 10 (its returns vary widely)."""
+    return max(eval_episodes, 10)
+
+
 def random_return(env: gym.Env, seed: int, eval_episodes: int) -> float:
-    """The random policy's mean return (the ``ref_min_score`` of D4RL), over at least 10 episodes."""
-    return mean_return(env, random_policy(env, seed), max(eval_episodes, 10), seed=seed + 10_000)
+    """The random policy's mean return (the ``ref_min_score`` of D4RL), over :func:`random_return_episodes`."""
+    return mean_return(env, random_policy(env, seed), random_return_episodes(eval_episodes), seed=seed + 10_000)
 
 
 def agent_policy(agent: BaseAlgorithm, deterministic: bool = False) -> PolicyFn:
@@ -524,7 +529,6 @@ def build_datasets(
     if behavior_policy is not None:
         expert = behavior_policy if isinstance(behavior_policy, BaseAlgorithm) else load_agent(behavior_policy)
 
-    random_episodes = max(eval_episodes, 10)
     if ref_scores is not None:
         ref_source = "given to the builder (ref_scores, or --ref-min / --ref-max)"
     elif short in D4RL_REF_SCORES:
@@ -535,7 +539,7 @@ def build_datasets(
             low = behavior.random_return
         else:
             low = random_return(env, seed, eval_episodes)
-        random_source = f"0: uniform random actions' mean return over {random_episodes} episodes"
+        random_source = f"0: uniform random actions' mean return over {random_return_episodes(eval_episodes)} episodes"
         if max_return is not None:
             ref_scores = (low, max_return)
             ref_source = f"{random_source}; 100: {KNOWN_MAX_SOURCES[short]}"
