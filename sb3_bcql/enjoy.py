@@ -2,8 +2,10 @@
 
 The model is loaded without its dataset, so no replay buffer is allocated. The run's ``config.yml`` and
 ``args.yml`` are read with YAML's safe loader (plus the tags rl_zoo3 writes) and ``--env-kwargs`` is parsed
-without ``eval`` (:mod:`sb3_bcql.zoo.safe_config`); the model file itself holds pickled objects, so it must
-come from a trusted source. Example::
+without ``eval``, and the classes its config names (``env_wrapper``, ``vec_env_wrapper``, ...) must come from
+gymnasium, stable_baselines3, sb3_contrib, rl_zoo3 or sb3_bcql unless ``--trust-config`` is given
+(:mod:`sb3_bcql.zoo.safe_config`); the model file itself holds pickled objects, so it must come from a trusted
+source. Example::
 
     python -m sb3_bcql.enjoy --algo bcql --env Hopper-v5 -f logs --no-render -n 5000
 """
@@ -13,17 +15,22 @@ from __future__ import annotations
 import sys
 
 from sb3_bcql.zoo import register
-from sb3_bcql.zoo.safe_config import harden_rl_zoo3
+from sb3_bcql.zoo.safe_config import UnsafeConfigError, harden_rl_zoo3
 
 
 def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    trust_config = "--trust-config" in argv
+    argv = [argument for argument in argv if argument != "--trust-config"]
     register()
-    harden_rl_zoo3()
+    harden_rl_zoo3(trust_config)
     import rl_zoo3.enjoy
 
-    if argv is not None:
-        sys.argv = [sys.argv[0], *argv]
-    rl_zoo3.enjoy.enjoy()
+    sys.argv = [sys.argv[0], *argv]
+    try:
+        rl_zoo3.enjoy.enjoy()
+    except UnsafeConfigError as error:
+        sys.exit(f"error: {error}")
 
 
 if __name__ == "__main__":

@@ -5,6 +5,10 @@ Every rl_zoo3 flag works as in rl_zoo3 (``--algo``, ``--env``, ``-conf``, ``-n``
 
   --dataset TASK_OR_ID   the entry ``<env>@<task>`` of the hyperparameter file (e.g. ``medium-replay``),
                          or a dataset id (the env's entry made for it, else its default entry with it)
+  --trust-config         accept any importable class in the keys that name classes (policy, callback,
+                         env_wrapper, vec_env_wrapper, replay_buffer_class); without it, only classes of
+                         gymnasium, stable_baselines3, sb3_contrib, rl_zoo3 and sb3_bcql are. Importing a
+                         module can run any code: use it only for configs you wrote
 
 Without ``-conf``, the hyperparameters are read from ``zoo_hyperparams/<algo>.yml``.
 
@@ -24,27 +28,30 @@ from sb3_bcql.zoo import ZooConfigError, register
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, harden_rl_zoo3
 
 
-def _split_argv(argv: list[str]) -> tuple[str | None, list[str]]:
-    """Take ``--dataset`` out of the command line; the rest is rl_zoo3's."""
+def _split_argv(argv: list[str]) -> tuple[str | None, bool, list[str]]:
+    """Take ``--dataset`` and ``--trust-config`` out of the command line; the rest is rl_zoo3's."""
     parser = argparse.ArgumentParser(add_help=False)
     parser.add_argument("--dataset", default=None)
+    parser.add_argument("--trust-config", action="store_true")
     known, rest = parser.parse_known_args(argv)
-    return known.dataset, rest
+    return known.dataset, known.trust_config, rest
 
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if "-h" in argv or "--help" in argv:
         print(__doc__)
-    dataset, rest = _split_argv(argv)
+    dataset, trust_config, rest = _split_argv(argv)
     register()
-    harden_rl_zoo3()  # -params parsed, and YAML read, without running code
+    harden_rl_zoo3(trust_config)  # -params parsed, and YAML read, without running code
     import rl_zoo3.train
 
     from sb3_bcql.zoo.experiment import OfflineExperimentManager
 
     # rl_zoo3's train() builds its ExperimentManager by name: give it the offline one
-    rl_zoo3.train.ExperimentManager = functools.partial(OfflineExperimentManager, dataset=dataset)  # type: ignore[misc]
+    rl_zoo3.train.ExperimentManager = functools.partial(
+        OfflineExperimentManager, dataset=dataset, trust_config=trust_config
+    )  # type: ignore[misc]
     sys.argv = [sys.argv[0], *rest]
     try:
         rl_zoo3.train.train()

@@ -406,6 +406,96 @@ def test_params_of_the_zoo_command_line_are_parsed_safely(tmp_path):
     assert not marker.exists()
 
 
+@pytest.mark.parametrize(
+    "text",
+    ['\'__import__("os").system("touch {marker}")\'', "\"'dict(net_arch=[64])'\"", "'dict(net_arch=[64])'"],
+)
+@pytest.mark.parametrize("key", ["policy_kwargs", "normalize", "monitor_kwargs", "replay_buffer_kwargs"])
+def test_a_second_level_of_quotes_is_refused(tmp_path, key, text):
+    """rl_zoo3 ``eval``s a string it still finds under these keys: a quoted string inside the string is refused."""
+    marker = tmp_path / "ran"
+    with pytest.raises(UnsafeConfigError, match="quoted string inside a string"):
+        safe_config.evaluate_strings({key: text.format(marker=marker)})
+    parser = argparse.ArgumentParser(exit_on_error=False)
+    parser.add_argument("-params", nargs="+", action=safe_config.SafeStoreDict)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["-params", f"{key}:{text.format(marker=marker)}"])
+    assert not marker.exists()
+    assert safe_config.evaluate_strings({key: "dict(net_arch=[64])"}) == {key: {"net_arch": [64]}}
+
+
+HOSTILE_NAMES = [
+    ("callback", [{"subprocess.call": {"args": "touch {marker}", "shell": True}}], "is refused"),
+    ("env_wrapper", [{"pydoc.pipepager": {"cmd": "touch {marker}"}}], "is refused"),
+    ("vec_env_wrapper", "os.system", "is refused"),
+    ("policy", "subprocess.Popen", "is refused"),
+    ("replay_buffer_class", "__import__('os').system('touch {marker}')", "not a dotted name"),
+    ("callback", "stable_baselines3.common.save_util.load_from_zip_file", "is not a callback class"),
+    ("env_wrapper", "stable_baselines3.common.callbacks.CheckpointCallback", "is not a Gym wrapper class"),
+    ("callback", "rl_zoo3.utils.importlib", "is not a callback class"),
+    ("env_wrapper", "gymnasium.wrappers.__builtins__", "not a dotted name"),
+    ("callback", "rl_zoo3.utils.BaseCallback.__subclasses__", "not a dotted name"),
+]
+
+
+@pytest.mark.parametrize(("key", "value", "message"), HOSTILE_NAMES)
+def test_names_of_classes_outside_the_trusted_packages_are_refused(tmp_path, key, value, message):
+    marker = tmp_path / "ran"
+    value = yaml.safe_load(yaml.safe_dump(value).replace("{marker}", str(marker)))
+    with pytest.raises(UnsafeConfigError, match=message):
+        safe_config.check_named_classes({key: value})
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("env_wrapper", "gymnasium.wrappers.TimeLimit"),
+        ("env_wrapper", [{"gymnasium.wrappers.RescaleAction": {"min_action": -1, "max_action": 1}}]),
+        ("env_wrapper", ["sb3_contrib.common.wrappers.TimeFeatureWrapper", "rl_zoo3.wrappers.HistoryWrapper"]),
+        ("callback", [{"rl_zoo3.callbacks.SaveVecNormalizeCallback": {"save_freq": 100}}]),
+        ("callback", "stable_baselines3.common.callbacks.CheckpointCallback"),
+        ("vec_env_wrapper", "stable_baselines3.common.vec_env.VecNormalize"),
+        ("policy", "sb3_bcql.cql.policies.CQLPolicy"),
+        ("policy", "MlpPolicy"),
+    ],
+)
+def test_classes_of_the_trusted_packages_are_accepted(key, value):
+    assert safe_config.check_named_classes({key: value}) == {key: value}
+
+
+def test_a_bare_replay_buffer_name_becomes_its_class():
+    from stable_baselines3 import HerReplayBuffer
+
+    assert safe_config.check_named_classes({"replay_buffer_class": "HerReplayBuffer"}) == {
+        "replay_buffer_class": HerReplayBuffer
+    }
+
+
+def test_trust_config_accepts_a_users_own_class(tmp_path, monkeypatch):
+    (tmp_path / "my_callbacks.py").write_text(
+        "from stable_baselines3.common.callbacks import BaseCallback\n\nclass Mine(BaseCallback):\n    pass\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(UnsafeConfigError, match="--trust-config"):
+        safe_config.check_named_classes({"callback": "my_callbacks.Mine"})
+    assert "my_callbacks" not in sys.modules  # refused before the module was imported
+    assert safe_config.check_named_classes({"callback": "my_callbacks.Mine"}, trust=True)
+    with pytest.raises(UnsafeConfigError, match="is not a policy class"):  # trusted, the kind is still checked
+        safe_config.check_named_classes({"policy": "my_callbacks.Mine"}, trust=True)
+
+
+def test_a_run_config_naming_a_hostile_wrapper_is_refused_when_read(tmp_path):
+    marker = tmp_path / "ran"
+    text = yaml.dump({"env_wrapper": [{"pydoc.pipepager": {"cmd": f"touch {marker}"}}]})
+    safe_config.harden_rl_zoo3()
+    import rl_zoo3.utils
+
+    with pytest.raises(UnsafeConfigError, match="pydoc.pipepager` is refused"):
+        rl_zoo3.utils.yaml.load(text, Loader=yaml.UnsafeLoader)
+    assert not marker.exists()
+
+
 # ---------------------------------------------------------------------------------------------- files written
 @pytest.fixture(scope="module")
 def tiny_model(pendulum_random):

@@ -250,3 +250,48 @@ def test_bad_dataset_fails_before_any_folder(pendulum_random, tmp_path, env_id, 
     assert result.returncode != 0
     assert message in result.stderr and "Traceback" not in result.stderr, result.stderr[-2000:]
     assert not (tmp_path / "logs").exists()
+
+
+HOSTILE_ENTRIES = {
+    "callback": [{"subprocess.call": {"args": "touch {marker}", "shell": True}}],
+    "env_wrapper": [{"pydoc.pipepager": {"text": "x", "cmd": "touch {marker}"}}],
+    "policy_kwargs": '\'__import__("os").system("touch {marker}")\'',
+}
+
+
+@pytest.mark.parametrize("key", HOSTILE_ENTRIES)
+def test_a_hostile_hyperparameter_file_runs_nothing(pendulum_random, tmp_path, key):
+    """Code smuggled into a ``-conf`` file: an error before any folder, and the marker file is never made."""
+    marker = tmp_path / "ran"
+    entry = {"dataset": "local/pendulum/random-v0", "n_timesteps": 10, key: HOSTILE_ENTRIES[key]}
+    conf = tmp_path / "hostile.yml"
+    conf.write_text(yaml.safe_dump({"Pendulum-v1": entry}).replace("{marker}", str(marker)))
+    result = run_cli(
+        "sb3_bcql.train",
+        *("--algo", "cql", "--env", "Pendulum-v1", "-conf", str(conf), *TINY),
+        cwd=tmp_path,
+        check=False,
+    )
+    assert result.returncode != 0 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert "error:" in result.stderr and ("refused" in result.stderr or "quoted string" in result.stderr)
+    assert not marker.exists() and not (tmp_path / "logs").exists()
+
+
+def test_enjoy_refuses_a_run_config_naming_a_hostile_wrapper(trained_run, tmp_path):
+    """A downloaded run whose ``config.yml`` names a shell command as its wrapper: refused before the model loads;
+    the same run with its own config still plays."""
+    import shutil
+
+    cwd, run = trained_run
+    copy = tmp_path / "logs" / "cql" / "Pendulum-v1_1"
+    shutil.copytree(run, copy)
+    marker = tmp_path / "ran"
+    config = copy / "Pendulum-v1" / "config.yml"
+    saved = yaml.load(config.read_text(), Loader=yaml.UnsafeLoader)
+    saved["env_wrapper"] = [{"pydoc.pipepager": {"text": "x", "cmd": f"touch {marker}"}}]
+    config.write_text(yaml.dump(saved))
+    args = ("--algo", "cql", "--env", "Pendulum-v1", "-f", "logs", "--exp-id", "1", "--no-render", "-n", "10")
+    result = run_cli("sb3_bcql.enjoy", *args, cwd=tmp_path, check=False)
+    assert result.returncode != 0 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert "pydoc.pipepager` is refused" in result.stderr and "--trust-config" in result.stderr
+    assert "Mean reward" not in result.stdout and not marker.exists()  # stopped before the model played

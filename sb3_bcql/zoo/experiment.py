@@ -6,8 +6,9 @@ What changes against rl_zoo3 (everything else, flags and outputs included, is rl
   opened and checked against the env *before* any log folder is created;
 - the evaluation callback is :class:`~sb3_bcql.common.evaluation.NormalizedEvalCallback`, so
   ``evaluations.npz`` also holds ``normalized_results``;
-- the strings rl_zoo3 would ``eval`` (``policy_kwargs``, ...) are evaluated without running code
-  (:mod:`sb3_bcql.zoo.safe_config`);
+- the strings rl_zoo3 would ``eval`` (``policy_kwargs``, ...) are evaluated without running code, and the names
+  of classes it would import (``policy``, ``callback``, ``env_wrapper``, ...) are checked against the trusted
+  packages unless ``trust_config`` (:mod:`sb3_bcql.zoo.safe_config`);
 - ``finetune_timesteps`` (and ``finetune_kwargs``) in an entry, or with ``-params``, fine-tunes online after
   the offline phase;
 - ``-optimize`` maximises the normalised score (the intermediate values reported to the pruner too), and
@@ -34,7 +35,7 @@ from sb3_bcql.common.evaluation import NormalizedEvalCallback
 from sb3_bcql.common.reference_scores import reference_scores_and_source
 from sb3_bcql.common.validation import check_integer
 from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
-from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, evaluate_strings
+from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, check_named_classes, evaluate_strings
 
 #: where the hyperparameter files shipped with the package are (used when -conf is not given): inside the
 #: installed package (``setup.cfg`` maps the repository's top-level ``zoo_hyperparams/`` to
@@ -98,12 +99,14 @@ class OfflineExperimentManager(ExperimentManager):
     """rl_zoo3's experiment manager for the offline algorithms (``cql``, ``bcql``).
 
     Takes rl_zoo3's arguments, plus ``dataset``: the ``--dataset`` choice (a task name such as
-    ``medium-replay``, a dataset id, or ``None`` for the env's default entry).
+    ``medium-replay``, a dataset id, or ``None`` for the env's default entry), and ``trust_config``: accept any
+    importable class in the keys that name classes (``--trust-config``), not only the trusted packages'.
     """
 
-    def __init__(self, *args: Any, dataset: str | None = None, **kwargs: Any):
+    def __init__(self, *args: Any, dataset: str | None = None, trust_config: bool = False, **kwargs: Any):
         super().__init__(*args, **kwargs)
         self.dataset_choice = dataset
+        self.trust_config = trust_config
         if kwargs.get("config") is None:
             self.config = default_config(self.algo)
         self.ref_scores: tuple[float, float] | None = None
@@ -146,9 +149,11 @@ class OfflineExperimentManager(ExperimentManager):
 
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):  # type: ignore[no-untyped-def]
         """rl_zoo3's, with the strings it would ``eval`` (``policy_kwargs``, ...) evaluated first with
-        :func:`~sb3_bcql.zoo.safe_config.evaluate`: literals and torch classes only, no code run; and the
+        :func:`~sb3_bcql.zoo.safe_config.evaluate`: literals and torch classes only, no code run; the names of
+        classes checked (:func:`~sb3_bcql.zoo.safe_config.check_named_classes`); and the
         fine-tuning hyperparameters (``finetune_timesteps``, ``finetune_kwargs``) taken out for :meth:`learn`."""
         hyperparams = evaluate_strings(hyperparams, (*EVALUATED_KEYS, "finetune_kwargs"))
+        check_named_classes(hyperparams, self.trust_config)
         self.finetune_timesteps = check_integer("finetune_timesteps", hyperparams.pop("finetune_timesteps", 0), low=0)
         self.finetune_kwargs = dict(hyperparams.pop("finetune_kwargs", None) or {})
         unknown = set(self.finetune_kwargs) - FINETUNE_KWARGS

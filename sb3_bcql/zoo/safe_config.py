@@ -16,7 +16,14 @@ Here:
   and ``tuple(...)`` calls with such arguments, negative numbers, and the classes of ``torch.nn``'s activations
   and ``torch.optim``'s optimisers by name (``nn.ReLU``, ``th.nn.Tanh``, ``th.optim.AdamW``). Anything else
   (another name, an attribute, a call, a lambda, a comprehension) is refused with the text it was in;
-- :func:`harden_rl_zoo3` makes ``python -m sb3_bcql.train`` / ``.enjoy`` use both where rl_zoo3 reads files
+  An expression is evaluated once: a value that is still a string after it is refused, as rl_zoo3 would
+  ``eval`` that string in turn;
+- :func:`check_named_classes` checks the keys that name classes (``policy``, ``replay_buffer_class``,
+  ``callback``, ``env_wrapper``, ``vec_env_wrapper``), which rl_zoo3 imports by name: each name must be a class
+  of the right kind (a policy, a replay buffer, a callback, a Gym or VecEnv wrapper) defined in one of
+  :data:`TRUSTED_PACKAGES`. Any other importable name is taken only with ``--trust-config`` on the command line,
+  since importing a module and calling a name can run any code;
+- :func:`harden_rl_zoo3` makes ``python -m sb3_bcql.train`` / ``.enjoy`` use all three where rl_zoo3 reads files
   and parses ``-params``.
 """
 
@@ -25,9 +32,12 @@ from __future__ import annotations
 import argparse
 import ast
 import collections
+import importlib
 import inspect
+import re
 from typing import Any
 
+import gymnasium as gym
 import torch as th
 import yaml
 
@@ -164,7 +174,119 @@ def evaluate_strings(hyperparams: dict[str, Any], keys: tuple[str, ...] = EVALUA
     :func:`evaluate` (in place, and returned)."""
     for key in keys:
         if isinstance(hyperparams.get(key), str):
-            hyperparams[key] = evaluate(hyperparams[key])
+            hyperparams[key] = evaluate_once(key, hyperparams[key])
+    return hyperparams
+
+
+def evaluate_once(key: str, text: str) -> Any:
+    """:func:`evaluate` of the value of ``key``, refused if the result is still a string: rl_zoo3 would
+    ``eval`` that string next, so a second level of quotes would get an expression past the evaluator.
+
+    :raises UnsafeConfigError: the expression is refused, or its value is a string
+    """
+    value = evaluate(text)
+    if isinstance(value, str):
+        raise UnsafeConfigError(
+            f"`{key}: {text!r}` is a quoted string inside a string: its value must be a dict or a literal, such "
+            f"as dict(net_arch=[64, 64]), written with one level of quotes (rl_zoo3 would run the inner string as "
+            "code)."
+        )
+    return value
+
+
+#: the packages whose classes a config may name under :data:`CLASS_KEYS` without ``--trust-config``
+TRUSTED_PACKAGES = ("gymnasium", "stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3_bcql")
+_DOTTED_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*(\.[A-Za-z][A-Za-z0-9_]*)+\Z")
+
+
+def _class_kinds() -> dict[str, tuple[type, str]]:
+    """What each class-naming key must name: its base class and a word for the error."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.policies import BasePolicy
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    return {
+        "policy": (BasePolicy, "a policy class"),
+        "replay_buffer_class": (ReplayBuffer, "a replay buffer class"),
+        "callback": (BaseCallback, "a callback class"),
+        "env_wrapper": (gym.Wrapper, "a Gym wrapper class"),
+        "vec_env_wrapper": (VecEnvWrapper, "a VecEnv wrapper class"),
+    }
+
+
+#: the keys whose values rl_zoo3 imports by name
+CLASS_KEYS = ("policy", "replay_buffer_class", "callback", "env_wrapper", "vec_env_wrapper")
+
+
+def _names_of(key: str, value: Any) -> list[Any]:
+    """The names a class key holds: one, a list, or (callbacks and wrappers) ``{name: kwargs}`` items."""
+    items = value if isinstance(value, list) else [value]
+    names = []
+    for item in items:
+        if isinstance(item, dict):
+            if len(item) != 1:
+                raise UnsafeConfigError(f"`{key}`: each item is a name or {{name: kwargs}}, got {item!r}.")
+            item = next(iter(item))
+        names.append(item)
+    return names
+
+
+def resolve_class_name(key: str, name: Any, trust: bool = False) -> type:
+    """The class that ``name`` (a dotted name under ``key``) stands for, imported only once it is allowed.
+
+    Without ``trust``, ``name`` must start with one of :data:`TRUSTED_PACKAGES` and name a class of ``key``'s
+    kind defined there; with it, any importable class of that kind.
+
+    :raises UnsafeConfigError: ``name`` is not a dotted name, is outside the trusted packages, or is not such a class
+    """
+    base, kind = _class_kinds()[key]
+    hint = (
+        f"names under `{key}` must be {kind} of {', '.join(TRUSTED_PACKAGES)}; to use your own, pass "
+        "--trust-config on the command line (importing a module and calling a name can run any code, so do that "
+        "only for configs you wrote)"
+    )
+    if not isinstance(name, str) or not _DOTTED_NAME.match(name):
+        raise UnsafeConfigError(f"`{key}: {name!r}` is not a dotted name such as package.module.Class: {hint}.")
+    module_name, _, attribute = name.rpartition(".")
+    if not trust and module_name.split(".")[0] not in TRUSTED_PACKAGES:
+        raise UnsafeConfigError(f"`{key}: {name}` is refused: {hint}.")
+    try:
+        found = getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError) as error:
+        raise UnsafeConfigError(f"`{key}: {name}` cannot be imported ({error}).") from None
+    defined_in = getattr(found, "__module__", "") or ""
+    if not inspect.isclass(found) or not issubclass(found, base):
+        raise UnsafeConfigError(f"`{key}: {name}` is not {kind}: {hint}.")
+    if not trust and defined_in.split(".")[0] not in TRUSTED_PACKAGES:
+        raise UnsafeConfigError(f"`{key}: {name}` is defined in {defined_in}, outside the trusted packages: {hint}.")
+    return found
+
+
+#: replay buffers rl_zoo3 configs name without a module (rl_zoo3 ``eval``\ s the name in its own namespace)
+_BARE_BUFFERS = ("ReplayBuffer", "DictReplayBuffer", "HerReplayBuffer")
+
+
+def check_named_classes(hyperparams: dict[str, Any], trust: bool = False) -> dict[str, Any]:
+    """Check every name under :data:`CLASS_KEYS` with :func:`resolve_class_name` (in place, and returned).
+
+    A ``policy`` without a dot is an alias of the algorithm (``MlpPolicy``) and is left alone. A
+    ``replay_buffer_class`` name is replaced by its class, so that rl_zoo3 does not ``eval`` it.
+
+    :raises UnsafeConfigError: a name is refused
+    """
+    for key in CLASS_KEYS:
+        value = hyperparams.get(key)
+        if value is None or inspect.isclass(value) or (key == "policy" and isinstance(value, str) and "." not in value):
+            continue
+        if key == "replay_buffer_class":
+            if isinstance(value, str) and value in _BARE_BUFFERS:
+                value = f"stable_baselines3.{'her' if value.startswith('Her') else 'common.buffers'}.{value}"
+            hyperparams[key] = resolve_class_name(key, value, trust)
+            continue
+        for name in _names_of(key, value):
+            if not inspect.isclass(name):
+                resolve_class_name(key, name, trust)
     return hyperparams
 
 
@@ -181,7 +303,7 @@ class SafeStoreDict(argparse.Action):
         for argument in values:
             key, _, value = argument.partition(":")
             try:
-                parsed[key] = evaluate(value)
+                parsed[key] = evaluate_once(key, value) if key in EVALUATED_KEYS else evaluate(value)
             except UnsafeConfigError as error:
                 parser.error(f"{option_string} {argument}: {error}")
         setattr(namespace, self.dest, parsed)
@@ -189,29 +311,36 @@ class SafeStoreDict(argparse.Action):
 
 class _SafeYaml:
     """Stands in for the ``yaml`` module inside rl_zoo3's modules: ``load`` (whatever loader it is asked
-    for) reads with :class:`ZooLoader` and evaluates :data:`EVALUATED_KEYS` safely; the rest is PyYAML's."""
+    for) reads with :class:`ZooLoader`, evaluates :data:`EVALUATED_KEYS` safely and checks the names of
+    :data:`CLASS_KEYS` (any name with ``trust``); the rest is PyYAML's."""
+
+    def __init__(self, trust: bool = False):
+        self.trust = trust
 
     def load(self, stream: Any, Loader: Any = None) -> Any:  # noqa: N803 - PyYAML's signature
         data = load_yaml(stream)
         if isinstance(data, dict):
             evaluate_strings(data)
+            check_named_classes(data, self.trust)
         return data
 
     def __getattr__(self, name: str) -> Any:
         return getattr(yaml, name)
 
 
-def harden_rl_zoo3() -> None:
+def harden_rl_zoo3(trust: bool = False) -> None:
     """Make rl_zoo3's ``train``/``enjoy`` (as run by ``python -m sb3_bcql.train`` / ``.enjoy``) read YAML with
     :class:`ZooLoader` and parse ``-params`` / ``--env-kwargs`` with :class:`SafeStoreDict` (idempotent).
 
     rl_zoo3 has no hook for either: its modules' ``yaml`` and ``StoreDict`` names are replaced.
+
+    :param trust: accept any importable class under :data:`CLASS_KEYS` (``--trust-config``)
     """
     import rl_zoo3.enjoy
     import rl_zoo3.train
     import rl_zoo3.utils
 
-    safe_yaml = _SafeYaml()
+    safe_yaml = _SafeYaml(trust)
     for module in (rl_zoo3.utils, rl_zoo3.enjoy):
         module.yaml = safe_yaml  # type: ignore[attr-defined]
     for module in (rl_zoo3.train, rl_zoo3.enjoy, rl_zoo3.utils):
