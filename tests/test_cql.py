@@ -216,6 +216,30 @@ def test_lagrange_and_max_backup_log_their_terms(pendulum_random, tmp_path):
     assert model.log_cql_alpha.item() != 0.0  # the multiplier moved
 
 
+def test_gap_clipping_bounds_the_logged_gap(pendulum_random):
+    """CORL's ``cql_clip_diff_min/max``: each state's gap is clipped before its mean, so the mean lies inside."""
+    free = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
+    clipped = CQL("MlpPolicy", None, dataset=pendulum_random, cql_clip_diff_min=-0.5, cql_clip_diff_max=0.25, **TINY)
+    train_on_one_batch(free, clipped, steps=3)
+    free_gap, clipped_gap = (
+        float(m._metric_sums["train/cql_action_gap"]) / m._metric_counts["train/cql_action_gap"]
+        for m in (free, clipped)
+    )
+    assert free_gap > 1.0  # 30 sampled actions' logsumexp lies well above the data action's Q
+    assert -0.5 <= clipped_gap <= 0.25
+
+
+def test_temperature_learning_rate_is_its_own(pendulum_random, tmp_path):
+    model = CQL("MlpPolicy", None, dataset=pendulum_random, ent_coef_learning_rate=1e-5, **TINY).learn(3)
+    assert model.ent_coef_optimizer.param_groups[0]["lr"] == 1e-5
+    assert model.critic.optimizer.param_groups[0]["lr"] == 3e-4
+    model.save(tmp_path / "model.zip")
+    loaded = CQL.load(tmp_path / "model.zip", dataset=pendulum_random).learn(2, reset_num_timesteps=False)
+    assert loaded.ent_coef_optimizer.param_groups[0]["lr"] == 1e-5
+    default = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY).learn(1)
+    assert default.ent_coef_optimizer.param_groups[0]["lr"] == 3e-4  # SB3's SAC: the critics' rate
+
+
 def train_on_one_batch(*models, steps: int, batch_size: int = 16):
     """``steps`` gradient steps of each model, all on the first model's one batch, from the same torch seed."""
     batch = models[0].replay_buffer.sample(batch_size)

@@ -46,18 +46,20 @@ def check_number(
     high: float | None = None,
     low_open: bool = False,
     high_open: bool = False,
+    allow_infinite: bool = False,
 ) -> float:
     """``value`` as a float, if it is a finite real number within the bounds; else ``ValueError`` naming ``name``.
 
     :param low: the smallest value allowed (``low_open``: ``value`` must be above it)
     :param high: the largest value allowed (``high_open``: ``value`` must be below it)
+    :param allow_infinite: also accept ``inf`` and ``-inf`` (never NaN), for settings where they mean "no limit"
     """
     bounds = _bound_text(low, high, low_open, high_open)
-    wanted = f"a finite number{' ' + bounds if bounds else ''}"
+    wanted = f"a {'non-NaN' if allow_infinite else 'finite'} number{' ' + bounds if bounds else ''}"
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"`{name}` must be {wanted}, got {_kind(value)}{_yaml_hint(value)}.")
     number = float(value)
-    if not math.isfinite(number):
+    if math.isnan(number) or (not allow_infinite and not math.isfinite(number)):
         raise ValueError(f"`{name}` must be {wanted}, got {number}.")
     too_low = low is not None and (number <= low if low_open else number < low)
     too_high = high is not None and (number >= high if high_open else number > high)

@@ -80,6 +80,9 @@ class CQL(OfflineAlgorithm):
     :param gamma: discount factor
     :param ent_coef: entropy regularisation coefficient of SAC (temperature). ``"auto"`` learns it
         against ``target_entropy`` (``"auto_0.1"`` starts it at 0.1); a float fixes it
+    :param ent_coef_learning_rate: learning rate of the entropy coefficient when ``ent_coef`` is learned;
+        ``None`` uses ``learning_rate`` (SB3's SAC). CORL's CQL and Cal-QL, and Cal-QL's reference code, use the
+        actor's learning rate
     :param target_update_interval: update the target critics every ``target_update_interval`` steps
     :param target_entropy: target entropy when learning ``ent_coef`` (``"auto"``: ``-dim(A)``)
     :param cql_alpha: weight ``alpha`` of the conservative term (Eq. 2). With ``cql_lagrange=True`` it
@@ -90,6 +93,9 @@ class CQL(OfflineAlgorithm):
     :param cql_lagrange: tune the conservative weight by dual gradient descent so that the action
         gap ``E[logsumexp Q - Q(s, a_data)]`` approaches ``cql_target_action_gap`` (CQL paper, Eq. 30)
     :param cql_target_action_gap: the action gap ``tau`` targeted by the Lagrange version
+    :param cql_clip_diff_min: lower clip of each state's gap ``T * logsumexp_j Q_i(s, a_j) / T - Q_i(s, a_data)``
+        before its mean (CORL's ``cql_clip_diff_min``; its fine-tuning configs use -200); ``-inf``: no clip
+    :param cql_clip_diff_max: upper clip of that gap; ``inf``: no clip
     :param cql_max_target_backup: target ``max_j min_i Q'_i(s', a'_j)`` over ``cql_n_actions`` sampled
         next actions instead of a single sample (the "max-backup" of the CQL code)
     :param cql_calibrated: Cal-QL (Nakamoto et al., NeurIPS 2023, https://arxiv.org/abs/2303.05479): the
@@ -143,6 +149,7 @@ class CQL(OfflineAlgorithm):
         tau: float = 0.005,
         gamma: float = 0.99,
         ent_coef: str | float = "auto",
+        ent_coef_learning_rate: float | Schedule | None = None,
         target_update_interval: int = 1,
         target_entropy: str | float = "auto",
         cql_alpha: float = 5.0,
@@ -150,6 +157,8 @@ class CQL(OfflineAlgorithm):
         cql_temperature: float = 1.0,
         cql_lagrange: bool = False,
         cql_target_action_gap: float = 5.0,
+        cql_clip_diff_min: float = -math.inf,
+        cql_clip_diff_max: float = math.inf,
         cql_max_target_backup: bool = False,
         cql_calibrated: bool = False,
         finetune_cql_alpha: float | None = None,
@@ -169,6 +178,7 @@ class CQL(OfflineAlgorithm):
     ):
         check_rate("actor_learning_rate", actor_learning_rate, allow_none=True)
         check_entropy_coefficient(ent_coef)
+        check_rate("ent_coef_learning_rate", ent_coef_learning_rate, allow_none=True)
         check_integer("target_update_interval", target_update_interval)
         if target_entropy != "auto":
             check_number("target_entropy", target_entropy)
@@ -177,6 +187,13 @@ class CQL(OfflineAlgorithm):
         check_number("cql_temperature", cql_temperature, low=0.0, low_open=True)
         check_flag("cql_lagrange", cql_lagrange)
         check_number("cql_target_action_gap", cql_target_action_gap)
+        check_number("cql_clip_diff_min", cql_clip_diff_min, allow_infinite=True)
+        check_number("cql_clip_diff_max", cql_clip_diff_max, allow_infinite=True)
+        if not cql_clip_diff_min < cql_clip_diff_max:
+            raise ValueError(
+                f"cql_clip_diff_min ({cql_clip_diff_min}) must be below cql_clip_diff_max ({cql_clip_diff_max}): "
+                "the gap would be clipped to a constant and the conservative term would have no gradient."
+            )
         check_flag("cql_max_target_backup", cql_max_target_backup)
         check_flag("cql_calibrated", cql_calibrated)
         if finetune_cql_alpha is not None:
@@ -206,6 +223,7 @@ class CQL(OfflineAlgorithm):
         )
         self.actor_learning_rate = actor_learning_rate
         self.ent_coef = ent_coef
+        self.ent_coef_learning_rate = ent_coef_learning_rate
         self.target_update_interval = target_update_interval
         self.target_entropy = target_entropy
         self.cql_alpha = cql_alpha
@@ -213,6 +231,8 @@ class CQL(OfflineAlgorithm):
         self.cql_temperature = cql_temperature
         self.cql_lagrange = cql_lagrange
         self.cql_target_action_gap = cql_target_action_gap
+        self.cql_clip_diff_min = cql_clip_diff_min
+        self.cql_clip_diff_max = cql_clip_diff_max
         self.cql_max_target_backup = cql_max_target_backup
         self.cql_calibrated = cql_calibrated
         self.finetune_cql_alpha = finetune_cql_alpha
@@ -234,6 +254,9 @@ class CQL(OfflineAlgorithm):
             self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
         )
         update_learning_rate(self.actor.optimizer, self.actor_lr_schedule(1.0))
+        self.ent_coef_lr_schedule = FloatSchedule(
+            self.learning_rate if self.ent_coef_learning_rate is None else self.ent_coef_learning_rate
+        )
 
         if self.target_entropy == "auto":
             self.target_entropy = float(-np.prod(self.action_space.shape).astype(np.float32))  # type: ignore[union-attr]
@@ -243,7 +266,7 @@ class CQL(OfflineAlgorithm):
         if isinstance(self.ent_coef, str) and self.ent_coef.startswith("auto"):
             init_value = float(self.ent_coef.split("_")[1]) if "_" in self.ent_coef else 1.0  # checked in __init__
             self.log_ent_coef = th.log(th.ones(1, device=self.device) * init_value).requires_grad_(True)
-            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1), fused=True)
+            self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.ent_coef_lr_schedule(1), fused=True)
         else:
             self.ent_coef_tensor = th.tensor(float(self.ent_coef), device=self.device)
 
@@ -268,6 +291,8 @@ class CQL(OfflineAlgorithm):
         critic_lr, actor_lr = self.lr_schedule(progress), self.actor_lr_schedule(progress)
         update_learning_rate(self.critic.optimizer, critic_lr)
         update_learning_rate(self.actor.optimizer, actor_lr)
+        if self.ent_coef_optimizer is not None:
+            update_learning_rate(self.ent_coef_optimizer, self.ent_coef_lr_schedule(progress))
         self.logger.record("train/learning_rate", critic_lr)
         self.logger.record("train/actor_learning_rate", actor_lr)
         for _ in range(gradient_steps):
@@ -334,7 +359,10 @@ class CQL(OfflineAlgorithm):
         if conservative:
             # CQL(H): E_s[T * logsumexp_j (Q_i(s, a_j) / T) - Q_i(s, a_data)], per critic
             logsumexp_q = self.cql_temperature * th.logsumexp(q_sampled / self.cql_temperature, dim=1)
-            action_gap = (logsumexp_q - q_data).mean(dim=1)  # (n_critics,)
+            gap = logsumexp_q - q_data
+            if self._clips_gap:
+                gap = gap.clamp(self.cql_clip_diff_min, self.cql_clip_diff_max)  # CORL's cql_clip_diff_min/max
+            action_gap = gap.mean(dim=1)  # (n_critics,)
             if self.cql_lagrange:
                 assert self.log_cql_alpha is not None and self.cql_alpha_optimizer is not None
                 # dual ascent: alpha' >= 0 grows while the gap exceeds the target gap tau
@@ -420,6 +448,10 @@ class CQL(OfflineAlgorithm):
             dim=1,
         )
         return q[:, 0], q_sampled
+
+    @property
+    def _clips_gap(self) -> bool:
+        return math.isfinite(self.cql_clip_diff_min) or math.isfinite(self.cql_clip_diff_max)
 
     @property
     def _alpha_now(self) -> float:
