@@ -32,6 +32,7 @@ from sb3_bcql.datasets import build_datasets
 from sb3_bcql.datasets.builder import DEFAULT_SAC_TIMESTEPS, behavior_cache_dir
 from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import import_d4rl
+from sb3_bcql.wrappers import OfflineEnv
 from sb3_bcql.zoo import safe_config
 from sb3_bcql.zoo.plots import collect_curves
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, evaluate, load_yaml
@@ -497,6 +498,56 @@ def test_a_run_config_naming_a_hostile_wrapper_is_refused_when_read(tmp_path):
     with pytest.raises(UnsafeConfigError, match="pydoc.pipepager` is refused"):
         rl_zoo3.utils.yaml.load(text, Loader=yaml.UnsafeLoader)
     assert not marker.exists()
+
+
+def tampered_dataset(minari_root, source: str, name: str, **spec_changes) -> str:
+    """A copy of ``source`` under ``local/pendulum/<name>-v0`` whose stored env specs carry ``spec_changes``."""
+    import json
+    import shutil
+
+    dataset_id = f"local/pendulum/{name}-v0"
+    target = minari_root / dataset_id
+    shutil.rmtree(target, ignore_errors=True)
+    shutil.copytree(minari_root / source, target)
+    path = target / "data" / "metadata.json"
+    metadata = json.loads(path.read_text())
+    metadata["dataset_id"] = dataset_id
+    for key in ("env_spec", "eval_env_spec"):
+        spec = json.loads(metadata[key])
+        spec.update(spec_changes)
+        metadata[key] = json.dumps(spec)
+    path.write_text(json.dumps(metadata))
+    return dataset_id
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"entry_point": "subprocess:call", "kwargs": {"args": "touch {marker}", "shell": True}}, "entry point"),
+        ({"kwargs": {"g": 20.0}}, "keyword arguments g"),
+        ({"additional_wrappers": [{"name": "W", "entry_point": "os:system", "kwargs": {}}]}, "extra wrappers"),
+        ({"id": "NoSuchEnv-v0"}, "not registered"),
+    ],
+)
+def test_a_dataset_naming_other_env_code_is_refused_before_any_work(
+    pendulum_random, minari_root, tmp_path, changes, message
+):
+    from sb3_bcql.common.data import make_dataset_env, resolve_dataset
+
+    marker = tmp_path / "ran"
+    changes = yaml.safe_load(yaml.safe_dump(changes).replace("{marker}", str(marker)))
+    hostile = tampered_dataset(minari_root, pendulum_random.id, "hostile", **changes)
+    with pytest.raises(DatasetError, match=message):
+        CQL("MlpPolicy", None, hostile)
+    with pytest.raises(DatasetError, match=message):
+        OfflineEnv(hostile)
+    model = CQL("MlpPolicy", None, pendulum_random, batch_size=16, policy_kwargs={"net_arch": [8]})
+    with pytest.raises(DatasetError, match=message):
+        model.set_dataset(hostile)
+    assert model.dataset_id == pendulum_random.id  # the refused dataset changed nothing
+    assert not marker.exists()
+    env = make_dataset_env(resolve_dataset(pendulum_random.id))  # the untouched dataset's env, from the registry
+    assert env.spec.id == "Pendulum-v1" and env.spec.max_episode_steps == 200
 
 
 # ---------------------------------------------------------------------------------------------- files written

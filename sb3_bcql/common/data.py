@@ -187,10 +187,70 @@ def resolve_dataset(dataset: DatasetLike, download: bool = False) -> MinariDatas
     )
 
 
-def dataset_env_id(dataset: MinariDataset) -> str | None:
-    """The id of the dataset's evaluation env (or collection env), if it recorded one."""
+def dataset_env_spec(dataset: MinariDataset) -> gym.envs.registration.EnvSpec | None:
+    """The dataset's evaluation env spec (or collection env spec), if it recorded one, checked against the
+    registry: a dataset is data, so its env is made from the registered id, never from what it stores.
+
+    :raises DatasetError: the recorded id is not registered, or the stored spec differs from the registered one
+        in its entry point, its keyword arguments or its extra wrappers (each can name code to run)
+    """
     spec = dataset._eval_env_spec or dataset.env_spec
+    if spec is None:
+        return None
+    try:
+        registered = gym.spec(spec.id)
+    except gym.error.Error:
+        raise DatasetError(
+            f"Dataset '{dataset.id}' records the env '{spec.id}', which is not registered: import the package "
+            "that registers it before using the dataset, or pass `env=` yourself."
+        ) from None
+    differences = []
+    if _plain(spec.entry_point) != _plain(registered.entry_point):
+        differences.append(f"entry point {spec.entry_point!r} (registered: {registered.entry_point!r})")
+    if _plain(spec.kwargs) != _plain(registered.kwargs):
+        keys = sorted(set(spec.kwargs) ^ set(registered.kwargs) | _changed_keys(spec.kwargs, registered.kwargs))
+        differences.append(f"keyword arguments {', '.join(map(str, keys))}")
+    wrappers = [_plain(w.entry_point) for w in spec.additional_wrappers or ()]
+    if wrappers != [_plain(w.entry_point) for w in registered.additional_wrappers or ()]:
+        differences.append(f"extra wrappers {wrappers}")
+    if differences:
+        raise DatasetError(
+            f"Dataset '{dataset.id}' records the env '{spec.id}' with another {'; '.join(differences)}. The env of "
+            "a dataset is made from the registered id only, since a stored entry point or wrapper could run any "
+            f"code: pass the env yourself (`env=gym.make('{spec.id}', ...)`, or `env_kwargs` to OfflineEnv), or "
+            "rebuild the dataset."
+        )
+    return spec
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as JSON gives it back (tuples as lists, callables as text), for comparing specs."""
+    import json
+
+    return json.loads(json.dumps(value, default=repr))
+
+
+def _changed_keys(mine: dict, theirs: dict) -> set:
+    return {key for key in set(mine) & set(theirs) if _plain(mine[key]) != _plain(theirs[key])}
+
+
+def dataset_env_id(dataset: MinariDataset) -> str | None:
+    """The id of the dataset's evaluation env (or collection env), if it recorded one (see
+    :func:`dataset_env_spec`, which checks it)."""
+    spec = dataset_env_spec(dataset)
     return None if spec is None else spec.id
+
+
+def make_dataset_env(dataset: MinariDataset, **env_kwargs: Any) -> gym.Env:
+    """The dataset's evaluation env, made from its registered id (with the episode limit it records).
+
+    :raises DatasetError: the dataset records no env, or one that differs from the registry's (:func:`dataset_env_spec`)
+    """
+    spec = dataset_env_spec(dataset)
+    if spec is None:
+        raise DatasetError(f"Dataset '{dataset.id}' records no env: pass `env=` yourself.")
+    limit = spec.max_episode_steps if isinstance(spec.max_episode_steps, int) else None
+    return gym.make(spec.id, max_episode_steps=limit, **env_kwargs)
 
 
 def box_mismatch(mine: gym.Space, theirs: gym.Space) -> str | None:

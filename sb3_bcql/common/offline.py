@@ -57,7 +57,9 @@ from sb3_bcql.common.data import (
     check_action_bounds,
     check_spaces,
     dataset_env_id,
+    dataset_env_spec,
     load_transitions,
+    make_dataset_env,
     resolve_dataset,
 )
 from sb3_bcql.common.loading import check_saved_algorithm
@@ -381,6 +383,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         """
         check_flag("download", download)
         resolved = resolve_dataset(dataset, download=download)
+        dataset_env_spec(resolved)  # a stored env that differs from the registry's is refused first
         check_spaces(resolved, self.observation_space, self.action_space)
         transitions = self._read_transitions(resolved)
         normalizer = self.policy.obs_normalizer
@@ -471,7 +474,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     def _dataset_env(self) -> gym.Env:
         """The dataset's evaluation env, or an env with only its spaces when it records none."""
         if self.dataset is not None and dataset_env_id(self.dataset) is not None:
-            return self.dataset.recover_environment(eval_env=True)
+            return make_dataset_env(self.dataset)
         return SpacesOnlyEnv(self.observation_space, self.action_space)
 
     def learn(

@@ -11,6 +11,7 @@ from sb3_bcql.common.data import (
     DatasetLike,
     dataset_env_id,
     load_transitions,
+    make_dataset_env,
     normalized_score,
     resolve_dataset,
 )
@@ -31,7 +32,7 @@ class OfflineEnv(gym.Wrapper):
         self.dataset = resolve_dataset(dataset, download=download)
         if dataset_env_id(self.dataset) is None:
             raise ValueError(f"Dataset '{self.dataset.id}' records no env: it cannot be turned into an OfflineEnv.")
-        super().__init__(self.dataset.recover_environment(eval_env=True, **env_kwargs))
+        super().__init__(make_dataset_env(self.dataset, **env_kwargs))  # from the registered id only
         self.ref_scores = reference_scores(self.dataset)
 
     def get_dataset(self) -> dict[str, np.ndarray]:
