@@ -9,6 +9,7 @@ import stat
 import string
 import subprocess
 import sys
+import time
 
 import gymnasium as gym
 import h5py
@@ -26,7 +27,7 @@ from stable_baselines3 import SAC
 from sb3_bcql import BCQL, CQL
 from sb3_bcql.common.data import DatasetError, check_new_dataset_id
 from sb3_bcql.common.loading import ModelFileError, load_model
-from sb3_bcql.common.offline import remove_stale_temporary_files
+from sb3_bcql.common.offline import STALE_TEMPORARY_SECONDS, machine_tag, remove_stale_temporary_files
 from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
 from sb3_bcql.datasets import build_datasets
 from sb3_bcql.datasets.builder import DEFAULT_SAC_TIMESTEPS, behavior_cache_dir
@@ -582,17 +583,73 @@ def test_save_through_a_symbolic_link_writes_its_target(tiny_model, tmp_path):
     assert [p.name for p in (tmp_path / "store").iterdir()] == ["model.zip"]  # no temporary file left
 
 
-def test_save_removes_the_temporary_files_of_killed_saves_only(tiny_model, tmp_path):
+@pytest.mark.parametrize("name", ["model", "model[1]", "m*?"])
+def test_save_removes_the_temporary_files_of_killed_saves_only(tiny_model, tmp_path, name):
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    stale = tmp_path / f".model.zip.{dead.pid}-abc123.tmp"
-    live = tmp_path / f".model.zip.{os.getppid()}-def456.tmp"  # a save of a running process
-    other = tmp_path / ".other.zip.1-x.tmp"
-    for path in (stale, live, other):
+    tag = machine_tag()
+    stale = tmp_path / f".{name}.zip.{tag}.{dead.pid}-abc123.tmp"
+    live = tmp_path / f".{name}.zip.{tag}.{os.getppid()}-def456.tmp"  # a save of a running process
+    other = tmp_path / f".other.zip.{tag}.{dead.pid}-x.tmp"
+    longer = tmp_path / f".{name}.zip.1.{tag}.{dead.pid}-x.tmp"  # of the file "<name>.zip.1"
+    for path in (stale, live, other, longer):
         path.write_bytes(b"partial")
+    tiny_model.save(tmp_path / name)
+    assert not stale.exists() and live.exists() and other.exists() and longer.exists()
+    assert remove_stale_temporary_files(tmp_path / f"{name}.zip") == []
+    left = {path.name for path in tmp_path.iterdir() if path.name.startswith(f".{name}.zip.")}
+    assert left == {live.name, longer.name}
+
+
+def test_saves_of_other_machines_in_a_shared_folder_are_kept_until_a_day_old(tiny_model, tmp_path):
+    """Another host (or container) saving into the same folder: its pid means nothing here, so its temporary
+    file stays while it may still be written, and goes once it is older than any save."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    running = tmp_path / f".model.zip.otherhost-4026531836.{dead.pid}-abc.tmp"
+    abandoned = tmp_path / f".model.zip.otherhost-4026531836.{dead.pid}-def.tmp"
+    for path in (running, abandoned):
+        path.write_bytes(b"partial")
+    old = time.time() - STALE_TEMPORARY_SECONDS - 60
+    os.utime(abandoned, (old, old))
     tiny_model.save(tmp_path / "model")
-    assert not stale.exists() and live.exists() and other.exists()
-    assert remove_stale_temporary_files(tmp_path / "model.zip") == []
+    assert running.exists() and not abandoned.exists()
+    assert CQL.load(tmp_path / "model.zip").batch_size == 16
+
+
+def test_two_machines_save_into_one_folder(tiny_model, tmp_path, monkeypatch):
+    """Saves from a second "host" (another host name, the same pids) while the first has files in progress."""
+    import socket
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    first_tag = machine_tag()
+    in_progress = tmp_path / f".model.zip.{first_tag}.{dead.pid}-abc.tmp"  # its pid runs on the first host only
+    monkeypatch.setattr(socket, "gethostname", lambda: "second.host")
+    assert machine_tag() != first_tag and "." not in machine_tag()
+    for _ in range(5):
+        in_progress.write_bytes(b"partial")
+        tiny_model.save(tmp_path / "model")
+        assert in_progress.exists()  # another machine's file: never judged by this machine's pids
+    assert CQL.load(tmp_path / "model.zip").batch_size == 16
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="making a link of another user needs root")
+def test_a_link_of_another_user_in_a_sticky_folder_is_not_followed(tiny_model, tmp_path):
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o1777)
+    target = tmp_path / "victim.zip"
+    target.write_bytes(b"precious")
+    link = shared / "model.zip"
+    link.symlink_to(target)
+    os.lchown(link, 12345, 12345)
+    with pytest.raises(PermissionError, match="symbolic link of another user"):
+        tiny_model.save(link)
+    assert target.read_bytes() == b"precious"
+    os.lchown(link, os.geteuid(), os.getegid())  # the user's own link is followed, as before
+    tiny_model.save(link)
+    assert link.is_symlink() and CQL.load(target).batch_size == 16
 
 
 def small_pendulum_dataset(dataset_id, episodes):  # type: ignore[no-untyped-def]
