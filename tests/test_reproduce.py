@@ -150,3 +150,37 @@ def test_a_damaged_record_is_named_reported_missing_and_rerun(finished, tmp_path
     (folder / "scale.json").write_text("{not json")
     with pytest.raises(SystemExit, match=r"error: .*scale\.json cannot be read"):
         main(["--scale", "tiny", "--out", str(folder), "--list"])
+
+
+def test_concurrent_prepares_build_each_dataset_once(tmp_path):
+    """Jobs started together on a fresh dataset root: one builds the dataset, the others wait and use it."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import dataclasses, json, sys\n"
+        "from sb3_bcql.reproduce import SCALES\n"
+        "from sb3_bcql.reproduce.jobs import prepare\n"
+        "scale = dataclasses.replace(SCALES['tiny'], tasks=SCALES['tiny'].tasks[:1], namespace='race')\n"
+        "print(json.dumps(prepare(scale)))\n"
+    )
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path), "OMP_NUM_THREADS": "1"}
+    runs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(3)
+    ]
+    outputs = [run.communicate(timeout=300) for run in runs]
+    assert all(run.returncode == 0 for run in runs), [err[-2000:] for _, err in outputs]
+    built = [json.loads(out.strip().splitlines()[-1]) for out, _ in outputs]
+    assert sorted(len(ids) for ids in built) == [0, 0, 1]  # built once
+    import minari
+
+    (dataset_id,) = next(ids for ids in built if ids)
+    os.environ["MINARI_DATASETS_PATH"], old = str(tmp_path), os.environ["MINARI_DATASETS_PATH"]
+    try:
+        assert minari.load_dataset(dataset_id).total_steps == TINY.data_steps
+    finally:
+        os.environ["MINARI_DATASETS_PATH"] = old

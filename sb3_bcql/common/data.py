@@ -155,6 +155,33 @@ def replacing_dataset(dataset_id: str, overwrite: bool) -> Iterator[pathlib.Path
     shutil.rmtree(aside, ignore_errors=True)
 
 
+#: the folder of the dataset root that holds the lock files of :func:`dataset_lock`
+DATASET_LOCKS = ".sb3_bcql_locks"
+
+
+@contextlib.contextmanager
+def dataset_lock(dataset_id: str) -> Iterator[None]:
+    """Hold the lock of ``dataset_id`` for the ``with`` block: one process at a time, on this machine or on
+    others sharing the dataset root (``flock``; over NFS, where the server supports it), so that jobs that
+    find a dataset missing at once build it once, and the others wait for it and then use it.
+
+    Not re-entrant: a process that holds the lock of an id must not ask for it again.
+    """
+    path = dataset_root() / DATASET_LOCKS / f"{dataset_id.replace('/', '__')}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # Windows: no flock; the builder's own checks remain
+        yield
+        return
+    with open(path, "a") as file:
+        fcntl.flock(file, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(file, fcntl.LOCK_UN)
+
+
 def resolve_dataset(dataset: DatasetLike, download: bool = False) -> MinariDataset:
     """Open a dataset given as a Minari id, a path to a dataset folder, or a ``MinariDataset``.
 

@@ -66,15 +66,24 @@ def jobs(scale: Scale) -> list[Job]:
 
 
 def prepare(scale: Scale) -> list[str]:
-    """Build the datasets of ``scale`` that are missing (run once before spreading jobs over machines)."""
+    """Build the datasets of ``scale`` that are missing (run once before spreading jobs over machines).
+
+    Safe when several jobs call it at once: each dataset is checked and built under its lock
+    (:func:`~sb3_bcql.common.data.dataset_lock`), so the first job builds it and the others wait, then find it.
+
+    :return: the ids this call built
+    """
     import minari
 
+    from sb3_bcql.common.data import dataset_lock
     from sb3_bcql.datasets import build_datasets
 
     built = []
     for env_id, level in scale.tasks:
         dataset = dataset_id(scale, env_id, level)
-        if dataset not in minari.list_local_datasets():
+        with dataset_lock(dataset):
+            if dataset in minari.list_local_datasets():
+                continue
             build_datasets(
                 env_id,
                 [level],
@@ -83,7 +92,7 @@ def prepare(scale: Scale) -> list[str]:
                 namespace=scale.namespace,
                 progress=False,
             )
-            built.append(dataset)
+        built.append(dataset)
     return built
 
 
