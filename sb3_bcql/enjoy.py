@@ -14,6 +14,10 @@ from __future__ import annotations
 
 import sys
 
+import gymnasium as gym
+
+from sb3_bcql.common.data import DatasetError
+from sb3_bcql.common.loading import ModelFileError
 from sb3_bcql.zoo import register
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, harden_rl_zoo3
 
@@ -29,8 +33,10 @@ def main(argv: list[str] | None = None) -> None:
     sys.argv = [sys.argv[0], *argv]
     try:
         rl_zoo3.enjoy.enjoy()
-    except UnsafeConfigError as error:
+    except (UnsafeConfigError, ModelFileError, DatasetError, FileNotFoundError, gym.error.Error) as error:
         sys.exit(f"error: {error}")
+    except AssertionError as error:  # rl_zoo3's checks of the log folder ("The logs/cql folder was not found")
+        sys.exit(f"error: {error or 'rl_zoo3 refused the arguments'}")
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ Example::
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 
 from sb3_bcql.common.data import DatasetError
@@ -48,15 +47,23 @@ def main(argv: list[str] | None = None) -> None:
 
     from sb3_bcql.zoo.experiment import OfflineExperimentManager
 
+    managers = []
+
+    def manager(*args, **kwargs):  # type: ignore[no-untyped-def]
+        managers.append(OfflineExperimentManager(*args, dataset=dataset, trust_config=trust_config, **kwargs))
+        return managers[-1]
+
     # rl_zoo3's train() builds its ExperimentManager by name: give it the offline one
-    rl_zoo3.train.ExperimentManager = functools.partial(
-        OfflineExperimentManager, dataset=dataset, trust_config=trust_config
-    )  # type: ignore[misc]
+    rl_zoo3.train.ExperimentManager = manager  # type: ignore[assignment]
     sys.argv = [sys.argv[0], *rest]
     try:
         rl_zoo3.train.train()
     except (DatasetError, ZooConfigError, UnsafeConfigError) as error:
         sys.exit(f"error: {error}")
+    except ValueError as error:
+        if managers:  # raised while training: a traceback is what tells where
+            raise
+        sys.exit(f"error: {error}")  # rl_zoo3's checks of the command line (an env id not registered, ...)
 
 
 if __name__ == "__main__":

@@ -295,3 +295,27 @@ def test_enjoy_refuses_a_run_config_naming_a_hostile_wrapper(trained_run, tmp_pa
     assert result.returncode != 0 and "Traceback" not in result.stderr, result.stderr[-2000:]
     assert "pydoc.pipepager` is refused" in result.stderr and "--trust-config" in result.stderr
     assert "Mean reward" not in result.stdout and not marker.exists()  # stopped before the model played
+
+
+ON_PENDULUM = ("--algo", "cql", "--env", "Pendulum-v1", "--dataset", "random", "-conf", CONF["cql"], *TINY)
+
+
+@pytest.mark.parametrize(
+    ("module", "args", "message"),
+    [
+        ("sb3_bcql.train", ("--algo", "cql", "--env", "NoSuch-v0"), "NoSuch-v0 not found in gym registry"),
+        ("sb3_bcql.train", (*ON_PENDULUM, "-params", "cql_alpha:-1"), "`cql_alpha` must be a finite number >= 0"),
+        ("sb3_bcql.train", (*ON_PENDULUM, "-params", "policy_kwargs:dict(net_arch=[-3])"), "`net_arch` must be"),
+        ("sb3_bcql.train", (*ON_PENDULUM, "-params", "nosuch:3"), "`nosuch` is not a hyperparameter of CQL"),
+        ("sb3_bcql.enjoy", ("--algo", "cql", "--env", "Pendulum-v1", "-f", "nologs"), "folder was not found"),
+        ("sb3_bcql.datasets", ("build", "--env", "NoSuch-v0", "--levels", "random"), "NoSuch"),
+        ("sb3_bcql.reproduce", ("--scale", "tiny", "--out", "afile/sub"), "cannot be made or written"),
+        ("sb3_bcql.plot", ("-f", "nologs", "-e", "Pendulum-v1"), "no evaluations.npz"),
+    ],
+)
+def test_every_command_line_says_what_is_wrong_without_a_traceback(pendulum_random, tmp_path, module, args, message):
+    (tmp_path / "afile").write_text("")
+    result = run_cli(module, *args, cwd=tmp_path, check=False)
+    assert result.returncode != 0 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert message in result.stderr, result.stderr[-2000:]
+    assert not (tmp_path / "logs").exists()  # refused before rl_zoo3 made a run folder

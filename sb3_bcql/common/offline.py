@@ -66,7 +66,7 @@ from sb3_bcql.common.data import (
 )
 from sb3_bcql.common.loading import check_saved_algorithm
 from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
-from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
+from sb3_bcql.common.validation import check_flag, check_integer, check_net_arch, check_number, check_rate
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
@@ -294,6 +294,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             raise TypeError(
                 f"`policy_kwargs` must be a dict of keyword arguments or None, got {type(policy_kwargs).__name__}."
             )
+        if policy_kwargs and "net_arch" in policy_kwargs:
+            check_net_arch(policy_kwargs["net_arch"])
         self.dataset, self.dataset_id, self.eval_env_id = None, None, None
         self.ref_scores: tuple[float, float] | None = None
         self.ref_scores_source: str | None = None

@@ -87,6 +87,20 @@ def check_rate(name: str, value: Any, *, allow_none: bool = False) -> None:
     check_number(name, value, low=0.0, low_open=True)
 
 
+def check_net_arch(net_arch: Any) -> None:
+    """``policy_kwargs["net_arch"]`` as SB3 takes it: a list of layer widths (integers >= 1), or a dict of such
+    lists (``pi``, ``qf``); else ``ValueError``."""
+    lists = net_arch.values() if isinstance(net_arch, dict) else [net_arch]
+    for layers in lists:
+        if not isinstance(layers, (list, tuple)):
+            raise ValueError(
+                f"`net_arch` must be a list of layer widths such as [256, 256], or a dict of such lists "
+                f"(dict(pi=[64], qf=[64])), got {net_arch!r}."
+            )
+        for width in layers:
+            check_integer("net_arch", width)
+
+
 def check_flag(name: str, value: Any) -> bool:
     """``value`` if it is a ``bool`` (NumPy's included); else ``ValueError`` (``"False"`` and ``0`` are not flags)."""
     if not isinstance(value, (bool, np.bool_)):

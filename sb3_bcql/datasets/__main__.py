@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+import gymnasium as gym
+
 from sb3_bcql.datasets.builder import LEVELS, build_datasets
 from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import import_d4rl
@@ -79,7 +81,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         run(args)
-    except (ValueError, FileExistsError, FileNotFoundError) as error:  # bad input: the message, no traceback
+    except (ValueError, FileExistsError, FileNotFoundError, gym.error.Error) as error:  # bad input: no traceback
         sys.exit(f"error: {error}")
 
 

@@ -16,12 +16,29 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import pathlib
 import sys
 
 from sb3_bcql.reproduce.jobs import ResultsFolderError, check_results_folder, jobs, prepare, read_record, run_jobs
 from sb3_bcql.reproduce.report import write_report
 from sb3_bcql.reproduce.scales import EXPERIMENTS, SCALES
+
+
+def check_writable(folder: pathlib.Path) -> None:
+    """Make the results folder (where missing) and check that a file can be written in it, before any job runs.
+
+    :raises ResultsFolderError: with the folder and the reason
+    """
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".write-check.{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as error:
+        raise ResultsFolderError(
+            f"The results folder {folder} cannot be made or written ({error.strerror or error}): pick another --out."
+        ) from None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -47,6 +64,8 @@ def main(argv: list[str] | None = None) -> None:
     results = pathlib.Path(args.out or f"reproduce-{scale.name}")
     try:
         check_results_folder(scale, results, record=False)  # before any work
+        if not (args.list or args.report):
+            check_writable(results)
     except ResultsFolderError as error:
         sys.exit(f"error: {error}")
     every = jobs(scale)

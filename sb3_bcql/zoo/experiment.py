@@ -161,7 +161,27 @@ class OfflineExperimentManager(ExperimentManager):
             raise ZooConfigError(
                 f"`finetune_kwargs` takes {', '.join(sorted(FINETUNE_KWARGS))}; not {', '.join(sorted(unknown))}."
             )
-        return super()._preprocess_hyperparams(hyperparams)
+        processed = super()._preprocess_hyperparams(hyperparams)
+        self._check_model_settings(processed[0])
+        return processed
+
+    def _check_model_settings(self, hyperparams: dict[str, Any]) -> None:
+        """Build the model without its networks or data: its own checks of every hyperparameter run before
+        rl_zoo3 makes the run folder, and their message (not a traceback) reaches the user."""
+        from rl_zoo3.utils import ALGOS
+
+        model_class = ALGOS[self.algo]
+        settings = {name: value for name, value in hyperparams.items() if name not in ("policy", "dataset")}
+        try:
+            model_class(hyperparams.get("policy", "MlpPolicy"), None, None, _init_setup_model=False, **settings)
+        except TypeError as error:
+            unknown = str(error).rsplit("argument", 1)[-1].strip(" '")
+            raise ZooConfigError(
+                f"`{unknown}` is not a hyperparameter of {model_class.__name__} (set in {self.config} or with "
+                "-params): see its docstring for the settings it takes."
+            ) from None
+        except ValueError as error:
+            raise ZooConfigError(f"{str(error).rstrip('.')} (set in {self.config} or with -params).") from None
 
     def learn(self, model: Any) -> None:
         """The offline phase (``n_timesteps`` gradient steps, rl_zoo3's ``learn``), then, with
