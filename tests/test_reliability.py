@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import pathlib
 import stat
@@ -328,6 +329,89 @@ def test_an_id_is_accepted_only_inside_the_root(text, minari_root):
     except DatasetError:
         return
     assert minari_root.resolve() in folder.parents and text.endswith(folder.name)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(), st.booleans(), st.text(max_size=5))
+)
+def test_check_number_accepts_exactly_the_finite_reals_in_bounds(value):
+    from sb3_bcql.common.validation import check_number
+
+    real = isinstance(value, (int, float)) and not isinstance(value, bool)
+    expected = real and math.isfinite(float(value)) and 0.0 < float(value) <= 1.0
+    try:
+        result = check_number("x", value, low=0.0, high=1.0, low_open=True)
+    except ValueError as error:
+        assert not expected and "`x`" in str(error)
+    else:
+        assert expected and result == float(value)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    value=st.one_of(st.integers(-5, 10**12), st.floats(allow_nan=True), st.booleans(), st.none(), st.text(max_size=3))
+)
+def test_check_integer_accepts_exactly_the_integers_from_low(value):
+    from sb3_bcql.common.validation import check_integer
+
+    expected = isinstance(value, int) and not isinstance(value, bool) and value >= 1
+    try:
+        result = check_integer("n", value)
+    except ValueError as error:
+        assert not expected and "`n`" in str(error)
+    else:
+        assert expected and result == value
+
+
+@settings(max_examples=300, deadline=None)
+@given(low=st.floats(allow_nan=True, allow_infinity=True), high=st.floats(allow_nan=True, allow_infinity=True))
+def test_reference_returns_are_accepted_only_finite_and_increasing(low, high):
+    expected = math.isfinite(low) and math.isfinite(high) and high > low
+    try:
+        result = check_reference_returns((low, high))
+    except ValueError:
+        assert not expected
+    else:
+        assert expected and result == (low, high)
+
+
+LITERALS = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan=False, allow_infinity=False), st.text()),
+    lambda children: st.one_of(
+        st.lists(children, max_size=3),
+        st.tuples(children, children),
+        st.dictionaries(st.text(max_size=5), children, max_size=3),
+    ),
+    max_leaves=10,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(value=LITERALS)
+def test_the_safe_evaluator_reads_back_every_literal(value):
+    assert evaluate(repr(value)) == value
+
+
+@settings(max_examples=300, deadline=None)
+@given(text=st.text(alphabet=string.printable, max_size=40))
+def test_the_safe_evaluator_returns_only_data(text):
+    """Whatever the text, the result is data (or a torch class by name), or the text is refused."""
+    try:
+        value = evaluate(text)
+    except UnsafeConfigError:
+        return
+
+    def only_data(item):  # type: ignore[no-untyped-def]
+        if isinstance(item, (list, tuple)):
+            return all(only_data(element) for element in item)
+        if isinstance(item, dict):
+            return all(only_data(key) and only_data(element) for key, element in item.items())
+        if isinstance(item, type):
+            return item in safe_config.NAMED_CLASSES.values()
+        return item is None or isinstance(item, (bool, int, float, complex, str, bytes, type(...)))
+
+    assert only_data(value), (text, value)
 
 
 def test_combine_refuses_an_id_out_of_the_root(pendulum_random, handmade, minari_root):

@@ -58,7 +58,10 @@ def check_number(
     wanted = f"a {'non-NaN' if allow_infinite else 'finite'} number{' ' + bounds if bounds else ''}"
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ValueError(f"`{name}` must be {wanted}, got {_kind(value)}{_yaml_hint(value)}.")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an integer beyond any float
+        raise ValueError(f"`{name}` must be {wanted}, got an integer of {len(str(value))} digits.") from None
     if math.isnan(number) or (not allow_infinite and not math.isfinite(number)):
         raise ValueError(f"`{name}` must be {wanted}, got {number}.")
     too_low = low is not None and (number <= low if low_open else number < low)
