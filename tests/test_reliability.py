@@ -630,6 +630,9 @@ def test_a_dataset_naming_other_env_code_is_refused_before_any_work(
     with pytest.raises(DatasetError, match=message):
         model.set_dataset(hostile)
     assert model.dataset_id == pendulum_random.id  # the refused dataset changed nothing
+    with pytest.raises(DatasetError, match=message):  # nor is it passed on into a combined dataset
+        combine_datasets([pendulum_random.id, hostile], "local/pendulum/combined-hostile-v0")
+    assert not (minari_root / "local/pendulum/combined-hostile-v0").exists()
     assert not marker.exists()
     env = make_dataset_env(resolve_dataset(pendulum_random.id))  # the untouched dataset's env, from the registry
     assert env.spec.id == "Pendulum-v1" and env.spec.max_episode_steps == 200

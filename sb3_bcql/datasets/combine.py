@@ -19,6 +19,7 @@ from sb3_bcql.common.data import (
     DatasetError,
     DatasetLike,
     check_new_dataset_id,
+    dataset_env_spec,
     dataset_root,
     replacing_dataset,
     resolve_dataset,
@@ -55,6 +56,8 @@ def combine_datasets(
     if target.exists() and not overwrite:
         raise FileExistsError(f"Dataset {new_id} already exists under {root}; pass overwrite=True to replace it.")
     sources = [resolve_dataset(dataset, download=download) for dataset in datasets]
+    for source in sources:
+        dataset_env_spec(source)  # a stored env other than the registry's is refused, not passed on
     folders = [pathlib.Path(source.storage.data_path).parent.resolve() for source in sources]
     if len(set(folders)) < len(folders):
         warnings.warn(
