@@ -2,10 +2,17 @@
 
 from sb3_bcql.bcql import BCQL, BoundaryStateGenerator, GaussianNoiseGenerator
 from sb3_bcql.common.data import DatasetError, resolve_dataset
-from sb3_bcql.common.evaluation import NormalizedEvalCallback, evaluate_dataset, evaluate_normalized
 from sb3_bcql.common.offline import NonFiniteLossError, OfflineAlgorithm
-from sb3_bcql.common.robustness import RobustnessResult, evaluate_robustness, plot_attack_sweep, plot_robustness
 from sb3_bcql.cql import CQL
+from sb3_bcql.evaluation import (
+    NormalizedEvalCallback,
+    RobustnessResult,
+    evaluate_dataset,
+    evaluate_normalized,
+    evaluate_robustness,
+    plot_attack_sweep,
+    plot_robustness,
+)
 
 __version__ = "0.1.0"
 

@@ -24,9 +24,9 @@ from stable_baselines3.common.logger import Logger
 
 from sb3_bcql.bcql import BCQL
 from sb3_bcql.bcql.reference import train_bc
-from sb3_bcql.common.evaluation import EvaluationResult, evaluate_dataset, evaluate_normalized
 from sb3_bcql.cql import CQL
 from sb3_bcql.datasets.builder import build_datasets, default_dataset_id
+from sb3_bcql.evaluation.scores import EvaluationResult, evaluate_dataset, evaluate_normalized
 
 #: the SAC behaviour learner of the job's dataset: small networks and a larger learning rate than SAC's
 #: defaults solve InvertedPendulum in 10,000-15,000 steps (its training stops once it reaches the maximum)

@@ -8,9 +8,9 @@ import pytest
 import torch as th
 
 from sb3_bcql import CQL, evaluate_robustness, plot_attack_sweep
-from sb3_bcql.common.attacks import sweep_curves
 from sb3_bcql.common.data import load_transitions
-from sb3_bcql.wrappers import AdversarialObservation, ObservationAttack, attack_sweep, dataset_observation_std
+from sb3_bcql.evaluation import AdversarialObservation, ObservationAttack, attack_sweep, dataset_observation_std
+from sb3_bcql.evaluation.attacks import sweep_curves
 
 
 @pytest.fixture(scope="module")

@@ -15,9 +15,9 @@ from conftest import PENDULUM_REF
 from stable_baselines3 import SAC
 
 from sb3_bcql.common.data import load_transitions
-from sb3_bcql.common.evaluation import evaluate_dataset
 from sb3_bcql.datasets import build_datasets, default_dataset_id, env_short_name
 from sb3_bcql.datasets.builder import BEHAVIOR_CACHE, load_behavior, noisy_policy, train_behavior
+from sb3_bcql.evaluation.scores import evaluate_dataset
 
 
 def test_names():

@@ -24,7 +24,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_bcql import CQL, DatasetError, NormalizedEvalCallback, evaluate_normalized
 from sb3_bcql.datasets import build_datasets
-from sb3_bcql.wrappers import NormalizedScoreInfo, OfflineEnv
+from sb3_bcql.evaluation import NormalizedScoreInfo, OfflineEnv
 
 SMALL = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=2, seed=0)
 

@@ -62,8 +62,13 @@ def test_no_import_cycle():
 
 
 def test_lower_layers_import_nothing_above_them():
-    # accel (how networks run) and common (the data layer, the offline base) know nothing of the algorithms
-    allowed = {"sb3_bcql.accel": ("sb3_bcql.accel",), "sb3_bcql.common": ("sb3_bcql.common", "sb3_bcql.accel")}
+    # accel (how networks run) and common (the data layer, the offline base) know nothing of the algorithms;
+    # evaluation (scores, perturbations, attacks) stands on common only
+    allowed = {
+        "sb3_bcql.accel": ("sb3_bcql.accel",),
+        "sb3_bcql.common": ("sb3_bcql.common", "sb3_bcql.accel"),
+        "sb3_bcql.evaluation": ("sb3_bcql.evaluation", "sb3_bcql.common"),
+    }
     for layer, below in allowed.items():
         for name in (n for n in GRAPH if n.startswith(layer)):
             above = [m for m in GRAPH[name] if not m.startswith(below)]

@@ -34,7 +34,7 @@ from sb3_bcql.datasets import build_datasets
 from sb3_bcql.datasets.builder import DEFAULT_SAC_TIMESTEPS, behavior_cache_dir
 from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import import_d4rl
-from sb3_bcql.wrappers import OfflineEnv
+from sb3_bcql.evaluation import OfflineEnv
 from sb3_bcql.zoo import safe_config
 from sb3_bcql.zoo.plots import collect_curves
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, evaluate, load_yaml
@@ -815,7 +815,7 @@ def test_a_failed_build_keeps_the_dataset_it_was_to_replace(pendulum_random, mon
 @pytest.mark.parametrize("ref_scores", [(10.0, 10.0), (5.0, -5.0), (0.0, float("inf"))])
 def test_given_reference_scores_are_checked_where_they_enter(handmade, ref_scores):
     from sb3_bcql import evaluate_normalized
-    from sb3_bcql.common.evaluation import NormalizedEvalCallback, evaluate_dataset
+    from sb3_bcql.evaluation.scores import NormalizedEvalCallback, evaluate_dataset
 
     model = CQL("MlpPolicy", None, dataset=handmade, policy_kwargs=dict(net_arch=[8]), seed=0)
     episodes = []

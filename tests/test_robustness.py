@@ -10,7 +10,7 @@ import pytest
 from conftest import PENDULUM_REF
 
 from sb3_bcql import CQL, RobustnessResult, evaluate_robustness, plot_robustness
-from sb3_bcql.wrappers import ActionNoise, InitialStateNoise, ObservationNoise, RandomPush, dataset_observation_std
+from sb3_bcql.evaluation import ActuatorNoise, InitialStateNoise, ObservationNoise, RandomPush, dataset_observation_std
 
 
 def rollout(env: gym.Env, actions: np.ndarray, seed: int):
@@ -113,7 +113,7 @@ def test_action_noise_perturbs_within_bounds():
             return self.env.step(action)
 
     recorder = Recorder(gym.make("Pendulum-v1"))
-    env = ActionNoise(recorder, scale=0.5, seed=0)
+    env = ActuatorNoise(recorder, scale=0.5, seed=0)
     env.reset(seed=0)
     seen = []
     for _ in range(200):
@@ -122,7 +122,7 @@ def test_action_noise_perturbs_within_bounds():
     seen = np.array(seen)
     assert seen.max() <= 2.0 and seen.min() >= -2.0  # clipped to Pendulum's [-2, 2]
     assert 0.4 < np.std(seen) < 1.0 and np.mean(seen < 1.9) > 0.4  # noise of std 0.5 * 2 before clipping
-    off = ActionNoise(recorder, scale=0.5, probability=0.0)
+    off = ActuatorNoise(recorder, scale=0.5, probability=0.0)
     off.reset(seed=0)
     off.step(np.array([0.3]))
     assert recorder.last[0] == pytest.approx(0.3)
@@ -138,7 +138,7 @@ def test_evaluate_robustness_table(tiny_model, pendulum_random, tmp_path):
     perturbations = {
         "none": None,
         "obs 0.5": functools.partial(ObservationNoise, scale=0.5, std=std),
-        "actions 0.5": functools.partial(ActionNoise, scale=0.5),
+        "actions 0.5": functools.partial(ActuatorNoise, scale=0.5),
     }
     result = evaluate_robustness(tiny_model, "Pendulum-v1", perturbations, n_eval_episodes=2, seed=5)
     assert isinstance(result, RobustnessResult) and list(result.rows) == list(perturbations)
@@ -178,7 +178,7 @@ def test_perturbation_scales_must_be_finite_and_non_negative(bad):
     with pytest.raises(ValueError, match="`scale` must be a finite number >= 0"):
         ObservationNoise(gym.make("Pendulum-v1"), scale=bad)
     with pytest.raises(ValueError, match="`scale` must be a finite number >= 0"):
-        ActionNoise(gym.make("Pendulum-v1"), scale=bad)
+        ActuatorNoise(gym.make("Pendulum-v1"), scale=bad)
     with pytest.raises(ValueError, match="`qpos_scale` must be a finite number >= 0"):
         InitialStateNoise(gym.make("InvertedPendulum-v5"), qpos_scale=bad)
     with pytest.raises(ValueError, match="`scale` must be a finite number >= 0"):

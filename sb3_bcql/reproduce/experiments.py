@@ -42,7 +42,7 @@ def model_settings(scale: Scale, env_id: str, level: str, seed: int) -> dict[str
     }
 
 
-def normalized_score(model: Any, scale: Scale, seed: int) -> float:
+def model_score(model: Any, scale: Scale, seed: int) -> float:
     """The mean D4RL-normalised score of ``scale.episodes`` episodes, the first reset seeded with ``seed``."""
     from sb3_bcql import evaluate_normalized
 
@@ -55,7 +55,7 @@ def train_with_curve(model: Any, scale: Scale, steps: int, seed: int) -> Curve:
     curve: Curve = []
     while model.num_timesteps < steps:
         model.learn(min(every, steps - model.num_timesteps), reset_num_timesteps=False)
-        curve.append((int(model.num_timesteps), normalized_score(model, scale, seed)))
+        curve.append((int(model.num_timesteps), model_score(model, scale, seed)))
     return curve
 
 
@@ -155,7 +155,7 @@ def run_beta(scale: Scale, results: pathlib.Path, env_id: str, level: str, beta:
 def random_perturbations(scale: Scale, std: Any, seed: int) -> dict[str, Any]:
     """``"none"`` (the unperturbed env) and ``"<kind> <strength>"`` for each kind (``obs``, ``init``, ``push``)
     and non-zero strength of the scale."""
-    from sb3_bcql.wrappers import InitialStateNoise, ObservationNoise, RandomPush
+    from sb3_bcql.evaluation import InitialStateNoise, ObservationNoise, RandomPush
 
     kinds = {
         "obs": (scale.obs_noise, lambda s: functools.partial(ObservationNoise, scale=s, std=std, seed=seed)),
@@ -188,7 +188,7 @@ def _main_models(scale: Scale, results: pathlib.Path, env_id: str, level: str, s
 
 def run_robustness(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict:
     """The main CQL and BCQL under observation noise, initial-state noise and pushes."""
-    from sb3_bcql.wrappers import dataset_observation_std
+    from sb3_bcql.evaluation import dataset_observation_std
 
     models = _main_models(scale, results, env_id, level, seed)
     std = dataset_observation_std(dataset_id(scale, env_id, level))
@@ -197,7 +197,7 @@ def run_robustness(scale: Scale, results: pathlib.Path, env_id: str, level: str,
 
 def run_attacks(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict:
     """The main CQL and BCQL under RORL's attack sweep, one CQL of seed ``seed + 1000`` attacking both."""
-    from sb3_bcql.wrappers import attack_sweep, dataset_observation_std
+    from sb3_bcql.evaluation import attack_sweep, dataset_observation_std
 
     models = _main_models(scale, results, env_id, level, seed)
     attacker, _ = cql_model(scale, results, env_id, level, seed + ATTACKER_SEED_OFFSET)

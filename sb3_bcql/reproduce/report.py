@@ -266,8 +266,8 @@ def _sweep_section(
     """A perturbation sweep's section: ``heading``, a row (task, kind, strength, CQL, BCQL) per point, the plot,
     and ``claim`` judged on the paired BCQL - CQL differences at strengths above 0; ``columns``: the names of
     the kind and strength columns. The records' perturbation
-    names are those of :func:`~sb3_bcql.common.attacks.sweep_curves` (``"none"`` and ``"<kind> <strength>"``)."""
-    from sb3_bcql.common.attacks import sweep_curves
+    names are those of :func:`~sb3_bcql.evaluation.attacks.sweep_curves` (``"none"`` and ``"<kind> <strength>"``)."""
+    from sb3_bcql.evaluation.attacks import sweep_curves
 
     kind_column, xlabel = columns
     lines = [*heading, "", f"| task | {kind_column} | {xlabel} | CQL | BCQL |", "|---|---|---|---|---|"]

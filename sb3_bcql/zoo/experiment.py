@@ -4,7 +4,7 @@ What changes against rl_zoo3 (everything else, flags and outputs included, is rl
 
 - the entry is chosen by env id and ``--dataset`` (see :mod:`sb3_bcql.zoo.entries`), and its dataset is
   opened and checked against the env *before* any log folder is created;
-- the evaluation callback is :class:`~sb3_bcql.common.evaluation.NormalizedEvalCallback`, so
+- the evaluation callback is :class:`~sb3_bcql.evaluation.scores.NormalizedEvalCallback`, so
   ``evaluations.npz`` also holds ``normalized_results``;
 - the strings rl_zoo3 would ``eval`` (``policy_kwargs``, ...) are evaluated without running code, and the names
   of classes it would import (``policy``, ``callback``, ``env_wrapper``, ...) are checked against the trusted
@@ -31,9 +31,9 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER
 from stable_baselines3.common.callbacks import EvalCallback
 
 from sb3_bcql.common.data import check_spaces, normalized_score, resolve_dataset
-from sb3_bcql.common.evaluation import NormalizedEvalCallback
 from sb3_bcql.common.reference_scores import reference_scores_and_source
 from sb3_bcql.common.validation import check_integer
+from sb3_bcql.evaluation.scores import NormalizedEvalCallback
 from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
 from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, check_named_classes, evaluate_strings
 

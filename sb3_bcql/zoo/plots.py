@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_bcql.common.plotting import finish_axes
+from sb3_bcql.evaluation.plotting import finish_axes
 from sb3_bcql.zoo.safe_config import load_yaml
 
 

@@ -46,7 +46,7 @@ def _mujoco(env: gym.Env, wrapper: str) -> Any:
     if not (hasattr(unwrapped, "set_state") and hasattr(unwrapped, "data") and hasattr(unwrapped, "_get_obs")):
         raise TypeError(
             f"{wrapper} perturbs MuJoCo states (qpos/qvel) and needs a Gymnasium MuJoCo env, "
-            f"not {type(unwrapped).__name__}. Use ObservationNoise or ActionNoise for other envs."
+            f"not {type(unwrapped).__name__}. Use ObservationNoise or ActuatorNoise for other envs."
         )
     return unwrapped
 
@@ -169,7 +169,7 @@ class RandomPush(_SeededWrapper):
         return obs, reward, terminated, truncated, {**info, "pushed": pushed}
 
 
-class ActionNoise(_SeededWrapper):
+class ActuatorNoise(_SeededWrapper):
     """Perturbs the agent's actions: ``a + scale * (high - low) / 2 * N(0, 1)``, clipped to the bounds.
 
     Works on any ``Box`` action space (not only MuJoCo): actuator noise as a stand-in for pushes.
@@ -185,7 +185,7 @@ class ActionNoise(_SeededWrapper):
     def __init__(self, env: gym.Env, scale: float, probability: float = 1.0, seed: int | None = None):
         space = env.action_space
         if not (isinstance(space, spaces.Box) and np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
-            raise TypeError(f"ActionNoise needs a bounded Box action space, not {space}.")
+            raise TypeError(f"ActuatorNoise needs a bounded Box action space, not {space}.")
         _check_scale_and_probability(scale, probability)
         super().__init__(env, seed)
         self.scale, self.probability = float(scale), float(probability)

@@ -11,9 +11,9 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.monitor import Monitor
 
-from sb3_bcql.common.attacks import sweep_curves
-from sb3_bcql.common.evaluation import EvaluationResult, evaluate_normalized
-from sb3_bcql.common.plotting import finish_axes
+from sb3_bcql.evaluation.attacks import sweep_curves
+from sb3_bcql.evaluation.plotting import finish_axes
+from sb3_bcql.evaluation.scores import EvaluationResult, evaluate_normalized
 
 #: a perturbation wraps an env (``None``: the unperturbed env)
 Perturbation = Callable[[gym.Env], gym.Env] | None
@@ -23,7 +23,7 @@ Perturbation = Callable[[gym.Env], gym.Env] | None
 class RobustnessResult:
     """The evaluation of one model under each perturbation, in the order given.
 
-    ``rows`` maps perturbation name → :class:`~sb3_bcql.common.evaluation.EvaluationResult`.
+    ``rows`` maps perturbation name → :class:`~sb3_bcql.evaluation.scores.EvaluationResult`.
     """
 
     rows: dict[str, EvaluationResult] = field(default_factory=dict)
@@ -98,8 +98,8 @@ def evaluate_robustness(
     :param env: an env id, a function returning a fresh env, or ``None`` for the dataset's evaluation env
     :param perturbations: name → a callable wrapping an env (e.g. ``functools.partial(ObservationNoise,
         scale=0.3)``), ``None`` for the unperturbed env; e.g. ``{"none": None, "obs 0.3": ...}``. A callable
-        with ``takes_model = True`` (:class:`~sb3_bcql.common.attacks.ObservationAttack`, the sweeps of
-        :func:`~sb3_bcql.common.attacks.attack_sweep`) is called with the env and ``model``: it attacks the
+        with ``takes_model = True`` (:class:`~sb3_bcql.evaluation.attacks.ObservationAttack`, the sweeps of
+        :func:`~sb3_bcql.evaluation.attacks.attack_sweep`) is called with the env and ``model``: it attacks the
         model being evaluated
     :param n_eval_episodes: episodes per perturbation
     :param seed: seed of each evaluation env's first reset (the perturbations' noise follows it)
@@ -170,7 +170,7 @@ def plot_attack_sweep(
     title: str = "",
 ):
     """Normalised score against epsilon, one curve (mean ± std over episodes) per model and attack (RORL's
-    figure), from the results of :func:`evaluate_robustness` on an :func:`~sb3_bcql.common.attacks.attack_sweep`.
+    figure), from the results of :func:`evaluate_robustness` on an :func:`~sb3_bcql.evaluation.attacks.attack_sweep`.
 
     :param results: model label → its :class:`RobustnessResult`
     :return: the axis

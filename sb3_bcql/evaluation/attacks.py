@@ -57,7 +57,7 @@ class AdversarialObservation(gym.ObservationWrapper):
         is not given)
     :param epsilon: the radius of the ball, in units of ``std``; ``0`` leaves every observation unchanged
     :param attack: ``"random"``, ``"action_diff"`` or ``"min_q"`` (see the module)
-    :param std: per-dimension unit of the ball (e.g. :func:`~sb3_bcql.wrappers.dataset_observation_std`);
+    :param std: per-dimension unit of the ball (e.g. :func:`~sb3_bcql.evaluation.dataset_observation_std`);
         ``None``: absolute
     :param solver: ``"first_order"`` (projected gradient steps) or ``"zero_order"`` (random candidates)
     :param steps: gradient steps of the first-order solver
