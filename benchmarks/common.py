@@ -43,7 +43,10 @@ def machine() -> dict:
 
 
 def write_results(name: str, markdown: str, data: dict) -> pathlib.Path:
-    """Write ``results/<name>.md`` (the table, the machine, the command) and ``results/<name>.json``."""
+    """Write ``results/<name>.md`` (the table, the machine, the command) and ``results/<name>.json``, each
+    whole (a reader never sees half of one)."""
+    from sb3_bcql.common.save_util import write_json, write_text
+
     RESULTS.mkdir(exist_ok=True)
     command = "python " + " ".join([os.path.relpath(sys.argv[0]), *sys.argv[1:]])
     when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
@@ -56,10 +59,8 @@ def write_results(name: str, markdown: str, data: dict) -> pathlib.Path:
         + ".\n\n"
     )
     path = RESULTS / f"{name}.md"
-    path.write_text(header + markdown.strip() + "\n")
-    (RESULTS / f"{name}.json").write_text(
-        json.dumps({"command": command, "when": when, "machine": info, **data}, indent=2)
-    )
+    write_text(path, header + markdown.strip() + "\n")
+    write_json(RESULTS / f"{name}.json", {"command": command, "when": when, "machine": info, **data}, indent=2)
     return path
 
 

@@ -15,7 +15,6 @@ diagnostics and a table of the four, and saves the CQL and BCQL models.
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import time
 
@@ -24,6 +23,7 @@ from stable_baselines3.common.logger import Logger
 
 from sb3_bcql.bcql import BCQL
 from sb3_bcql.bcql.reference import train_bc
+from sb3_bcql.common.save_util import write_json
 from sb3_bcql.cql import CQL
 from sb3_bcql.datasets.builder import build_datasets, default_dataset_id
 from sb3_bcql.evaluation.scores import EvaluationResult, evaluate_dataset, evaluate_normalized
@@ -167,8 +167,7 @@ def write_summary(path: pathlib.Path, results: dict[str, EvaluationResult], seco
         "ref_source": first.ref_source,
         "seconds": seconds,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(summary, indent=2))
+    write_json(path, summary, indent=2)
     return path
 
 

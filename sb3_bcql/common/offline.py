@@ -6,10 +6,6 @@ import inspect
 import io
 import os
 import pathlib
-import re
-import socket
-import stat
-import tempfile
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -66,6 +62,7 @@ from sb3_bcql.common.data import (
 )
 from sb3_bcql.common.loading import check_saved_algorithm
 from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
+from sb3_bcql.common.save_util import atomic_write
 from sb3_bcql.common.validation import check_flag, check_integer, check_net_arch, check_number, check_rate
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
@@ -74,95 +71,6 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 OBS_STD_EPS = 1e-3
 #: ``finite_check_freq=None``'s period off the CPU, where a check waits for the device: the default log interval
 DEVICE_CHECK_FREQ = 1000
-
-
-def current_umask() -> int:
-    """The process's umask (read by setting it and setting it back)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-#: a temporary file of another machine's save is removed only once it is this old (no save takes a day)
-STALE_TEMPORARY_SECONDS = 24 * 3600
-
-
-def machine_tag() -> str:
-    """Names this machine's process-id space: the host name and, where Linux has one, the inode of the PID
-    namespace (two containers may share a host name, not a namespace). Only ``[A-Za-z0-9_-]``."""
-    try:
-        namespace = str(os.stat("/proc/self/ns/pid").st_ino)
-    except OSError:
-        namespace = "0"
-    host = re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname()) or "host"
-    return f"{host}-{namespace}"
-
-
-def temporary_prefix(final: pathlib.Path) -> str:
-    """The start of the names of ``save()``'s temporary files for ``final``: ``.<name>.<machine>.<pid>-``."""
-    return f".{final.name}.{machine_tag()}.{os.getpid()}-"
-
-
-def remove_stale_temporary_files(final: pathlib.Path, now: float | None = None) -> list[pathlib.Path]:
-    """Remove the temporary files that saves of ``final`` killed midway left (``save()`` names them
-    ``.<name>.<machine>.<pid>-<random>.tmp``, :func:`temporary_prefix`): this machine's whose process no longer
-    runs, and any that is older than :data:`STALE_TEMPORARY_SECONDS` (a save on another machine sharing the
-    folder cannot be asked whether it runs). Saves running now keep theirs. Names are compared as text, so
-    ``model[1].zip`` is handled like any other name."""
-    now = time.time() if now is None else now
-    start, tag = f".{final.name}.", machine_tag()
-    removed = []
-    try:
-        names = os.listdir(final.parent)
-    except FileNotFoundError:
-        return removed
-    for name in names:
-        if not (name.startswith(start) and name.endswith(".tmp")):
-            continue
-        candidate = final.parent / name
-        machine, _, rest = name[len(start) : -len(".tmp")].rpartition(".")
-        if "." in machine:
-            continue  # a temporary file of another name that starts like this one (model.zip.1)
-        pid_text = rest.split("-", 1)[0]
-        ours_and_dead = machine == tag and pid_text.isdigit() and int(pid_text) != os.getpid()
-        ours_and_dead = ours_and_dead and not _process_runs(int(pid_text))
-        try:
-            if ours_and_dead or now - candidate.lstat().st_mtime > STALE_TEMPORARY_SECONDS:
-                candidate.unlink()
-                removed.append(candidate)
-        except FileNotFoundError:
-            pass
-    return removed
-
-
-def check_link_owner(path: pathlib.Path) -> None:
-    """Refuse to follow ``path`` where Linux's ``protected_symlinks`` rule would: a symbolic link in a sticky,
-    world-writable folder (``/tmp``, a shared results folder), owned neither by this user nor by the folder's
-    owner. ``save()`` resolves links itself, so the kernel's rule would not apply without this.
-
-    :raises PermissionError: such a link, with what to do
-    """
-    if not path.is_symlink():
-        return
-    folder = path.parent.stat()
-    owner = path.lstat().st_uid
-    sticky_shared = folder.st_mode & stat.S_ISVTX and folder.st_mode & stat.S_IWOTH
-    if sticky_shared and owner not in (os.geteuid(), folder.st_uid):
-        raise PermissionError(
-            f"{path} is a symbolic link of another user (uid {owner}) in the shared sticky folder {path.parent}: "
-            "it is not followed, as the kernel would not follow it for an ordinary write. Remove the link or "
-            "save under another name."
-        )
-
-
-def _process_runs(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OSError):
-        return True  # it exists (another user's), or this system cannot tell: keep its file
-    return True
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -924,13 +832,10 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     ) -> None:
         """Save the model as SB3 does, atomically: an interrupted save leaves an existing file intact.
 
-        The zip is written to a temporary file beside the target (``.<name>.<machine>.<pid>-<random>.tmp``),
-        then renamed over it. A path that is a symbolic link writes the file it points to (the link stays),
-        except a link of another user in a shared sticky folder, which is refused as the kernel refuses it
-        (:func:`check_link_owner`); the file gets the mode an ordinary write would give it (an existing file's
-        own mode, else ``0o666`` less the umask); temporary files left by a save that was killed are removed:
-        this machine's once their process is gone, other machines' after a day
-        (:func:`remove_stale_temporary_files`), so that saves from several machines can share a folder.
+        The zip is written by :func:`~sb3_bcql.common.save_util.atomic_write`: to a temporary file beside the
+        target, then renamed over it, with the mode an ordinary write would give it; a symbolic link writes
+        the file it points to (except another user's link in a shared sticky folder), and the temporary files
+        of killed saves are cleaned, so that saves from several machines can share a folder.
         """
         if not isinstance(path, (str, os.PathLike)):
             super().save(path, exclude=exclude, include=include)
@@ -941,23 +846,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         final = pathlib.Path(path)
         if final.suffix == "":
             final = final.with_suffix(".zip")
-        if final.parent.exists():
-            check_link_owner(final.absolute())
-        final = final.resolve()  # through symbolic links: replace the file a link points to, not the link
-        final.parent.mkdir(parents=True, exist_ok=True)
-        remove_stale_temporary_files(final)
-        mode = stat.S_IMODE(final.stat().st_mode) if final.exists() else 0o666 & ~current_umask()
-        fd, tmp_name = tempfile.mkstemp(prefix=temporary_prefix(final), suffix=".tmp", dir=final.parent)
-        os.close(fd)
-        try:
-            with open(tmp_name, "wb") as file:
-                super().save(file, exclude=exclude, include=include)  # type: ignore[arg-type]
-            os.chmod(tmp_name, mode)
-            os.replace(tmp_name, final)
-        except BaseException:
-            if os.path.exists(tmp_name):
-                os.remove(tmp_name)
-            raise
+        with atomic_write(final) as file:
+            super().save(file, exclude=exclude, include=include)  # type: ignore[arg-type]
 
     @classmethod
     def load(  # type: ignore[override]

@@ -49,6 +49,7 @@ from sb3_bcql.common.reference_scores import (
     REF_SOURCE_KEY,
     check_reference_returns,
 )
+from sb3_bcql.common.save_util import atomic_folder
 from sb3_bcql.common.validation import check_integer
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert", "noisy-expert")
@@ -370,17 +371,14 @@ def save_behavior(behavior: BehaviorAgents, folder: pathlib.Path) -> None:
     is one pickle), so :func:`load_behavior` runs code from these files: the folder gets a ``README.txt``
     saying so, and must hold only what this builder wrote (never copy another's cache into it)."""
     assert behavior.medium is not None and behavior.replay is not None
-    partial = folder.with_name(folder.name + ".partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    partial.mkdir(parents=True)
-    behavior.expert.save(partial / "expert")
-    behavior.medium.save(partial / "medium")
-    behavior.expert.save_replay_buffer(partial / "replay")
-    returns = {name: getattr(behavior, name) for name in KEPT_RETURNS}
-    (partial / "returns.json").write_text(json.dumps(returns))
-    (partial / "README.txt").write_text(CACHE_NOTICE)
     shutil.rmtree(folder, ignore_errors=True)
-    partial.rename(folder)
+    with atomic_folder(folder) as partial:
+        behavior.expert.save(partial / "expert")
+        behavior.medium.save(partial / "medium")
+        behavior.expert.save_replay_buffer(partial / "replay")
+        returns = {name: getattr(behavior, name) for name in KEPT_RETURNS}
+        (partial / "returns.json").write_text(json.dumps(returns))
+        (partial / "README.txt").write_text(CACHE_NOTICE)
 
 
 def load_behavior(folder: pathlib.Path) -> BehaviorAgents | None:

@@ -23,8 +23,8 @@ import json
 import pathlib
 from typing import Any
 
+from sb3_bcql.common.save_util import write_json
 from sb3_bcql.reproduce.scales import Scale, dataset_id
-from sb3_bcql.reproduce.storage import write_json
 
 #: the seed of the shared attacker is the job's seed plus this
 ATTACKER_SEED_OFFSET = 1000

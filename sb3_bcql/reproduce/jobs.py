@@ -16,9 +16,9 @@ import time
 import warnings
 from typing import Any
 
+from sb3_bcql.common.save_util import write_json
 from sb3_bcql.reproduce import experiments
 from sb3_bcql.reproduce.scales import Scale, dataset_id
-from sb3_bcql.reproduce.storage import write_json
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_bcql.common.save_util import write_text
 from sb3_bcql.reproduce.jobs import check_results_folder, jobs, read_record
 from sb3_bcql.reproduce.scales import Scale
 
@@ -369,5 +370,5 @@ def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
     seconds = sum(record["seconds"] for record in records.values())
     lines += ["## The claims", "", *claims, "", *body, f"Compute: {seconds / 3600:.2f} h over the finished jobs.", ""]
     path = results / "report.md"
-    path.write_text("\n".join(lines))
+    write_text(path, "\n".join(lines))
     return path
