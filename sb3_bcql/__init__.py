@@ -2,7 +2,8 @@
 
 from sb3_bcql.bcql import BCQL, BoundaryStateGenerator, GaussianNoiseGenerator
 from sb3_bcql.common.data import DatasetError, resolve_dataset
-from sb3_bcql.common.offline import NonFiniteLossError, OfflineAlgorithm
+from sb3_bcql.common.finite_checks import NonFiniteLossError
+from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.cql import CQL
 from sb3_bcql.evaluation import (
     NormalizedEvalCallback,

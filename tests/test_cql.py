@@ -16,7 +16,7 @@ from torch.nn import functional as F
 
 from sb3_bcql import CQL, NonFiniteLossError
 from sb3_bcql.accel.compiled import MIN_RECOMPILE_LIMIT
-from sb3_bcql.common.offline import DEVICE_CHECK_FREQ
+from sb3_bcql.common.finite_checks import DEVICE_CHECK_FREQ
 from sb3_bcql.cql.policies import UncheckedSquashedDiagGaussian
 
 TINY = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, cql_n_actions=3, seed=0)
@@ -143,7 +143,9 @@ def test_guard_skips_updates_between_checks_without_a_sync(pendulum_random, rais
     # checked steps: 1, 6, 11, ... (freq 5) or 1, 11, ... (freq 10); NaN rewards from step 4 on
     freq, more_steps = (5, 10) if raised_at == "the next check" else (10, 2)
     model = CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=freq, cql_lagrange=True, **TINY)
-    assert all(opt.found_inf is model._nonfinite.skip for opt in (model.critic.optimizer, model.cql_alpha_optimizer))
+    assert all(
+        opt.found_inf is model.finite_checks.guard.skip for opt in (model.critic.optimizer, model.cql_alpha_optimizer)
+    )
     model.learn(3)
     state = [
         flat(model.critic),
@@ -185,23 +187,23 @@ def test_gradient_steps_read_nothing_back_between_checks(pendulum_random, option
 
 def test_finite_check_freq_default_depends_on_the_device(pendulum_random):
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
-    assert model.finite_check_freq is None and model._check_every == 1  # CPU: a check costs nothing
+    assert model.finite_check_freq is None and model.finite_checks.every == 1  # CPU: a check costs nothing
     model.device = th.device("meta")  # what _setup_finite_check would see on a GPU
     model._setup_finite_check([model.critic.optimizer, model.actor.optimizer])
-    assert model._check_every == DEVICE_CHECK_FREQ
+    assert model.finite_checks.every == DEVICE_CHECK_FREQ
     unfused = dict(TINY, policy_kwargs=dict(net_arch=[16, 16], optimizer_kwargs=dict(foreach=False)))
     model = CQL("MlpPolicy", None, dataset=pendulum_random, **unfused)
     model.device = th.device("meta")
     model._setup_finite_check([model.critic.optimizer, model.actor.optimizer])
-    assert model._check_every == 1  # unguarded between checks: every step stays checked
-    assert CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=7, **TINY)._check_every == 7
+    assert model.finite_checks.every == 1  # unguarded between checks: every step stays checked
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=7, **TINY).finite_checks.every == 7
 
 
 def test_no_device_guard_for_unfused_optimizers(pendulum_random):
     kwargs = dict(TINY, policy_kwargs=dict(net_arch=[16, 16], optimizer_kwargs=dict(foreach=False)))
     model = CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=5, **kwargs)
-    assert model._nonfinite is None and not hasattr(model.critic.optimizer, "found_inf")
-    assert CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=0, **TINY)._nonfinite is None
+    assert model.finite_checks.guard is None and not hasattr(model.critic.optimizer, "found_inf")
+    assert CQL("MlpPolicy", None, dataset=pendulum_random, finite_check_freq=0, **TINY).finite_checks.guard is None
 
 
 def test_lagrange_and_max_backup_log_their_terms(pendulum_random, tmp_path):

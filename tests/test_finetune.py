@@ -120,9 +120,12 @@ def test_env_steps_are_counted_and_callbacks_see_them(handmade):
 
         def _on_step(self) -> bool:
             self.seen.append(self.num_timesteps)
+            self.phases = {*getattr(self, "phases", set()), self.model.phase}
             return True
 
-    model = model_on(handmade).learn(5)
+    offline = Count()
+    model = model_on(handmade).learn(5, callback=offline)
+    assert offline.phases == {"offline"} and model.phase == "offline"
     count = Count()
     vec_env = DummyVecEnv([StepEnv, lambda: StepEnv(first_episode=1000)])
     model.finetune(vec_env, 20, callback=count, train_freq=2, gradient_steps=3)
@@ -131,6 +134,7 @@ def test_env_steps_are_counted_and_callbacks_see_them(handmade):
     assert model.online_buffer.n_envs == 2 and model.online_buffer.size() == 10  # 10 steps of 2 envs, all kept
     assert model._n_updates == 5 + 3 * 5  # 3 gradient steps every 2 steps of the VecEnv
     assert model.finetune_start_timesteps == 5
+    assert count.phases == {"finetune"} and model.phase == "offline"  # the phase while finetune() runs
     model.finetune(vec_env, 4, reset_num_timesteps=True)
     assert model.num_timesteps == 4
 

@@ -38,7 +38,7 @@ GRAPH = {name: imported_modules(path) - {name} for name, path in MODULES.items()
 
 def test_the_graph_is_read():
     assert "sb3_bcql.bcql.reference" in GRAPH["sb3_bcql.bcql.bcql"]
-    assert "sb3_bcql.accel.nonfinite_guard" in GRAPH["sb3_bcql.common.offline"]
+    assert "sb3_bcql.common.finite_checks" in GRAPH["sb3_bcql.common.offline"]
 
 
 def test_no_import_cycle():
@@ -62,11 +62,12 @@ def test_no_import_cycle():
 
 
 def test_lower_layers_import_nothing_above_them():
-    # accel (how networks run) and common (the data layer, the offline base) know nothing of the algorithms;
+    # accel (how networks run) and common (the data layer, the offline base) know nothing of the algorithms,
+    # nor common of accel;
     # evaluation (scores, perturbations, attacks) stands on common only
     allowed = {
         "sb3_bcql.accel": ("sb3_bcql.accel",),
-        "sb3_bcql.common": ("sb3_bcql.common", "sb3_bcql.accel"),
+        "sb3_bcql.common": ("sb3_bcql.common",),
         "sb3_bcql.evaluation": ("sb3_bcql.evaluation", "sb3_bcql.common"),
     }
     for layer, below in allowed.items():
@@ -84,3 +85,23 @@ def test_setup_cfg_lists_every_subpackage():
     # the hyperparameter files are installed with the package, from the top-level folder
     assert config["options"]["package_dir"].split() == ["sb3_bcql.zoo_hyperparams", "=", "zoo_hyperparams"]
     assert sorted(p.name for p in (PACKAGE.parent / "zoo_hyperparams").glob("*.yml")) == ["bcql.yml", "cql.yml"]
+
+
+#: SB3's methods that OfflineAlgorithm copies and adapts (``_setup_learn`` without the env reset,
+#: ``_init_callback`` with its own progress bar), by the hash of their source in the SB3 they were copied from
+COPIED_FROM_SB3 = {"_setup_learn": "1c5a903f4b48a0fb", "_init_callback": "231048ca40a7c3cf"}
+
+
+def test_the_copied_sb3_methods_are_those_of_the_installed_sb3():
+    """A change in SB3's source of a copied method fails here: review the copy in common/offline.py, then update
+    the hash."""
+    import hashlib
+    import inspect
+
+    import stable_baselines3
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    for name, expected in COPIED_FROM_SB3.items():
+        source = inspect.getsource(getattr(BaseAlgorithm, name))
+        found = hashlib.sha256(source.encode()).hexdigest()[:16]
+        assert found == expected, f"SB3 {stable_baselines3.__version__} changed BaseAlgorithm.{name}: review the copy"

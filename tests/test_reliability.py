@@ -28,8 +28,8 @@ from stable_baselines3 import SAC
 from sb3_bcql import BCQL, CQL
 from sb3_bcql.common.data import DatasetError, check_new_dataset_id
 from sb3_bcql.common.loading import ModelFileError, load_model
-from sb3_bcql.common.save_util import STALE_TEMPORARY_SECONDS, machine_tag, remove_stale_temporary_files
 from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
+from sb3_bcql.common.save_util import STALE_TEMPORARY_SECONDS, machine_tag, remove_stale_temporary_files
 from sb3_bcql.datasets import build_datasets
 from sb3_bcql.datasets.builder import DEFAULT_SAC_TIMESTEPS, behavior_cache_dir
 from sb3_bcql.datasets.combine import combine_datasets

@@ -1,8 +1,7 @@
-"""How the networks of CQL (and BCQL) are run: precision, compilation, the blocked critic, the guard.
+"""How the networks of CQL (and BCQL) are run: precision, compilation, the blocked critic.
 
-CQL's update calls one :class:`CriticEvaluator` for the actor's and the critics' forwards, and the
-finite checks of :class:`~sb3_bcql.common.offline.OfflineAlgorithm` skip non-finite updates on the
-device with :class:`NonFiniteGuard`. :func:`make_speed_options` checks a model's :class:`SpeedOptions`,
+CQL's update calls one :class:`CriticEvaluator` for the actor's and the critics' forwards.
+:func:`make_speed_options` checks a model's :class:`SpeedOptions`,
 and :func:`make_critic_evaluator` builds the evaluator once from them, by applying each module of
 :data:`SPEED_MODES` in turn. None of them
 changes the results beyond float rounding; removing one is deleting its module, its line in
@@ -16,7 +15,6 @@ from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_bcql.accel import blocked_critic, compiled, mixed_precision
 from sb3_bcql.accel.evaluator import CriticEvaluator
-from sb3_bcql.accel.nonfinite_guard import NonFiniteGuard
 from sb3_bcql.accel.options import SpeedKwargs, SpeedOptions
 
 #: the speed modes, applied in this order over SB3's forwards: each module has ``validate(options)``
@@ -43,7 +41,6 @@ def make_critic_evaluator(policy: SACPolicy, options: SpeedOptions, device: th.d
 __all__ = [
     "SPEED_MODES",
     "CriticEvaluator",
-    "NonFiniteGuard",
     "SpeedKwargs",
     "SpeedOptions",
     "make_critic_evaluator",

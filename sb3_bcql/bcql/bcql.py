@@ -272,7 +272,7 @@ class BCQL(CQL):
     def _boundary_weight_now(self) -> float:
         """lambda of the phase: ``finetune_boundary_weight`` (when given) while fine-tuning, else
         ``boundary_weight``."""
-        online = self._finetuning and self.finetune_boundary_weight is not None
+        online = self.phase == "finetune" and self.finetune_boundary_weight is not None
         return float(self.finetune_boundary_weight if online else self.boundary_weight)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ diagnostics (paper Sec. 5.3-5.4)

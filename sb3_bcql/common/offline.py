@@ -16,42 +16,28 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from minari import MinariDataset
-from stable_baselines3.common.base_class import maybe_make_env
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
     ConvertCallback,
     ProgressBarCallback,
 )
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import (
     GymEnv,
     MaybeCallback,
-    RolloutReturn,
     Schedule,
-    TrainFreq,
-    TrainFrequencyUnit,
 )
 from stable_baselines3.common.utils import configure_logger
-from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
-from sb3_bcql.accel.nonfinite_guard import NonFiniteGuard, guardable
 from sb3_bcql.common.buffers import (
-    NoClosedEpisodeError,
     OfflineReplayBuffer,
-    OfflineSamples,
-    OnlineReplayBuffer,
-    concatenate_samples,
 )
 from sb3_bcql.common.data import (
     DatasetError,
     DatasetLike,
     TransitionArrays,
-    box_mismatch,
     check_action_bounds,
     check_spaces,
     dataset_env_id,
@@ -60,6 +46,8 @@ from sb3_bcql.common.data import (
     make_dataset_env,
     resolve_dataset,
 )
+from sb3_bcql.common.finetuning import FinetuningMixin
+from sb3_bcql.common.finite_checks import FiniteChecks
 from sb3_bcql.common.loading import check_saved_algorithm
 from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
 from sb3_bcql.common.save_util import atomic_write
@@ -69,12 +57,6 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
 #: added to the per-dimension std of the observations when normalising (as CORL does)
 OBS_STD_EPS = 1e-3
-#: ``finite_check_freq=None``'s period off the CPU, where a check waits for the device: the default log interval
-DEVICE_CHECK_FREQ = 1000
-
-
-class NonFiniteLossError(FloatingPointError):
-    """A loss became NaN or inf; training stopped before the weights were updated with it."""
 
 
 class OfflineProgressBarCallback(ProgressBarCallback):
@@ -108,7 +90,7 @@ class SpacesOnlyEnv(gym.Env):
         raise RuntimeError("The dataset records no env: pass `env=` to the model to evaluate it.")
 
 
-class OfflineAlgorithm(OffPolicyAlgorithm):
+class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
     """Base of the offline algorithms: ``learn()`` runs gradient steps on a fixed dataset.
 
     One timestep is one gradient step, so ``learn(total_timesteps)``, ``EvalCallback.eval_freq``,
@@ -135,8 +117,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
     :param tau: soft update coefficient of the target networks
     :param gamma: discount factor
     :param finite_check_freq: check every ``finite_check_freq`` gradient steps that the losses are
-        finite, and stop with :class:`NonFiniteLossError` before the optimiser step if not (one host
-        sync per check: free on a CPU, a wait for the device on a GPU). In between, when the
+        finite, and stop with :class:`~sb3_bcql.common.finite_checks.NonFiniteLossError` before the optimiser
+        step if not (one host sync per check: free on a CPU, a wait for the device on a GPU). In between, when the
         optimisers are fused Adam (the default), the steps are guarded on the device without a sync:
         from the first non-finite loss on every update is skipped, so NaN never reaches the weights,
         and the next check (or log dump, or the end of ``learn()``) raises, naming that step. With
@@ -256,9 +238,8 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         self.policy = self.policy.to(self.device)
         self._convert_train_freq()
         self._metric_sums, self._metric_counts = {}, {}
-        self._nonfinite: NonFiniteGuard | None = None  # set up by subclasses with _setup_finite_check
-        # finite_check_freq resolved (None: by _setup_finite_check, for the device and the optimisers)
-        self._check_every: int = 1 if self.finite_check_freq is None else self.finite_check_freq
+        #: the finite checks of the losses (set up by subclasses with _setup_finite_check, for their optimisers)
+        self.finite_checks = FiniteChecks(self.finite_check_freq, type(self).__name__)
         self.rng_state = th.get_rng_state()
         self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
         # the stream of the actions sampled in env steps (fine-tuning), apart from the training's draws
@@ -266,15 +247,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         collect.manual_seed(self.seed + 3) if self.seed is not None else collect.seed()
         self.collect_rng_state = collect.get_state()
         self._restore_rng_on_learn = False
-        self._finetuning = False
-        self.online_buffer: OnlineReplayBuffer | None = getattr(self, "online_buffer", None)
-        self.offline_fraction: float = getattr(self, "offline_fraction", 0.5)
-        #: train on online rows only once their episode has closed (see ``finetune``)
-        self.wait_for_episode_end: bool = getattr(self, "wait_for_episode_end", False)
-        #: the env last given to ``finetune()`` (not saved): given again, its episodes continue
-        self._finetune_source: Any = None
-        #: the timestep where the first fine-tuning began (``None``: never fine-tuned)
-        self.finetune_start_timesteps: int | None = getattr(self, "finetune_start_timesteps", None)
+        self._setup_finetuning()
         if self.dataset is not None:
             self._fill_buffer(self._read_transitions(self.dataset))
 
@@ -372,10 +345,9 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             "dataset",
             "_metric_sums",
             "_metric_counts",
-            "_nonfinite",
-            "_check_every",
+            "finite_checks",
             "online_buffer",
-            "_finetuning",
+            "_phase",
             "_finetune_source",
         ]
 
@@ -386,7 +358,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         if not isinstance(callback, BaseCallback):
             callback = ConvertCallback(callback)
         if progress_bar:
-            callback = CallbackList([callback, OfflineProgressBarCallback(env_steps=self._finetuning)])
+            callback = CallbackList([callback, OfflineProgressBarCallback(env_steps=self.phase == "finetune")])
         callback.init_callback(self)
         return callback
 
@@ -399,7 +371,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
         check_integer("total_timesteps", total_timesteps, low=0)
-        if self._finetuning:
+        if self.phase == "finetune":
             return self._setup_finetune(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if self.replay_buffer is None:
             raise DatasetError(
@@ -487,263 +459,6 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
         callback.on_training_end()
         return self
 
-    # ------------------------------------------------------------------ online fine-tuning
-    def finetune(
-        self: SelfOfflineAlgorithm,
-        env: GymEnv | str,
-        total_timesteps: int,
-        *,
-        offline_fraction: float = 0.5,
-        learning_starts: int = 0,
-        train_freq: int = 1,
-        gradient_steps: int = 1,
-        buffer_size: int | None = None,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str | None = None,
-        reset_num_timesteps: bool = False,
-        progress_bar: bool = False,
-        seed: int | None = None,
-        wait_for_episode_end: bool | None = None,
-    ) -> SelfOfflineAlgorithm:
-        """Keep training online: SB3's off-policy loop (``OffPolicyAlgorithm.learn``) on ``env``.
-
-        Here a timestep is an **env step**, as in SB3's online ``learn()`` (callbacks, ``eval_freq``, the logs
-        and the progress bar count env steps; with several envs, one step of the VecEnv counts ``n_envs``).
-        Every ``train_freq`` env steps the model takes ``gradient_steps`` gradient steps (``-1``: as many as
-        env steps), each on a batch whose ``offline_fraction`` of rows comes from the dataset
-        (``model.replay_buffer``, untouched) and the rest from :attr:`online_buffer`, where the new
-        transitions go (symmetric sampling, RLPD's default 0.5; ``0``: online rows only, ``1``: offline only).
-        Online rows are normalised with the model's saved observation statistics and reward scale, as the
-        dataset's are. The actions of the env steps are drawn from a random stream of their own (saved with
-        the model), so on CPU the training draws are those offline training would make.
-
-        :param env: an env id, a Gym env or a VecEnv (several envs work as in SB3); its spaces must be the
-            model's (the dataset's). Passing the same env object (or VecEnv) as the last call continues its
-            episodes where they stand; another env (an id always makes a new one) is reset, and the episodes
-            in progress are closed as truncated on their recorded steps (their returns-to-go never include
-            another episode's rewards)
-        :param total_timesteps: env steps to take
-        :param offline_fraction: the fraction of each batch drawn from the dataset, in ``[0, 1]``
-        :param learning_starts: env steps (of this call) before the first gradient step; the policy acts from
-            the first step (no uniform warm-up: it is trained already)
-        :param train_freq: train every ``train_freq`` env steps (of each env)
-        :param gradient_steps: gradient steps per training (``-1``: as many as the env steps since the last)
-        :param buffer_size: capacity of :attr:`online_buffer` when it is created; when full, new steps write
-            over the oldest. Default: every transition kept, the buffer growing with each call as needed
-        :param callback: callback(s) called after every env step (SB3's)
-        :param log_interval: write the logs every ``log_interval`` episodes (SB3's online convention)
-        :param tb_log_name: the name of the run for TensorBoard logging (default: ``<class>_finetune``)
-        :param reset_num_timesteps: start counting timesteps at 0 (default: continue from the offline phase)
-        :param progress_bar: show a progress bar of the env steps
-        :param seed: seed of a new env's first reset. Default: the model's seed at the first fine-tuning, the
-            model's seed plus the timestep count for a new env later (so that a later call's first episode does
-            not repeat the first call's); an env continued from the last call is not reset
-        :param wait_for_episode_end: train on an online row only once its episode has closed, so that every
-            online row has its return-to-go (Cal-QL's lower bound; the rule of Cal-QL's reference code, which
-            collects whole episodes before training on them): until an episode closes, the batches take their
-            rows from the dataset. ``False``: train on every row, the rows of open episodes without a bound.
-            Default: ``True`` for a calibrated model (``cql_calibrated=True``), ``False`` otherwise
-        :return: the fine-tuned model
-        """
-        check_integer("total_timesteps", total_timesteps, low=0)
-        check_number("offline_fraction", offline_fraction, low=0.0, high=1.0)
-        check_integer("learning_starts", learning_starts, low=0)
-        check_integer("train_freq", train_freq)
-        check_integer("gradient_steps", gradient_steps, low=-1)
-        check_integer("buffer_size", buffer_size, allow_none=True)
-        check_integer("log_interval", log_interval, allow_none=True)
-        check_flag("reset_num_timesteps", reset_num_timesteps)
-        check_integer("seed", seed, low=0, allow_none=True)
-        if wait_for_episode_end is not None:
-            check_flag("wait_for_episode_end", wait_for_episode_end)
-        if offline_fraction > 0 and not isinstance(self.replay_buffer, OfflineReplayBuffer):
-            raise DatasetError(
-                f"`offline_fraction={offline_fraction}` draws rows from the dataset, but this "
-                f"{type(self).__name__} has none attached (a loaded model keeps only its id, {self.dataset_id!r}). "
-                "Attach it with `model.set_dataset(...)`, or fine-tune on online data only with "
-                "`offline_fraction=0`."
-            )
-        vec_env = self._finetune_env(env)
-        n_envs = vec_env.num_envs
-        if self.online_buffer is not None and self.online_buffer.n_envs != n_envs:
-            raise ValueError(
-                f"The online buffer holds the steps of {self.online_buffer.n_envs} envs, and the env has {n_envs}: "
-                "fine-tune with as many envs, or start a new buffer (`model.online_buffer = None`)."
-            )
-        if vec_env is not self.env:
-            first = self.finetune_start_timesteps is None
-            self.env, self.n_envs, self._last_obs = vec_env, n_envs, None  # type: ignore[assignment]
-            self._vec_normalize_env = None
-            if seed is None and self.seed is not None:
-                seed = self.seed if first else self.seed + self.num_timesteps
-        if seed is not None:
-            vec_env.seed(seed)
-            vec_env.action_space.seed(seed)
-            self._last_obs = None  # type: ignore[assignment]  # a seed takes effect at a reset
-        if self.online_buffer is None:
-            self.online_buffer = OnlineReplayBuffer(
-                buffer_size or max(total_timesteps, 1),
-                self.observation_space,
-                self.action_space,
-                device=self.device,
-                n_envs=n_envs,
-                gamma=self.gamma,
-                reward_scale=self.reward_scale,
-                reward_bias=self.reward_bias,
-                seed=self.seed,
-                grows=buffer_size is None,
-            )
-        else:
-            self.online_buffer.reserve(-(-total_timesteps // n_envs))
-        if reset_num_timesteps or self._last_obs is None:
-            # SB3's _setup_learn resets the env: the episodes in progress end here, cut short
-            self.online_buffer.close_episodes()
-        if wait_for_episode_end is None:
-            wait_for_episode_end = self._returns_to_go_gamma() is not None
-        self.wait_for_episode_end = wait_for_episode_end
-        self.offline_fraction = offline_fraction
-        # SB3 compares learning_starts with num_timesteps, which continues from the offline phase
-        self.learning_starts = learning_starts + (0 if reset_num_timesteps else self.num_timesteps)
-        self.train_freq = TrainFreq(train_freq, TrainFrequencyUnit.STEP)
-        self.gradient_steps = gradient_steps
-        if self.finetune_start_timesteps is None:
-            self.finetune_start_timesteps = 0 if reset_num_timesteps else self.num_timesteps
-        self._finetuning = True
-        self._set_phase(True)
-        try:
-            OffPolicyAlgorithm.learn(
-                self,
-                total_timesteps,
-                callback=callback,
-                log_interval=log_interval,  # type: ignore[arg-type]
-                tb_log_name=f"{type(self).__name__}_finetune" if tb_log_name is None else tb_log_name,
-                reset_num_timesteps=reset_num_timesteps,
-                progress_bar=progress_bar,
-            )
-            self._raise_if_skipped_updates()
-        finally:
-            self._finetuning = False
-            self._set_phase(False)
-        return self
-
-    def _set_phase(self, finetuning: bool) -> None:
-        """Switch the settings that differ between the offline phase and fine-tuning (none here)."""
-
-    def _finetune_env(self, env: GymEnv | str) -> VecEnv:
-        """``env`` as a VecEnv, refused (before any step) where its spaces are not the model's. The env of the
-        last call, passed again, is the same VecEnv (its episodes continue)."""
-        if env is self.env and isinstance(env, VecEnv):
-            return env
-        if not isinstance(env, str) and env is self._finetune_source and self.env is not None:
-            return self.env
-        vec_env = self._wrap_env(maybe_make_env(env, self.verbose), self.verbose)  # type: ignore[arg-type]
-        if unwrap_vec_normalize(vec_env) is not None:
-            raise ValueError(
-                "VecNormalize is not supported for fine-tuning: the model normalises observations itself, with "
-                "the statistics it was trained with (`normalize_observations`)."
-            )
-        for name, ours in (("observation", self.observation_space), ("action", self.action_space)):
-            theirs = getattr(vec_env, f"{name}_space")
-            if box_mismatch(ours, theirs) is not None:  # type: ignore[arg-type]
-                vec_env.close()
-                raise DatasetError(
-                    f"The env's {name} space {theirs} differs from the model's {ours} (the dataset's"
-                    f"{' ' + repr(self.dataset_id) if self.dataset_id else ''}): fine-tune on the env the data "
-                    f"was recorded on ({self.eval_env_id or 'unknown'})."
-                )
-        self._finetune_source = env
-        return vec_env
-
-    def _setup_finetune(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback,
-        reset_num_timesteps: bool,
-        tb_log_name: str,
-        progress_bar: bool,
-    ) -> tuple[int, BaseCallback]:
-        """SB3's online ``_setup_learn`` (env reset, counters, logger, callbacks), after a load's RNG restore."""
-        self._metric_sums, self._metric_counts = {}, {}
-        self._restore_saved_rng()
-        return OffPolicyAlgorithm._setup_learn(
-            self, total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
-
-    def collect_rollouts(  # type: ignore[override]
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        train_freq: TrainFreq,
-        replay_buffer: ReplayBuffer,
-        action_noise: ActionNoise | None = None,
-        learning_starts: int = 0,
-        log_interval: int | None = None,
-    ) -> RolloutReturn:
-        """SB3's rollout collection, into :attr:`online_buffer` (``model.replay_buffer`` holds the dataset)."""
-        assert self._finetuning and self.online_buffer is not None, "env steps are taken only by finetune()"
-        return super().collect_rollouts(
-            env, callback, train_freq, self.online_buffer, action_noise, learning_starts, log_interval
-        )
-
-    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1):  # type: ignore[no-untyped-def]
-        """SB3's, drawing from the env steps' own torch stream (:attr:`collect_rng_state`)."""
-        with th.random.fork_rng(devices=[]):
-            th.set_rng_state(self.collect_rng_state.cpu())
-            # the policy acts from the first env step: it is trained already (no uniform warm-up)
-            actions = super()._sample_action(0, action_noise, n_envs)
-            self.collect_rng_state = th.get_rng_state()
-        return actions
-
-    def _sample_batch(self, batch_size: int) -> OfflineSamples:
-        """A training batch: from the dataset offline; while fine-tuning, ``offline_fraction`` of its rows from
-        the dataset and the rest from the online buffer, normalised as the dataset's rows are."""
-        if not self._finetuning:
-            return self.replay_buffer.sample(batch_size)  # type: ignore[union-attr,return-value]
-        n_offline = round(self.offline_fraction * batch_size)
-        online = None
-        if n_offline < batch_size:
-            assert self.online_buffer is not None
-            try:
-                online = self.online_buffer.sample(batch_size - n_offline, closed_only=self.wait_for_episode_end)
-            except NoClosedEpisodeError:
-                n_offline = batch_size  # no online episode has closed yet: the dataset's rows only
-        parts = []
-        if n_offline > 0:
-            parts.append(self.replay_buffer.sample(n_offline))  # type: ignore[union-attr]
-        if online is not None:
-            parts.append(self._normalized_online(online))
-        return concatenate_samples(parts)  # type: ignore[arg-type]
-
-    def _normalized_online(self, batch: OfflineSamples) -> OfflineSamples:
-        """Online rows as the dataset's are stored: observations normalised with the saved statistics (the
-        normaliser is the identity when the model does not normalise), rewards scaled and shifted."""
-        normalize = self.policy.obs_normalizer
-        rewards = batch.rewards
-        if self.reward_scale != 1.0 or self.reward_bias != 0.0:
-            rewards = rewards * self.reward_scale + self.reward_bias
-        return batch._replace(
-            observations=normalize(batch.observations),
-            next_observations=normalize(batch.next_observations),
-            actions=batch.actions.float(),
-            rewards=rewards.float(),
-            dones=batch.dones.float(),
-        )
-
-    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """Save :attr:`online_buffer` (a pickle; the dataset is never saved), to continue fine-tuning later."""
-        if self.online_buffer is None:
-            raise ValueError("There is no online buffer to save: it is made by `finetune()`.")
-        save_to_pkl(path, self.online_buffer, self.verbose)
-
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
-        """Load a saved online buffer into :attr:`online_buffer` (a pickle: only from a trusted source)."""
-        buffer = load_from_pkl(path, self.verbose)
-        if not isinstance(buffer, OnlineReplayBuffer):
-            raise TypeError(f"{path} holds a {type(buffer).__name__}, not the online buffer of `finetune()`.")
-        buffer.device = self.device
-        self.online_buffer = buffer
-
     # ------------------------------------------------------------------ logging and checks
     def _accumulate(self, metrics: dict[str, th.Tensor]) -> None:
         """Add this step's metrics (detached tensors, no host sync) to the running sums."""
@@ -757,56 +472,17 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
                 self._metric_counts[name] = 1
 
     def _setup_finite_check(self, optimizers: Iterable[th.optim.Optimizer | None]) -> None:
-        """Set up the finite checks of the losses that ``optimizers`` step (see ``finite_check_freq``).
-
-        Resolves ``finite_check_freq=None`` for the device and the optimisers, and when every optimiser is
-        fused Adam lets the steps between host checks be guarded on the device
-        (:class:`~sb3_bcql.accel.NonFiniteGuard`).
-        """
-        optimizers = [optimizer for optimizer in optimizers if optimizer is not None]
-        fused = guardable(optimizers)
-        if self.finite_check_freq is None:
-            self._check_every = DEVICE_CHECK_FREQ if fused and self.device.type != "cpu" else 1
-        if self._check_every == 0 or not fused:
-            return
-        self._nonfinite = NonFiniteGuard(optimizers, self.device)
+        """Set up the finite checks of the losses that ``optimizers`` step (see ``finite_check_freq``)."""
+        self.finite_checks.setup(optimizers, self.device)
 
     def _check_finite(self, **losses: th.Tensor) -> None:
-        """Before the optimiser steps of ``losses``: raise :class:`NonFiniteLossError` naming the step
-        and the loss if one is not finite (every ``finite_check_freq`` steps, a host sync); in between,
-        with guarded optimisers, record it on the device, which skips the updates (no sync)."""
-        if self._check_every == 0:
-            return
-        check_now = self._n_updates % self._check_every == 0
-        if not check_now and self._nonfinite is None:
-            return
-        values = th.stack([loss.detach().float().reshape(()) for loss in losses.values()])
-        if not check_now:
-            assert self._nonfinite is not None
-            self._nonfinite.record(losses, values, self._n_updates + 1)
-            return
-        self._raise_if_skipped_updates()
-        if not bool(th.isfinite(values).all()):
-            bad = [name for name, v in zip(losses, values.tolist()) if not np.isfinite(v)]
-            raise NonFiniteLossError(
-                f"{type(self).__name__}: non-finite {', '.join(bad)} at gradient step {self._n_updates + 1} "
-                f"(timestep {self.num_timesteps + 1}); training stopped before the weights were updated. "
-                "Lower the learning rates, normalise observations, or scale the rewards."
-            )
+        """Before the optimiser steps of ``losses``: :meth:`~sb3_bcql.common.finite_checks.FiniteChecks.check`."""
+        self.finite_checks.check(losses, self._n_updates, self.num_timesteps)
 
     def _raise_if_skipped_updates(self) -> None:
-        """Raise :class:`NonFiniteLossError` if the device-side guard has skipped updates (a host sync,
-        only when it guarded steps since the last check)."""
-        skipped = None if self._nonfinite is None else self._nonfinite.first_skipped()
-        if skipped is None:
-            return
-        step, bad = skipped
-        raise NonFiniteLossError(
-            f"{type(self).__name__}: non-finite {', '.join(bad)} at gradient step {step}; the updates from that "
-            f"step on (to step {self._n_updates}) were skipped, so the networks hold the weights of step "
-            f"{step - 1} (the target networks kept averaging toward them). Lower the learning rates, "
-            "normalise observations, or scale the rewards."
-        )
+        """Raise :class:`~sb3_bcql.common.finite_checks.NonFiniteLossError` if the device-side guard skipped
+        updates since the last check."""
+        self.finite_checks.raise_if_skipped(self._n_updates)
 
     def dump_logs(self) -> None:
         """Record the means of the metrics since the last dump (one host sync), then write the logs."""
@@ -819,7 +495,7 @@ class OfflineAlgorithm(OffPolicyAlgorithm):
             self._metric_sums, self._metric_counts = {}, {}
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         # what time/total_timesteps counts: gradient steps offline, env steps while fine-tuning
-        unit = "env steps" if self._finetuning else "gradient steps"
+        unit = "env steps" if self.phase == "finetune" else "gradient steps"
         self.logger.record("time/timestep_unit", unit, exclude="tensorboard")
         super().dump_logs()
 

@@ -456,12 +456,12 @@ class CQL(OfflineAlgorithm):
     @property
     def _alpha_now(self) -> float:
         """The alpha of the phase: ``finetune_cql_alpha`` (when given) while fine-tuning, else ``cql_alpha``."""
-        online = self._finetuning and self.finetune_cql_alpha is not None
+        online = self.phase == "finetune" and self.finetune_cql_alpha is not None
         return float(self.finetune_cql_alpha if online else self.cql_alpha)  # type: ignore[arg-type]
 
-    def _set_phase(self, finetuning: bool) -> None:
+    def _set_phase(self, phase: str) -> None:
         """The conservative weight's tensor follows the phase's alpha."""
-        super()._set_phase(finetuning)
+        super()._set_phase(phase)
         self._cql_alpha_tensor.fill_(self._alpha_now)
 
     def _returns_to_go_gamma(self) -> float | None:

@@ -204,7 +204,7 @@ class NormalizedEvalCallback(EvalCallback):
             self.evaluations_timesteps.append(self.num_timesteps)
             self.evaluations_results.append(list(episode_rewards))
             self.evaluations_length.append(list(episode_lengths))
-            self.evaluations_phase.append("finetune" if getattr(self.model, "_finetuning", False) else "offline")
+            self.evaluations_phase.append(getattr(self.model, "phase", "offline"))
             extra: dict[str, Any] = {"phases": np.asarray(self.evaluations_phase)}
             start = getattr(self.model, "finetune_start_timesteps", None)
             if start is not None:
