@@ -299,116 +299,148 @@ class CQL(OfflineAlgorithm):
             self._update(self._sample_batch(batch_size))
 
     def _update(self, batch: ReplayBufferSamples) -> None:
-        """One gradient step of CQL on ``batch``; every loss sits next to the equation it implements."""
+        """One gradient step of CQL on ``batch``: SAC's update with the conservative term in the critics' loss."""
         obs, actions, next_obs = batch.observations, batch.actions, batch.next_observations
         n_obs = obs.shape[0]
         metrics: dict[str, th.Tensor] = {}
         self.evaluator.begin_step()
 
-        # --- the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
+        # the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
         mean, log_std = self.evaluator.actor_params(th.cat([obs, next_obs]))
         actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])
         log_prob = log_prob.reshape(-1, 1)
 
-        # the losses of the critic stage and their optimisers, stepped together after the finite check
-        stage: dict[str, tuple[th.Tensor, th.optim.Optimizer]] = {}
+        # entropy coefficient (SAC): L(alpha_ent) = -log(alpha_ent) * E[log pi(a|s) + H_target]
+        ent_coef, ent_coef_loss = self._entropy_coefficient(log_prob, metrics)
 
-        # --- entropy coefficient (SAC): L(alpha_ent) = -log(alpha_ent) * E[log pi(a|s) + H_target]
-        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-            ent_coef = th.exp(self.log_ent_coef.detach())
-            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
-            stage["ent_coef_loss"] = (ent_coef_loss, self.ent_coef_optimizer)
-            metrics["train/ent_coef_loss"] = ent_coef_loss
-        else:
-            ent_coef = self.ent_coef_tensor
-        metrics["train/ent_coef"] = ent_coef
+        # Bellman target: y = r + gamma * (1 - done) * min_i Q'_i(s', a'), a' ~ pi(.|s')
+        target_q = self._bellman_target(batch, mean[n_obs:].detach(), log_std[n_obs:].detach(), ent_coef)
 
-        # --- Bellman target: y = r + gamma * (1 - done) * min_i Q'_i(s', a'), a' ~ pi(.|s')
-        with th.no_grad():
-            next_mean, next_log_std = mean[n_obs:].detach(), log_std[n_obs:].detach()
-            next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)
-            if self.cql_max_target_backup:
-                # max-backup: max_j min_i Q'_i(s', a'_j) over N sampled a'_j
-                many, many_log_prob = sample_squashed_gaussian(next_mean, next_log_std, self.cql_n_actions)
-                q_next = self.evaluator.q_values_many(next_obs, many, target=True).min(dim=0).values
-                q_next, best = q_next.max(dim=0)
-                next_log_prob = many_log_prob.gather(0, best.unsqueeze(0)).squeeze(0)
-                q_next = q_next.unsqueeze(1)
-            else:
-                q_next = self.evaluator.q_values(next_obs, next_actions, target=True).min(dim=0).values.unsqueeze(1)
-            if self.backup_entropy:
-                q_next = q_next - ent_coef * next_log_prob.reshape(-1, 1)
-            target_q = batch.rewards + (1 - batch.dones) * self.gamma * q_next
-
-        # --- critics on the data actions and on the 3N sampled actions, in one evaluation
-        conservative = self._alpha_now > 0 or self.cql_lagrange
-        if conservative:
-            lower_bound = batch.returns_to_go if self.cql_calibrated else None  # type: ignore[attr-defined]
-            q_data, q_sampled = self._q_data_and_sampled(
-                obs, actions, mean.detach(), log_std.detach(), lower_bound, metrics
-            )
-        else:
-            q_data = self.evaluator.q_values(obs, actions)  # (n_critics, B)
-
-        # Bellman error, un-halved and summed over critics: sum_i E[(Q_i(s, a) - y)^2]
-        bellman_loss = sum(F.mse_loss(q_i, target_q.squeeze(1)) for q_i in q_data)
-        critic_loss = bellman_loss
-        metrics["train/bellman_loss"] = bellman_loss
-        metrics["train/q_data"] = q_data.mean()
-
-        if conservative:
-            # CQL(H): E_s[T * logsumexp_j (Q_i(s, a_j) / T) - Q_i(s, a_data)], per critic
-            logsumexp_q = self.cql_temperature * th.logsumexp(q_sampled / self.cql_temperature, dim=1)
-            gap = logsumexp_q - q_data
-            if self._clips_gap:
-                gap = gap.clamp(self.cql_clip_diff_min, self.cql_clip_diff_max)  # CORL's cql_clip_diff_min/max
-            action_gap = gap.mean(dim=1)  # (n_critics,)
-            if self.cql_lagrange:
-                assert self.log_cql_alpha is not None and self.cql_alpha_optimizer is not None
-                # dual ascent: alpha' >= 0 grows while the gap exceeds the target gap tau
-                multiplier = self.log_cql_alpha.exp().clamp(0.0, 1e6)
-                multiplier_loss = -(multiplier * (action_gap.detach() - self.cql_target_action_gap)).mean()
-                stage["cql_alpha_loss"] = (multiplier_loss, self.cql_alpha_optimizer)
-                alpha = self._alpha_now * multiplier.detach()
-                conservative_loss = (alpha * (action_gap - self.cql_target_action_gap)).sum()
-                metrics["train/cql_alpha_loss"] = multiplier_loss
-            else:
-                alpha = self._cql_alpha_tensor
-                conservative_loss = alpha * action_gap.sum()
-            critic_loss = critic_loss + conservative_loss
-            metrics["train/cql_loss"] = conservative_loss
-            metrics["train/cql_alpha"] = alpha.reshape(())
-            metrics["train/cql_action_gap"] = action_gap.mean()
-            metrics["train/q_sampled_logsumexp"] = logsumexp_q.mean()
+        # critics (Eq. 2): sum_i E[(Q_i(s, a) - y)^2] + conservative term (see _conservative_loss)
+        q_data, conservative_loss, cql_alpha_loss = self._conservative_loss(
+            obs, actions, mean.detach(), log_std.detach(), batch, metrics
+        )
+        bellman_loss = sum(F.mse_loss(q_i, target_q) for q_i in q_data)  # un-halved, summed over critics
+        critic_loss = bellman_loss if conservative_loss is None else bellman_loss + conservative_loss
+        metrics.update({"train/bellman_loss": bellman_loss, "train/q_data": q_data.mean()})
         metrics["train/critic_loss"] = critic_loss
 
-        stage["critic_loss"] = (critic_loss, self.critic.optimizer)
-        self._check_finite(**{name: loss for name, (loss, _) in stage.items()})
-        for loss, optimizer in stage.values():
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
+        # every loss of this stage checked before any optimiser steps (one host sync)
+        self._check_finite(
+            **self._present(ent_coef_loss=ent_coef_loss, cql_alpha_loss=cql_alpha_loss, critic_loss=critic_loss)
+        )
+        self._optimize(self.ent_coef_optimizer, ent_coef_loss)
+        self._optimize(self.cql_alpha_optimizer, cql_alpha_loss)
+        self._optimize(self.critic.optimizer, critic_loss)
 
-        # --- actor (SAC, Eq. 6 without the boundary term): E[alpha_ent * log pi(a|s) - min_i Q_i(s, a)]
+        # actor (SAC, Eq. 6 without the boundary term): E[alpha_ent * log pi(a|s) - min_i Q_i(s, a)]
         min_q_pi = self.evaluator.q_values(obs, actions_pi).min(dim=0).values.unsqueeze(1)
         actor_loss = (ent_coef * log_prob - min_q_pi).mean()
-        extra = self._actor_regularizer(batch, metrics)
+        extra = self._actor_regularizer(batch, metrics)  # BCQL's boundary entropy
         if extra is not None:
             actor_loss = actor_loss + extra
-        metrics["train/actor_loss"] = actor_loss
-        metrics["train/entropy"] = -log_prob.mean()
-
+        metrics.update({"train/actor_loss": actor_loss, "train/entropy": -log_prob.mean()})
         self._check_finite(actor_loss=actor_loss)
-        self.actor.optimizer.zero_grad()
         # into the actor's parameters only: the critics' gradients of this loss would go unused
-        actor_loss.backward(inputs=stepped_parameters(self.actor.optimizer))
-        self.actor.optimizer.step()
+        self._optimize(self.actor.optimizer, actor_loss, inputs=stepped_parameters(self.actor.optimizer))
 
         self._n_updates += 1
         if self._n_updates % self.target_update_interval == 0:
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
         self._accumulate(metrics)
+
+    @staticmethod
+    def _optimize(optimizer: th.optim.Optimizer | None, loss: th.Tensor | None, **backward: Any) -> None:
+        """One optimiser step of ``loss`` (none when either is ``None``: a setting that is off)."""
+        if optimizer is None or loss is None:
+            return
+        optimizer.zero_grad()
+        loss.backward(**backward)
+        optimizer.step()
+
+    @staticmethod
+    def _present(**losses: th.Tensor | None) -> dict[str, th.Tensor]:
+        return {name: loss for name, loss in losses.items() if loss is not None}
+
+    def _entropy_coefficient(
+        self, log_prob: th.Tensor, metrics: dict[str, th.Tensor]
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        """SAC's entropy coefficient of this step (detached) and its loss (``None`` when it is fixed)."""
+        loss = None
+        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+            ent_coef = th.exp(self.log_ent_coef.detach())
+            loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+            metrics["train/ent_coef_loss"] = loss
+        else:
+            ent_coef = self.ent_coef_tensor
+        metrics["train/ent_coef"] = ent_coef
+        return ent_coef, loss
+
+    @th.no_grad()
+    def _bellman_target(
+        self, batch: ReplayBufferSamples, next_mean: th.Tensor, next_log_std: th.Tensor, ent_coef: th.Tensor
+    ) -> th.Tensor:
+        """``y = r + gamma * (1 - done) * min_i Q'_i(s', a')`` with ``a' ~ pi(.|s')``, shape ``(B,)``; with
+        ``cql_max_target_backup`` the max over ``N`` sampled ``a'_j`` of ``min_i Q'_i(s', a'_j)``; with
+        ``backup_entropy`` SAC's ``- ent_coef * log pi(a'|s')``."""
+        next_obs = batch.next_observations
+        next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)
+        if self.cql_max_target_backup:
+            many, many_log_prob = sample_squashed_gaussian(next_mean, next_log_std, self.cql_n_actions)
+            q_next, best = self.evaluator.q_values_many(next_obs, many, target=True).min(dim=0).values.max(dim=0)
+            next_log_prob = many_log_prob.gather(0, best.unsqueeze(0)).squeeze(0)
+        else:
+            q_next = self.evaluator.q_values(next_obs, next_actions, target=True).min(dim=0).values
+        if self.backup_entropy:
+            q_next = q_next - ent_coef * next_log_prob.reshape(-1)
+        return batch.rewards.reshape(-1) + (1 - batch.dones.reshape(-1)) * self.gamma * q_next
+
+    def _conservative_loss(
+        self,
+        obs: th.Tensor,
+        actions: th.Tensor,
+        mean: th.Tensor,
+        log_std: th.Tensor,
+        batch: ReplayBufferSamples,
+        metrics: dict[str, th.Tensor],
+    ) -> tuple[th.Tensor, th.Tensor | None, th.Tensor | None]:
+        """The critics' values of the data actions ``(n_critics, B)``, CQL(H)'s conservative loss and the
+        Lagrange multiplier's loss (``None`` where off), from one evaluation of the critics:
+
+        ``alpha * sum_i E_s[T * logsumexp_j (Q_i(s, a_j) / T) - Q_i(s, a_data)]`` over the ``3N`` sampled actions
+        (density-corrected, Cal-QL's bound on the policy's), each state's gap clipped to
+        ``[cql_clip_diff_min, cql_clip_diff_max]``; with ``cql_lagrange``, ``alpha * alpha' * (gap - tau)`` and
+        dual ascent on ``alpha'``, which grows while the gap exceeds ``tau``."""
+        if not (self._alpha_now > 0 or self.cql_lagrange):
+            return self.evaluator.q_values(obs, actions), None, None
+        lower_bound = batch.returns_to_go if self.cql_calibrated else None  # type: ignore[attr-defined]
+        q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean, log_std, lower_bound, metrics)
+        logsumexp_q = self.cql_temperature * th.logsumexp(q_sampled / self.cql_temperature, dim=1)
+        gap = logsumexp_q - q_data
+        if self._clips_gap:
+            gap = gap.clamp(self.cql_clip_diff_min, self.cql_clip_diff_max)  # CORL's cql_clip_diff_min/max
+        action_gap = gap.mean(dim=1)  # (n_critics,)
+        multiplier_loss = None
+        if self.cql_lagrange:
+            assert self.log_cql_alpha is not None
+            multiplier = self.log_cql_alpha.exp().clamp(0.0, 1e6)
+            multiplier_loss = -(multiplier * (action_gap.detach() - self.cql_target_action_gap)).mean()
+            alpha = self._alpha_now * multiplier.detach()
+            loss = (alpha * (action_gap - self.cql_target_action_gap)).sum()
+            metrics["train/cql_alpha_loss"] = multiplier_loss
+        else:
+            alpha = self._cql_alpha_tensor
+            loss = alpha * action_gap.sum()
+        metrics.update(
+            {
+                "train/cql_loss": loss,
+                "train/cql_alpha": alpha.reshape(()),
+                "train/cql_action_gap": action_gap.mean(),
+                "train/q_sampled_logsumexp": logsumexp_q.mean(),
+            }
+        )
+        return q_data, loss, multiplier_loss
 
     def _q_data_and_sampled(
         self,
