@@ -236,7 +236,7 @@ def test_cql_reference_takes_every_cql_setting_of_the_model(pendulum_random, mon
     got.update(ref.speed_options.as_kwargs())
     assert got == {**NON_DEFAULT_CQL, "cql_temperature": 0.25}  # reference_kwargs override the model's
     assert ref.seed == 1 and ref.num_timesteps == 2 and len(ref.critic.q_networks) == 3
-    assert isinstance(ref.evaluator.many_actions_q, BlockedQValues) and ref.evaluator.many_actions_q.block_rows == 64
+    assert isinstance(ref.forwards.many_actions_q, BlockedQValues) and ref.forwards.many_actions_q.block_rows == 64
 
 
 def test_gaussian_noise_generator_is_pluggable(pendulum_random):

@@ -306,7 +306,7 @@ def test_compile_mode_reaches_torch_compile_and_keeps_the_updates(pendulum_rando
     models = {name: CQL("MlpPolicy", None, dataset=pendulum_random, **o, **TINY) for name, o in options.items()}
     assert modes == ["reduce-overhead"] * 3  # the critic, the target critic and the actor
     # CUDA graphs are recorded on GPUs only: on CPU the mode compiles as the default does
-    assert th.compiler.cudagraph_mark_step_begin not in models["reduce-overhead"].evaluator.step_hooks
+    assert th.compiler.cudagraph_mark_step_begin not in models["reduce-overhead"].forwards.step_hooks
     train_on_one_batch(*models.values(), steps=2)
     # measured: 1.2e-10, as for the default mode
     assert (flat(models["eager"].policy) - flat(models["reduce-overhead"].policy)).abs().max().item() < 1e-6

@@ -33,20 +33,20 @@ Every activation and scratch gradient is written into a workspace kept between s
 page faults and zeroing whenever the allocator has handed its memory back to the OS.
 
 The values and gradients are those of SB3's ``ContinuousCritic.forward`` under autograd, up to float
-rounding (``tests/test_blocked_critic.py``). What each saving measured: the performance page of the
+rounding (``tests/test_accel.py``). What each saving measured: the performance page of the
 documentation and ``benchmarks/README.md``.
 """
 
 from __future__ import annotations
 
 import numbers
+from typing import Any
 
 import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
-from sb3_bcql.accel.evaluator import CriticEvaluator
 from sb3_bcql.accel.options import SpeedOptions
 
 
@@ -464,13 +464,14 @@ class BlockedQValues:
         return blocked_q_values(self.critic, obs, actions, self.block_rows, self.dtype, self.workspace)
 
 
-def apply(evaluator: CriticEvaluator, options: SpeedOptions) -> None:
+def apply(evaluator: Any, options: SpeedOptions) -> None:
     """Evaluate the critics on many actions block by block, where the critic allows it and the
     options (or, for ``None``, :func:`default_block_rows`) ask for blocks."""
     if not supports_blocked_critic(evaluator.critic):
         return
+    dtype = th.bfloat16 if options.use_bf16 else None  # read from the options, not from another mode's effect
     rows = options.critic_block_rows
     if rows is None:
-        rows = default_block_rows(evaluator.critic, evaluator.device_type, evaluator.autocast_dtype)
+        rows = default_block_rows(evaluator.critic, evaluator.device_type, dtype)
     if rows > 0:
-        evaluator.many_actions_q = BlockedQValues(evaluator.critic, rows, evaluator.autocast_dtype)
+        evaluator.many_actions_q = BlockedQValues(evaluator.critic, rows, dtype)

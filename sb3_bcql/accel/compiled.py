@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch as th
 
-from sb3_bcql.accel.evaluator import CriticEvaluator
 from sb3_bcql.accel.options import SpeedOptions
 
 #: ``compile=True`` raises ``torch._dynamo.config.recompile_limit`` to at least this
@@ -26,7 +27,7 @@ def validate(options: SpeedOptions) -> None:
         raise ValueError(f"`compile_mode={mode!r}` needs `compile=True`: pass both, or neither.")
 
 
-def apply(evaluator: CriticEvaluator, options: SpeedOptions) -> None:
+def apply(evaluator: Any, options: SpeedOptions) -> None:
     """Compile the evaluator's three forwards; with a CUDA-graph mode on a GPU, mark each step's start."""
     if not options.compile:
         return

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch as th
 
-from sb3_bcql.accel.evaluator import CriticEvaluator
 from sb3_bcql.accel.options import SpeedOptions
 
 
@@ -14,7 +15,7 @@ def validate(options: SpeedOptions) -> None:
         raise ValueError(f"`use_bf16` must be True or False, got {options.use_bf16!r}.")
 
 
-def apply(evaluator: CriticEvaluator, options: SpeedOptions) -> None:
+def apply(evaluator: Any, options: SpeedOptions) -> None:
     """Run the evaluator's forwards under bf16 autocast."""
     if options.use_bf16:
         evaluator.autocast_dtype = th.bfloat16

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import TypedDict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,12 +38,3 @@ class SpeedOptions:
     def as_kwargs(self) -> dict[str, object]:
         """The options as the keyword arguments a model takes."""
         return dataclasses.asdict(self)
-
-
-class SpeedKwargs(TypedDict, total=False):
-    """The keyword arguments of :class:`SpeedOptions`, as the algorithms take them."""
-
-    use_bf16: bool
-    compile: bool
-    compile_mode: str | None
-    critic_block_rows: int | None

@@ -263,7 +263,7 @@ class BCQL(CQL):
         if self._boundary_weight_now == 0:
             return None
         boundary_states = self.generator.sample(batch.observations)
-        mean, log_std = self.evaluator.actor_params(boundary_states)
+        mean, log_std = self.forwards.actor_params(boundary_states)
         entropy = policy_entropy(mean, log_std, self.boundary_entropy_samples, self.boundary_entropy_estimator).mean()
         metrics["train/boundary_entropy"] = entropy
         return -self._boundary_weight_now * entropy

@@ -38,7 +38,7 @@ NOT_CQL_SETTINGS = frozenset(
 
 
 def cql_setting_names() -> list[str]:
-    """The names of CQL's settings, read from its constructor's signature (its speed options apart)."""
+    """The names of CQL's settings, its speed options included, read from its constructor's signature."""
     parameters = inspect.signature(CQL.__init__).parameters.values()
     return [
         p.name for p in parameters if p.name not in NOT_CQL_SETTINGS and p.kind is not inspect.Parameter.VAR_KEYWORD
@@ -46,10 +46,8 @@ def cql_setting_names() -> list[str]:
 
 
 def cql_settings(model: CQL) -> dict[str, Any]:
-    """Every CQL setting of ``model`` and its speed options, as keyword arguments of :class:`CQL`."""
-    settings = {name: copy.deepcopy(getattr(model, name)) for name in cql_setting_names()}
-    settings.update(model.speed_options.as_kwargs())
-    return settings
+    """Every CQL setting of ``model``, as keyword arguments of :class:`CQL`."""
+    return {name: copy.deepcopy(getattr(model, name)) for name in cql_setting_names()}
 
 
 def check_reference_spec(spec: Any) -> None:

@@ -308,11 +308,8 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
         settings = {
             name: getattr(self, name)
             for name in sorted(names - self._NOT_CHECKED_ON_LOAD - skip)
-            if name not in ("args", "kwargs", "speed_options") and hasattr(self, name)
+            if name not in ("args", "kwargs") and hasattr(self, name)
         }
-        speed = getattr(self, "speed_options", None)
-        if speed is not None:
-            settings.update(speed.as_kwargs())
         type(self)(self.policy_class, None, _init_setup_model=False, **settings)
 
     def set_dataset(self, dataset: DatasetLike, download: bool = False) -> None:

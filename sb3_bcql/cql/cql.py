@@ -20,12 +20,12 @@ from stable_baselines3.common.utils import (
     update_learning_rate,
 )
 from torch.nn import functional as F
-from typing_extensions import Unpack
 
-from sb3_bcql.accel import CriticEvaluator, SpeedKwargs, make_critic_evaluator, make_speed_options
+from sb3_bcql.accel import apply_speed_options, make_speed_options
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
+from sb3_bcql.cql.forwards import NetworkForwards
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian, stepped_parameters
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
@@ -128,8 +128,13 @@ class CQL(OfflineAlgorithm):
     :param seed: seed of the pseudo random generators
     :param device: device (cpu, cuda, ...) on which the code should be run
     :param _init_setup_model: whether or not to build the network at the creation of the instance
-    :param speed_options: how the networks are run, none changing the results beyond float rounding
-        (the keyword arguments of :class:`~sb3_bcql.accel.SpeedOptions`)
+    :param use_bf16: run the network forwards under bf16 autocast (fast only on CPUs with AMX, and on GPUs).
+        This and the next three are the speed options (:class:`~sb3_bcql.accel.SpeedOptions`, where each is
+        described): how the networks are run, none changing the results beyond float rounding
+    :param compile: ``torch.compile`` the actor's and the critics' forwards
+    :param compile_mode: ``torch.compile``'s ``mode`` with ``compile=True`` (``None``: PyTorch's default)
+    :param critic_block_rows: evaluate the critics on the sampled actions in blocks of about this many rows
+        (``None``: cache-sized blocks on CPU, SB3's forward elsewhere; ``0``: always SB3's forward)
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
@@ -174,7 +179,10 @@ class CQL(OfflineAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
-        **speed_options: Unpack[SpeedKwargs],
+        use_bf16: bool = False,
+        compile: bool = False,
+        compile_mode: str | None = None,
+        critic_block_rows: int | None = None,
     ):
         check_rate("actor_learning_rate", actor_learning_rate, allow_none=True)
         check_entropy_coefficient(ent_coef)
@@ -199,7 +207,10 @@ class CQL(OfflineAlgorithm):
         if finetune_cql_alpha is not None:
             check_number("finetune_cql_alpha", finetune_cql_alpha, low=0.0)
         check_flag("backup_entropy", backup_entropy)
-        self.speed_options = make_speed_options(**speed_options)  # refuses bad options before any work
+        # how the networks run (sb3_bcql.accel), refused before any work where wrong
+        self.speed_options = make_speed_options(
+            use_bf16=use_bf16, compile=compile, compile_mode=compile_mode, critic_block_rows=critic_block_rows
+        )
         super().__init__(
             policy,
             env,
@@ -244,6 +255,12 @@ class CQL(OfflineAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    # the speed options, read from the one SpeedOptions they are kept in
+    use_bf16 = property(lambda self: self.speed_options.use_bf16)
+    compile = property(lambda self: self.speed_options.compile)
+    compile_mode = property(lambda self: self.speed_options.compile_mode)
+    critic_block_rows = property(lambda self: self.speed_options.critic_block_rows)
+
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -275,7 +292,7 @@ class CQL(OfflineAlgorithm):
             self.log_cql_alpha = th.zeros(1, device=self.device, requires_grad=True)
             self.cql_alpha_optimizer = th.optim.Adam([self.log_cql_alpha], lr=self.lr_schedule(1), fused=True)
 
-        self.evaluator: CriticEvaluator = make_critic_evaluator(self.policy, self.speed_options, self.device)
+        self.forwards = apply_speed_options(NetworkForwards(self.policy, self.device), self.speed_options)
         optimizers = (self.actor.optimizer, self.critic.optimizer, self.ent_coef_optimizer, self.cql_alpha_optimizer)
         self._setup_finite_check(optimizers)
 
@@ -303,10 +320,10 @@ class CQL(OfflineAlgorithm):
         obs, actions, next_obs = batch.observations, batch.actions, batch.next_observations
         n_obs = obs.shape[0]
         metrics: dict[str, th.Tensor] = {}
-        self.evaluator.begin_step()
+        self.forwards.begin_step()
 
         # the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
-        mean, log_std = self.evaluator.actor_params(th.cat([obs, next_obs]))
+        mean, log_std = self.forwards.actor_params(th.cat([obs, next_obs]))
         actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])
         log_prob = log_prob.reshape(-1, 1)
 
@@ -334,7 +351,7 @@ class CQL(OfflineAlgorithm):
         self._optimize(self.critic.optimizer, critic_loss)
 
         # actor (SAC, Eq. 6 without the boundary term): E[alpha_ent * log pi(a|s) - min_i Q_i(s, a)]
-        min_q_pi = self.evaluator.q_values(obs, actions_pi).min(dim=0).values.unsqueeze(1)
+        min_q_pi = self.forwards.q_values(obs, actions_pi).min(dim=0).values.unsqueeze(1)
         actor_loss = (ent_coef * log_prob - min_q_pi).mean()
         extra = self._actor_regularizer(batch, metrics)  # BCQL's boundary entropy
         if extra is not None:
@@ -388,10 +405,10 @@ class CQL(OfflineAlgorithm):
         next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)
         if self.cql_max_target_backup:
             many, many_log_prob = sample_squashed_gaussian(next_mean, next_log_std, self.cql_n_actions)
-            q_next, best = self.evaluator.q_values_many(next_obs, many, target=True).min(dim=0).values.max(dim=0)
+            q_next, best = self.forwards.q_values_many(next_obs, many, target=True).min(dim=0).values.max(dim=0)
             next_log_prob = many_log_prob.gather(0, best.unsqueeze(0)).squeeze(0)
         else:
-            q_next = self.evaluator.q_values(next_obs, next_actions, target=True).min(dim=0).values
+            q_next = self.forwards.q_values(next_obs, next_actions, target=True).min(dim=0).values
         if self.backup_entropy:
             q_next = q_next - ent_coef * next_log_prob.reshape(-1)
         return batch.rewards.reshape(-1) + (1 - batch.dones.reshape(-1)) * self.gamma * q_next
@@ -413,7 +430,7 @@ class CQL(OfflineAlgorithm):
         ``[cql_clip_diff_min, cql_clip_diff_max]``; with ``cql_lagrange``, ``alpha * alpha' * (gap - tau)`` and
         dual ascent on ``alpha'``, which grows while the gap exceeds ``tau``."""
         if not (self._alpha_now > 0 or self.cql_lagrange):
-            return self.evaluator.q_values(obs, actions), None, None
+            return self.forwards.q_values(obs, actions), None, None
         lower_bound = batch.returns_to_go if self.cql_calibrated else None  # type: ignore[attr-defined]
         q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean, log_std, lower_bound, metrics)
         logsumexp_q = self.cql_temperature * th.logsumexp(q_sampled / self.cql_temperature, dim=1)
@@ -463,7 +480,7 @@ class CQL(OfflineAlgorithm):
         policy_actions = policy_actions.reshape(n, 2, n_obs, action_dim).transpose(0, 1).reshape(2 * n, n_obs, -1)
         policy_log_prob = policy_log_prob.reshape(n, 2, n_obs).transpose(0, 1).reshape(2 * n, n_obs)
         all_actions = th.cat([actions.unsqueeze(0), uniform, policy_actions])  # (1 + 3N, B, A)
-        q = self.evaluator.q_values_many(obs, all_actions)
+        q = self.forwards.q_values_many(obs, all_actions)
         q_policy = q[:, n + 1 :]
         if lower_bound is not None:
             # Cal-QL: Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s)), before the density correction (as Cal-QL's code)
@@ -511,7 +528,7 @@ class CQL(OfflineAlgorithm):
             "critic",
             "critic_target",
             "_cql_alpha_tensor",
-            "evaluator",
+            "forwards",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

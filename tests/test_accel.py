@@ -30,7 +30,7 @@ OBS_DIM, ACT_DIM, N_OBS, N_SAMPLES = 5, 3, 7, 9
 
 def block_rows(model) -> int:
     """The rows per block of ``model``'s blocked critic; 0 when its critics take SB3's forward."""
-    many_actions_q = model.evaluator.many_actions_q
+    many_actions_q = model.forwards.many_actions_q
     return many_actions_q.block_rows if isinstance(many_actions_q, BlockedQValues) else 0
 
 

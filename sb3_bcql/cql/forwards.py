@@ -1,4 +1,4 @@
-"""The one interface through which CQL's update runs the actor and the critics."""
+"""The forwards of CQL's networks: the one interface through which its update runs the actor and the critics."""
 
 from __future__ import annotations
 
@@ -12,13 +12,14 @@ from stable_baselines3.sac.policies import SACPolicy
 ManyActionsQ = Callable[[th.Tensor, th.Tensor], th.Tensor]
 
 
-class CriticEvaluator:
+class NetworkForwards:
     """The actor's and the critics' forwards of a SAC-style policy, as CQL's update calls them.
 
     As built here it runs SB3's own forwards under autograd. The speed modes of :mod:`sb3_bcql.accel`
-    replace its parts: :attr:`autocast_dtype`, the three forwards, :attr:`many_actions_q` and
-    :attr:`step_hooks`. Whatever runs inside, every method returns float32 tensors with the values and
-    gradients of SB3's forwards, up to float rounding.
+    (plug-ins, applied by :func:`~sb3_bcql.accel.apply_speed_options`) replace its parts:
+    :attr:`autocast_dtype`, the three forwards, :attr:`many_actions_q` and :attr:`step_hooks`. Whatever runs
+    inside, every method returns float32 tensors with the values and gradients of SB3's forwards, up to float
+    rounding.
 
     :param policy: the policy whose ``actor``, ``critic`` and ``critic_target`` are evaluated
     :param device: the device the policy lives on
