@@ -120,14 +120,15 @@ def run_experiment(name: str, scale: Any, intro: list[str]) -> pathlib.Path:
     import torch as th
 
     from sb3_bcql.reproduce import run_jobs
-    from sb3_bcql.reproduce.report import SECTIONS, load_results
+    from sb3_bcql.reproduce.registry import REGISTRY
+    from sb3_bcql.reproduce.report import load_results
 
     th.set_num_threads(2)
     folder = settings_folder(name, scale)
     run_jobs(scale, folder, log=lambda line: print(line, flush=True))
     records, _ = load_results(scale, folder)
     (experiment,) = scale.experiments
-    lines, claims = SECTIONS[experiment](scale, list(records.values()), RESULTS, plot=f"{name}.png")
+    lines, claims = REGISTRY[experiment].section(scale, list(records.values()), RESULTS, plot=f"{name}.png")
     hours = sum(record["seconds"] for record in records.values()) / 3600
     markdown = [
         *intro,

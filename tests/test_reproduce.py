@@ -13,7 +13,7 @@ import pytest
 from sb3_bcql.reproduce import SCALES, jobs, run_jobs
 from sb3_bcql.reproduce.__main__ import main
 from sb3_bcql.reproduce.jobs import Job, ResultsFolderError
-from sb3_bcql.reproduce.report import interval_estimates, iqm, verdict
+from sb3_bcql.reproduce.sections import interval_estimates, iqm, verdict
 
 TINY = SCALES["tiny"]
 

@@ -17,7 +17,7 @@ import warnings
 from typing import Any
 
 from sb3_bcql.common.save_util import write_json
-from sb3_bcql.reproduce import experiments
+from sb3_bcql.reproduce.registry import REGISTRY
 from sb3_bcql.reproduce.scales import Scale, dataset_id
 
 
@@ -43,16 +43,6 @@ class Job:
         return results / f"{self.name}.json"
 
 
-def _variants(scale: Scale, experiment: str) -> list[str]:
-    return {
-        "main": ["cql", "bcql"],
-        "lambda": [f"lambda{lam:g}" for lam in scale.lambdas],
-        "beta": [f"beta{beta:g}" for beta in scale.betas],
-        "robustness": ["cql-bcql"],
-        "attacks": ["cql-bcql"],
-    }[experiment]
-
-
 def jobs(scale: Scale) -> list[Job]:
     """Every job of ``scale``, in a fixed order (``--job K`` is the K-th): experiment by experiment, ``main``
     first, then task by task, seed by seed."""
@@ -61,7 +51,7 @@ def jobs(scale: Scale) -> list[Job]:
         for experiment in scale.experiments
         for env_id, level in scale.tasks
         for seed in scale.seeds
-        for variant in _variants(scale, experiment)
+        for variant in REGISTRY[experiment].variants(scale)
     ]
 
 
@@ -97,19 +87,10 @@ def prepare(scale: Scale) -> list[str]:
 
 
 def measure(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
-    """What ``job`` measures (see :mod:`sb3_bcql.reproduce.experiments`), without writing it."""
-    task = (scale, results, job.env_id, job.level)
-    if job.experiment == "main":
-        return experiments.run_main(*task, job.variant, job.seed)
-    if job.experiment == "lambda":
-        return experiments.run_lambda(*task, float(job.variant.removeprefix("lambda")), job.seed)
-    if job.experiment == "beta":
-        return experiments.run_beta(*task, float(job.variant.removeprefix("beta")), job.seed)
-    if job.experiment == "robustness":
-        return experiments.run_robustness(*task, job.seed)
-    if job.experiment == "attacks":
-        return experiments.run_attacks(*task, job.seed)
-    raise ValueError(f"Unknown experiment {job.experiment!r}.")
+    """What ``job`` measures (its experiment's ``run``, :mod:`sb3_bcql.reproduce.registry`), without writing it."""
+    experiment = REGISTRY[job.experiment]
+    value = experiment.variants(scale)[job.variant]
+    return experiment.run(scale, results, job.env_id, job.level, value, job.seed)
 
 
 def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
