@@ -8,7 +8,9 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import FlattenExtractor
+from test_cql import TINY, flat, train_on_one_batch
 from torch import nn
+from torch.nn import functional as F
 
 from sb3_bcql import CQL
 from sb3_bcql.accel.blocked_critic import (
@@ -24,6 +26,7 @@ from sb3_bcql.accel.blocked_critic import (
     first_layer_inputs,
     supports_blocked_critic,
 )
+from sb3_bcql.accel.compiled import MIN_RECOMPILE_LIMIT
 
 OBS_DIM, ACT_DIM, N_OBS, N_SAMPLES = 5, 3, 7, 9
 
@@ -268,3 +271,64 @@ def test_blocked_and_sb3_critic_give_the_same_update(pendulum_random):
     assert moved > 1e-4
     diff = max((a - b).abs().max().item() for a, b in zip(plain.critic.parameters(), blocked.critic.parameters()))
     assert diff < 1e-6  # measured 4e-9 to 1.5e-8 over seeds 0-2 (one Adam step moves weights by 3e-4)
+
+
+# ---------------------------------------------------------------- bf16 and compile, on whole updates
+def test_bf16_matches_fp32_up_to_rounding(pendulum_random):
+    fp32 = CQL("MlpPolicy", None, dataset=pendulum_random, **TINY)
+    bf16 = CQL("MlpPolicy", None, dataset=pendulum_random, use_bf16=True, **TINY)
+    initial = {name: p.detach().clone() for name, p in fp32.critic.named_parameters()}
+    train_on_one_batch(fp32, bf16, steps=1, batch_size=64)
+    losses = {name: model._metric_sums["train/critic_loss"].item() for name, model in (("fp32", fp32), ("bf16", bf16))}
+    assert losses["bf16"] == pytest.approx(losses["fp32"], rel=0.03)
+    # the critics' first Adam update, about +-lr per weight, points the same way in bf16 (the blocked critic's
+    # bf16 backward) as in fp32: measured cosines 0.75 (first layers' weights, whose smallest gradients flip
+    # sign under rounding) to 1.0 (the other layers)
+    for (name, p32), p16 in zip(fp32.critic.named_parameters(), bf16.critic.parameters(), strict=True):
+        step32, step16 = (p32 - initial[name]).flatten(), (p16 - initial[name]).flatten()
+        assert step16.abs().max() > 0
+        assert F.cosine_similarity(step32, step16, dim=0) > 0.6, name
+
+
+def test_compile_gives_the_updates_of_eager(pendulum_random):
+    eager, compiled = (CQL("MlpPolicy", None, dataset=pendulum_random, compile=flag, **TINY) for flag in (False, True))
+    train_on_one_batch(eager, compiled, steps=2)  # the second step runs the compiled code on updated weights
+    for key in ("train/critic_loss", "train/actor_loss"):
+        assert compiled._metric_sums[key].item() == pytest.approx(eager._metric_sums[key].item(), rel=1e-6)
+    moved = (flat(eager.policy) - flat(CQL("MlpPolicy", None, dataset=pendulum_random, **TINY).policy)).abs().max()
+    assert moved > 1e-4
+    # measured: 1.2e-10 (float rounding of the compiled kernels)
+    assert (flat(eager.policy) - flat(compiled.policy)).abs().max().item() < 1e-6
+    # each compiled model adds variants of SB3's shared forwards: the limit PyTorch stops compiling at is raised
+    assert th._dynamo.config.recompile_limit >= MIN_RECOMPILE_LIMIT
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(compile=True, compile_mode="fast"), "`compile_mode` must be None or one of"),
+        (dict(compile_mode="reduce-overhead"), "needs `compile=True`"),
+    ],
+)
+def test_bad_compile_mode_is_refused_before_any_work(pendulum_random, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        CQL("MlpPolicy", None, dataset=pendulum_random, **kwargs, **TINY)
+
+
+def test_compile_mode_reaches_torch_compile_and_keeps_the_updates(pendulum_random, monkeypatch):
+    modes = []
+    compile_ = th.compile
+
+    def recording_compile(fn, *args, **kwargs):
+        modes.append(kwargs.get("mode"))
+        return compile_(fn, *args, **kwargs)
+
+    monkeypatch.setattr(th, "compile", recording_compile)
+    options = {"eager": dict(), "reduce-overhead": dict(compile=True, compile_mode="reduce-overhead")}
+    models = {name: CQL("MlpPolicy", None, dataset=pendulum_random, **o, **TINY) for name, o in options.items()}
+    assert modes == ["reduce-overhead"] * 3  # the critic, the target critic and the actor
+    # CUDA graphs are recorded on GPUs only: on CPU the mode compiles as the default does
+    assert th.compiler.cudagraph_mark_step_begin not in models["reduce-overhead"].forwards.step_hooks
+    train_on_one_batch(*models.values(), steps=2)
+    # measured: 1.2e-10, as for the default mode
+    assert (flat(models["eager"].policy) - flat(models["reduce-overhead"].policy)).abs().max().item() < 1e-6

@@ -89,7 +89,7 @@ def test_generator_trains_on_fused_adam_as_on_plain_adam():
 def test_boundary_weight_zero_is_cql_exactly(pendulum_random):
     cql = CQL("MlpPolicy", None, dataset=pendulum_random, seed=3, **NETS).learn(30)
     bcql = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=3, boundary_weight=0.0, **QUICK, **NETS).learn(30)
-    assert bcql.generator.fitted and bcql.reference_policy is not None
+    assert bcql.generator.fitted and bcql.reference_network is not None
     assert th.equal(flat(cql.actor), flat(bcql.actor))
     assert th.equal(flat(cql.critic), flat(bcql.critic))
 
@@ -114,7 +114,7 @@ def test_boundary_term_reads_nothing_back_to_the_host(pendulum_random):
 def test_fit_before_learn(pendulum_random):
     model = BCQL("MlpPolicy", None, dataset=pendulum_random, seed=0, **QUICK, **NETS)
     model.fit_boundary_generator()
-    assert bool(model.generator.fitted) and model.reference_policy is not None
+    assert bool(model.generator.fitted) and model.reference_network is not None
     assert model.boundary_diagnostics(64)["kl"] >= 0.0
 
 
@@ -124,7 +124,7 @@ def test_public_surface(pendulum_random):
     boundary = model.generator.sample(origin)
     assert boundary.shape == origin.shape and boundary.device == origin.device and not boundary.requires_grad
     assert not th.equal(boundary, origin)
-    actions, log_prob = model.reference_policy.actor.action_log_prob(origin)
+    actions, log_prob = model.reference_network.actor.action_log_prob(origin)
     assert actions.shape == (10, 1) and log_prob.shape == (10,)
     from sb3_bcql.bcql import plot_boundary_states
 
@@ -138,11 +138,11 @@ def test_save_load_restores_generator_and_reference_and_continues(pendulum_rando
     model.learn(8, reset_num_timesteps=False)
     loaded = BCQL.load(tmp_path / "bcql", dataset=pendulum_random)
     assert bool(loaded.generator.fitted)
-    assert th.equal(flat(loaded.reference_policy), flat(BCQL.load(tmp_path / "bcql").reference_policy))
+    assert th.equal(flat(loaded.reference_network), flat(BCQL.load(tmp_path / "bcql").reference_network))
     loaded.learn(8, reset_num_timesteps=False)
     assert th.equal(flat(model.policy), flat(loaded.policy))
     assert th.equal(flat(model.generator), flat(loaded.generator))
-    assert th.equal(flat(model.reference_policy), flat(loaded.reference_policy))
+    assert th.equal(flat(model.reference_network), flat(loaded.reference_network))
 
 
 @pytest.mark.parametrize("form", ["model", "path", "bc", "cql"])
@@ -158,9 +158,9 @@ def test_every_reference_form(pendulum_random, tmp_path, form):
     if form in ("model", "path"):  # the given reference's weights, unchanged
         with th.no_grad():
             theirs = trained.actor(obs, deterministic=True)
-            ours = model.reference_policy.actor(obs, deterministic=True)
+            ours = model.reference_network.actor(obs, deterministic=True)
         np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=1e-5, atol=1e-6)
-    assert all(not p.requires_grad for p in model.reference_policy.parameters())
+    assert all(not p.requires_grad for p in model.reference_network.parameters())
 
 
 class RecordingWriter(KVWriter):
@@ -189,6 +189,8 @@ def test_cql_reference_logs_under_its_own_prefix(pendulum_random):
     assert "reference/train/critic_loss" in reference_dump
     assert not any(key.startswith("train/") for key in reference_dump)
     assert all(key.startswith("generator/") for key in generator_dump)
+    # what shows a collapse along the fit: the distance of the boundary states and their KL to the data
+    assert {"generator/mean_distance", "generator/kl", "generator/discriminator_accuracy"} <= generator_dump
     assert "train/critic_loss" in own_dump and not any(key.startswith("reference/train/") for key in own_dump)
 
 

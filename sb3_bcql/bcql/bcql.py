@@ -154,7 +154,7 @@ class BCQL(CQL):
         self.generator_kwargs = dict(generator_kwargs or {})
         self.generator_steps = generator_steps
         self.generator_batch_size = generator_batch_size
-        self.reference_policy: BasePolicy | None = None
+        self.reference_network: BasePolicy | None = None
         self._reference_arch: tuple[type[BasePolicy], dict[str, Any]] | None = None
         super().__init__(policy, env, dataset, _init_setup_model=_init_setup_model, **kwargs)
         if _init_setup_model and isinstance(reference_policy, BaseAlgorithm):
@@ -179,7 +179,7 @@ class BCQL(CQL):
         policy.set_training_mode(False)
         for parameter in policy.parameters():
             parameter.requires_grad_(False)
-        self.reference_policy = policy
+        self.reference_network = policy
         self._reference_arch = (type(policy), _policy_kwargs(policy))
 
     def _setup_learn(self, *args: Any, **kwargs: Any):  # type: ignore[no-untyped-def]
@@ -203,7 +203,7 @@ class BCQL(CQL):
             th.manual_seed(
                 np.random.SeedSequence(self.seed).generate_state(1)[0] if self.seed is not None else th.seed()
             )
-            if self.reference_policy is None:
+            if self.reference_network is None:
                 if self.verbose >= 1:
                     print(f"BCQL: obtaining the reference policy ({self.reference_policy_name})")
                 self._set_reference(self._obtain_reference())
@@ -249,10 +249,10 @@ class BCQL(CQL):
 
     def _reference_distribution(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``pi_pre``'s pre-tanh (mean, log std) at states given as this model's policy sees them."""
-        assert self.reference_policy is not None
+        assert self.reference_network is not None
         normalizer = self.policy.obs_normalizer
         raw = states * normalizer.std + normalizer.mean
-        reference = self.reference_policy
+        reference = self.reference_network
         inputs = reference.obs_normalizer(raw) if hasattr(reference, "obs_normalizer") else raw
         mean, log_std, _ = reference.actor.get_action_dist_params(inputs)  # type: ignore[union-attr]
         return mean, log_std
@@ -288,7 +288,7 @@ class BCQL(CQL):
         buffer = self.replay_buffer
         if not isinstance(buffer, OfflineReplayBuffer):
             raise RuntimeError("Diagnostics need the dataset: attach one with set_dataset().")
-        if self.reference_policy is None:
+        if self.reference_network is None:
             raise RuntimeError("The reference policy is not there yet: call learn() or fit_boundary_generator().")
         with preserved_rng():
             th.manual_seed(seed)
@@ -324,8 +324,8 @@ class BCQL(CQL):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         state_dicts = [*state_dicts, "generator"]
-        if self.reference_policy is not None:
-            state_dicts.append("reference_policy")
+        if self.reference_network is not None:
+            state_dicts.append("reference_network")
         return state_dicts, variables
 
 
