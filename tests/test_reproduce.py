@@ -184,3 +184,32 @@ def test_concurrent_prepares_build_each_dataset_once(tmp_path):
         assert minari.load_dataset(dataset_id).total_steps == TINY.data_steps
     finally:
         os.environ["MINARI_DATASETS_PATH"] = old
+
+
+def test_table_2_is_judged_on_a_distance_that_survives_a_collapse(tmp_path):
+    """A generator whose boundary states move away as beta_G grows while its covariance collapses (the Gaussian KL
+    explodes, then falls): the verdict reads the distance, and holds."""
+    from sb3_bcql.reproduce.sections import beta_section
+
+    scale = dataclasses.replace(TINY, tasks=TINY.tasks[:1], betas=(0.5, 1.0, 2.0))
+    env_id, level = scale.tasks[0]
+    kls, distances = {0.5: 0.4, 1.0: 33.0, 2.0: 12.0}, {0.5: 0.2, 1.0: 0.3, 2.0: 0.5}
+    records = [
+        {
+            "env_id": env_id,
+            "level": level,
+            "beta": beta,
+            "diagnostics": {
+                "kl": kls[beta] * (1 + 0.1 * seed),
+                "mean_distance": distances[beta] + 0.01 * seed,
+                "ref_entropy_generated": 1.0,
+                "ref_entropy_data": 0.5,
+            },
+        }
+        for beta in scale.betas
+        for seed in (0, 1)
+    ]
+    lines, claims = beta_section(scale, records, tmp_path)
+    assert "holds (the mean distance to the data state grows with beta_G on 1 of 1 tasks" in claims[0]
+    records[-1]["diagnostics"]["mean_distance"] = records[-2]["diagnostics"]["mean_distance"] = 0.1
+    assert "does not hold" in beta_section(scale, records, tmp_path)[1][0]  # the distance shrank at beta_G 2

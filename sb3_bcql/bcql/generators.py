@@ -248,7 +248,9 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         :param reference: the frozen reference policy, states → (pre-tanh mean, log std)
         :param n_steps: training steps ``K`` (paper: 5000)
         :param batch_size: origin states per step
-        :param logger: an SB3 logger for ``generator/*`` metrics (every ``log_interval`` steps)
+        :param logger: an SB3 logger for ``generator/*`` metrics (every ``log_interval`` steps): the losses, the
+            discriminator's accuracy, the boundary states' mean distance to their origin states and their Gaussian
+            KL to the data batch, so that a collapse of the generator shows along the fit
         :param progress: show a progress bar
         """
         rng = self.rng(observations.device)
@@ -283,12 +285,16 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
             if step % log_interval == 0 or step == n_steps:
                 with th.no_grad():
                     accuracy = 0.5 * ((real_logits > 0).float().mean() + (fake_logits < 0).float().mean())
+                    distance = (fake - origin).norm(dim=1).mean()
                 stats = {
                     "generator/discriminator_loss": d_loss.item(),
                     "generator/generator_loss": g_loss.item(),
                     "generator/adversarial_loss": adversarial.item(),
                     "generator/ref_entropy_generated": entropy.mean().item(),
                     "generator/discriminator_accuracy": accuracy.item(),
+                    # how far the boundary states are, and how Gaussian-like: a collapse shows as a KL blowing up
+                    "generator/mean_distance": distance.item(),
+                    "generator/kl": gaussian_kl(fake.detach(), real),
                     "generator/step": step,
                 }
                 if logger is not None:

@@ -104,7 +104,8 @@ class CQL(OfflineAlgorithm):
         ``Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s))``, ``G(s_t) = sum_k gamma^k r_{t+k}`` to the end of the
         state's episode (of the dataset, or of an online episode once it has finished; a truncated episode
         counts its recorded steps). The uniform actions are not bounded. Offline, this keeps the learned values
-        calibrated (never below the data's returns); in fine-tuning it removes the early "unlearning" dip
+        calibrated (never below the data's returns), which Cal-QL's paper finds to avoid the early "unlearning" dip
+        of fine-tuning; ``benchmarks/bench_finetune.py`` measures it here (the fine-tuning guide gives the figures)
     :param finetune_cql_alpha: ``alpha`` during online fine-tuning (:meth:`finetune`); ``None`` (default) keeps
         ``cql_alpha``. Offline training always uses ``cql_alpha``
     :param backup_entropy: subtract ``ent_coef * log pi(a'|s')`` in the target (SAC's soft backup;

@@ -166,38 +166,46 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
 
 
 def beta_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
-    """Table 2: per task and beta_G, the KL to the data and the reference policy's entropy."""
+    """Table 2: per task and beta_G, the boundary states' distance to their data states, the Gaussian KL to the
+    data and the reference policy's entropy.
+
+    The verdict on "a larger beta_G moves the boundary states further" is read on the mean distance (in the
+    model's observation units: dataset standard deviations where it normalises), which stays finite and ordered
+    when the generator collapses; the full-covariance Gaussian KL, which blows up then, is kept as a column."""
     lines = [
         "## Table 2: beta_G, the boundary states' distance and the reference policy's uncertainty",
         "",
-        "| task | beta_G | KL to the data | reference entropy on boundary states | on data states | mean distance |",
+        "| task | beta_G | mean distance to the data state | KL to the data | reference entropy on boundary states "
+        "| on data states |",
         "|---|---|---|---|---|---|",
     ]
     monotone, uncertain = [], []
     for task in scale.task_names:
-        kls = []
+        distances = []
         for beta in scale.betas:
             rows = [r["diagnostics"] for r in records if f"{r['env_id']}-{r['level']}" == task and r["beta"] == beta]
             if not rows:
                 continue
+            distance = [row["mean_distance"] for row in rows]
             kl = [row["kl"] for row in rows]
             generated = [row["ref_entropy_generated"] for row in rows]
             data = [row["ref_entropy_data"] for row in rows]
-            kls.append(np.mean(kl))
+            distances.append(np.mean(distance))
             uncertain.append(np.mean(generated) > np.mean(data))
             lines.append(
-                f"| {task} | {beta:g} | {np.mean(kl):.3f} ± {np.std(kl):.3f} | {_mean_std(generated, 3)} | "
-                f"{_mean_std(data, 3)} | {_mean_std([row['mean_distance'] for row in rows], 3)} |"
+                f"| {task} | {beta:g} | {_mean_std(distance, 3)} | {np.mean(kl):.3f} ± {np.std(kl):.3f} | "
+                f"{_mean_std(generated, 3)} | {_mean_std(data, 3)} |"
             )
-        if len(kls) == len(scale.betas):
-            monotone.append(bool(np.all(np.diff(kls) > 0)))
+        if len(distances) == len(scale.betas):
+            monotone.append(bool(np.all(np.diff(distances) > 0)))
     claims = [
         "- **A larger beta_G moves the boundary states further from the data** (paper Table 2): "
         + (
             "not judged (jobs missing)."
             if not monotone
-            else f"{'holds' if all(monotone) else 'does not hold'} (the KL grows with beta_G on "
-            f"{sum(monotone)} of {len(monotone)} tasks)."
+            else f"{'holds' if all(monotone) else 'does not hold'} (the mean distance to the data state grows with "
+            f"beta_G on {sum(monotone)} of {len(monotone)} tasks; the Gaussian KL, which a collapsing generator "
+            "makes explode, is a column only)."
         ),
         "- **The reference policy is less certain on boundary states than on data states** (paper Sec. 4.1, Fig. 5): "
         + (
