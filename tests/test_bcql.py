@@ -192,6 +192,8 @@ def test_cql_reference_logs_under_its_own_prefix(pendulum_random):
     # what shows a collapse along the fit: the distance of the boundary states and their KL to the data
     assert {"generator/mean_distance", "generator/kl", "generator/discriminator_accuracy"} <= generator_dump
     assert "train/critic_loss" in own_dump and not any(key.startswith("reference/train/") for key in own_dump)
+    # the reference CQL's temperature, learned from 1.0 over its 1000 steps, is reported with the diagnostics
+    assert 0.0 < model.boundary_diagnostics(64)["ref_ent_coef"] < 1.0
 
 
 #: a value other than CQL's default for every CQL setting (``reference.cql_setting_names()``) and speed option

@@ -155,6 +155,8 @@ class BCQL(CQL):
         self.generator_steps = generator_steps
         self.generator_batch_size = generator_batch_size
         self.reference_network: BasePolicy | None = None
+        #: the final entropy coefficient of a reference CQL trained here (``None``: another reference)
+        self.reference_ent_coef: float | None = None
         self._reference_arch: tuple[type[BasePolicy], dict[str, Any]] | None = None
         super().__init__(policy, env, dataset, _init_setup_model=_init_setup_model, **kwargs)
         if _init_setup_model and isinstance(reference_policy, BaseAlgorithm):
@@ -241,7 +243,9 @@ class BCQL(CQL):
             # every CQL setting of this model, then the overrides
             settings = {**cql_settings(self), "policy": self.policy_class, "seed": seed, "device": self.device}
             settings.update(self.reference_kwargs)
-            policy = train_cql(self.dataset, self.reference_steps, settings, self.logger, progress)
+            policy, self.reference_ent_coef = train_cql(
+                self.dataset, self.reference_steps, settings, self.logger, progress
+            )
         else:
             policy = given_policy(spec, self.device, (CQL, BCQL, SAC))
         check_reference_spaces(policy, self.observation_space, self.action_space)
@@ -282,8 +286,10 @@ class BCQL(CQL):
 
         :return: ``kl`` (Gaussian KL between generated and data states, paper Table 2),
             ``ref_entropy_generated`` / ``ref_entropy_data`` (``pi_pre``'s entropy, paper Fig. 5),
-            ``policy_entropy_generated`` / ``policy_entropy_data`` (the new policy's), and
-            ``discriminator_accuracy`` when the generator has a discriminator
+            ``policy_entropy_generated`` / ``policy_entropy_data`` (the new policy's), ``mean_distance`` (of the
+            boundary states to their data states), ``discriminator_accuracy`` when the generator has a
+            discriminator, and ``ref_ent_coef``, the final entropy coefficient of a reference CQL trained here
+            (its uncertainty is partly SAC's entropy bonus: the larger, the more)
         """
         buffer = self.replay_buffer
         if not isinstance(buffer, OfflineReplayBuffer):
@@ -311,6 +317,8 @@ class BCQL(CQL):
                 "policy_entropy_data": entropy(policy_params(data)),
                 "mean_distance": float((generated - data).norm(dim=1).mean()),
             }
+            if self.reference_ent_coef is not None:
+                result["ref_ent_coef"] = self.reference_ent_coef
             if hasattr(self.generator, "discriminator_logits"):
                 real = (self.generator.discriminator_logits(data) > 0).float().mean()
                 fake = (self.generator.discriminator_logits(generated) < 0).float().mean()

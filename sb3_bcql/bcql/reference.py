@@ -127,18 +127,24 @@ def train_bc(
 
 def train_cql(
     dataset: MinariDataset, n_steps: int, settings: dict[str, Any], logger: Logger, progress: bool = False
-) -> CQLPolicy:
+) -> tuple[CQLPolicy, float]:
     """A CQL trained first on ``dataset`` for ``n_steps`` steps with ``settings`` (the paper's choice).
 
     :param settings: keyword arguments of :class:`CQL` (``policy`` among them, default ``"MlpPolicy"``)
     :param logger: where the reference logs, every key under ``reference/``
+    :return: its policy, and its final entropy coefficient (how much of the reference's uncertainty is SAC's
+        entropy bonus rather than the data's: it starts at 1 and falls as the temperature is learned)
     """
     settings = dict(settings)
     policy = settings.pop("policy", "MlpPolicy")
     reference = CQL(policy, None, dataset=dataset, **settings)
     reference.set_logger(PrefixedLogger(logger, "reference"))
     reference.learn(n_steps, progress_bar=progress, log_interval=1000, tb_log_name="reference")
-    return reference.policy
+    if reference.log_ent_coef is not None:
+        ent_coef = float(reference.log_ent_coef.detach().exp())
+    else:
+        ent_coef = float(reference.ent_coef_tensor)
+    return reference.policy, ent_coef
 
 
 class PrefixedLogger(Logger):
