@@ -797,6 +797,29 @@ def test_an_import_with_no_step_is_refused(minari_root, tmp_path):
     assert "empty/pendulum/none-v0" not in minari.list_local_datasets()
 
 
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("rewards", np.array([b"x"] * 4), "not numbers"),
+        ("observations", np.full((4, 3), np.nan, np.float32), "non-finite value \\(first at step 0\\)"),
+        ("terminals", np.zeros((4, 2), np.float32), "one value per step"),
+    ],
+)
+def test_an_import_of_values_that_are_not_steps_is_refused(minari_root, tmp_path, key, value, message):
+    arrays = {
+        "observations": np.zeros((4, 3), np.float32),
+        "actions": np.zeros((4, 1), np.float32),
+        **{name: np.zeros(4, np.float32) for name in ("rewards", "terminals", "timeouts")},
+        key: value,
+    }
+    with h5py.File(tmp_path / "bad.hdf5", "w") as f:
+        for name, array in arrays.items():
+            f[name] = array
+    with pytest.raises(ValueError, match=message):
+        import_d4rl(tmp_path / "bad.hdf5", "Pendulum-v1", "bad/pendulum/values-v0", PENDULUM_REF)
+    assert "bad/pendulum/values-v0" not in minari.list_local_datasets()
+
+
 def test_a_failed_build_keeps_the_dataset_it_was_to_replace(pendulum_random, monkeypatch):
     import sb3_bcql.datasets.builder as builder
 

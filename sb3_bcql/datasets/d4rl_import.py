@@ -116,6 +116,14 @@ def import_d4rl(
     lengths = {key: len(data[key]) for key in data}
     if len(set(lengths.values())) > 1:
         raise ValueError(f"The arrays of {path} have different lengths ({lengths}): the file is damaged.")
+    for key, array in data.items():  # numbers of the right rank, and finite, before anything is written
+        if not (np.issubdtype(array.dtype, np.number) or array.dtype == np.bool_):
+            raise ValueError(f"`{key}` in {path} holds {array.dtype} values, not numbers: the file is damaged.")
+        if key in ("rewards", "terminals", "timeouts") and array.ndim != 1:
+            raise ValueError(f"`{key}` in {path} has shape {array.shape}: one value per step is expected.")
+        if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
+            bad = int(np.argmax(~np.isfinite(array).reshape(len(array), -1).all(axis=1)))
+            raise ValueError(f"`{key}` in {path} holds a non-finite value (first at step {bad}): the file is damaged.")
     episodes = d4rl_episodes(data) if len(data["rewards"]) else []
     if not episodes:
         raise ValueError(f"{path} holds no step that can be imported: there is nothing to import.")
