@@ -105,7 +105,9 @@ class CQL(OfflineAlgorithm):
         state's episode (of the dataset, or of an online episode once it has finished; a truncated episode
         counts its recorded steps). The uniform actions are not bounded. Offline, this keeps the learned values
         calibrated (never below the data's returns), which Cal-QL's paper finds to avoid the early "unlearning" dip
-        of fine-tuning; ``benchmarks/bench_finetune.py`` measures it here (the fine-tuning guide gives the figures)
+        of fine-tuning. ``benchmarks/bench_finetune.py`` (InvertedPendulum medium data, 5 seeds) shows no dip for
+        CQL or Cal-QL, so it does not test that claim; there Cal-QL's offline policy starts lower than CQL's and
+        ends level with it (the fine-tuning guide gives the figures)
     :param finetune_cql_alpha: ``alpha`` during online fine-tuning (:meth:`finetune`); ``None`` (default) keeps
         ``cql_alpha``. Offline training always uses ``cql_alpha``
     :param backup_entropy: subtract ``ent_coef * log pi(a'|s')`` in the target (SAC's soft backup;
