@@ -37,7 +37,8 @@ against its default).
 ``--isolate --baseline DIR`` also runs each mode's process on the package of ``DIR`` (another checkout of
 this repository, e.g. ``git worktree add DIR COMMIT``), interleaved mode by mode with this checkout's, each
 beside its own d3rlpy: the speed of two versions of the code in one run (results to
-``throughput_isolated_baseline.md``; the baseline's rows are marked ``(baseline)``).
+``throughput_isolated_baseline.md``; the baseline's rows are marked ``(baseline)``). ``--tag NAME`` appends
+``_NAME`` to any results file's name.
 
 ``--modes`` picks modes by name. A mode that raises (a CUDA-graph mode may, on a PyTorch that records
 something it cannot replay) is dropped from the rounds and reported as failed in the results, and the
@@ -337,6 +338,7 @@ def main() -> None:
     )
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--modes", nargs="+", choices=list(MODES), help="default: CPU_MODES, or CUDA_MODES on cuda")
+    parser.add_argument("--tag", default=None, help="suffix of the results files (keeps an earlier run's)")
     parser.add_argument("--_child-mode", help=argparse.SUPPRESS)
     parser.add_argument("--_child-out", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -359,6 +361,8 @@ def main() -> None:
         if not (args.baseline / "sb3_bcql" / "__init__.py").is_file():
             parser.error(f"--baseline {args.baseline}: no sb3_bcql package there (a checkout of this repository)")
         results_name += "_baseline"
+    if args.tag:
+        results_name += f"_{args.tag}"
     th.set_num_threads(args.threads)
     import logging
 
