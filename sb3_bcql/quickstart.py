@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import pathlib
 import time
+from typing import Any
 
 import minari
 from stable_baselines3.common.logger import Logger
@@ -30,9 +31,11 @@ from sb3_bcql.evaluation.scores import EvaluationResult, evaluate_dataset, evalu
 
 #: the SAC behaviour learner of the job's dataset: small networks and a larger learning rate than SAC's
 #: defaults solve InvertedPendulum in 10,000-15,000 steps (its training stops once it reaches the maximum)
-BEHAVIOUR_SAC = dict(policy_kwargs=dict(net_arch=[64, 64]), learning_rate=1e-3, train_freq=8, gradient_steps=8)
+BEHAVIOUR_SAC: dict[str, Any] = dict(
+    policy_kwargs=dict(net_arch=[64, 64]), learning_rate=1e-3, train_freq=8, gradient_steps=8
+)
 #: the networks and batch of the job's CQL, BCQL and BC (otherwise CQL's defaults)
-MODEL_SETTINGS = dict(policy_kwargs=dict(net_arch=[64, 64]), batch_size=256)
+MODEL_SETTINGS: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[64, 64]), batch_size=256)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -12,7 +12,7 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import ConstantSchedule, configure_logger
 
 from sb3_bcql.bcql.generators import (
@@ -30,7 +30,7 @@ from sb3_bcql.bcql.reference import (
     train_bc,
     train_cql,
 )
-from sb3_bcql.common.buffers import OfflineReplayBuffer
+from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.cql import CQL
@@ -262,7 +262,7 @@ class BCQL(CQL):
         return mean, log_std
 
     # ------------------------------------------------------------------ the boundary term of Eq. 6
-    def _actor_regularizer(self, batch: ReplayBufferSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
+    def _actor_regularizer(self, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
         """``-lambda * H[pi(.|s_hat)]``, ``s_hat = G(z, s)`` for the batch's states (Eq. 5-6)."""
         if self._boundary_weight_now == 0:
             return None

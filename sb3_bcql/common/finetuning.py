@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import torch as th
@@ -42,6 +43,27 @@ else:
 class FinetuningMixin(_Host):
     """Online fine-tuning for :class:`~sb3_bcql.common.offline.OfflineAlgorithm` (placed before
     ``OffPolicyAlgorithm`` in its bases, whose loop, rollouts and action sampling it uses and adapts)."""
+
+    # the mixin's own state (set by _setup_finetuning)
+    _phase: str
+    online_buffer: OnlineReplayBuffer | None
+    offline_fraction: float
+    wait_for_episode_end: bool
+    _finetune_source: Any
+    finetune_start_timesteps: int | None
+
+    if TYPE_CHECKING:  # what it reads of its host, OfflineAlgorithm
+        dataset_id: str | None
+        eval_env_id: str | None
+        reward_scale: float
+        reward_bias: float
+        collect_rng_state: th.Tensor
+        _metric_sums: dict[str, th.Tensor]
+        _metric_counts: dict[str, int]
+
+        def _returns_to_go_gamma(self) -> float | None: ...
+        def _raise_if_skipped_updates(self) -> None: ...
+        def _restore_saved_rng(self) -> None: ...
 
     def finetune(
         self: SelfFinetuning,
@@ -160,7 +182,8 @@ class FinetuningMixin(_Host):
         self.offline_fraction = offline_fraction
         # SB3 compares learning_starts with num_timesteps, which continues from the offline phase
         self.learning_starts = learning_starts + (0 if reset_num_timesteps else self.num_timesteps)
-        self.train_freq = TrainFreq(train_freq, TrainFrequencyUnit.STEP)
+        # SB3 types train_freq as its constructor's argument and stores the converted TrainFreq in it
+        self.train_freq = TrainFreq(train_freq, TrainFrequencyUnit.STEP)  # type: ignore[assignment]
         self.gradient_steps = gradient_steps
         if self.finetune_start_timesteps is None:
             self.finetune_start_timesteps = 0 if reset_num_timesteps else self.num_timesteps
@@ -193,14 +216,14 @@ class FinetuningMixin(_Host):
     def _setup_finetuning(self) -> None:
         """The fine-tuning state of a new (or loaded) model: kept where a load already set it."""
         self._phase = "offline"
-        self.online_buffer: OnlineReplayBuffer | None = getattr(self, "online_buffer", None)
-        self.offline_fraction: float = getattr(self, "offline_fraction", 0.5)
+        self.online_buffer = getattr(self, "online_buffer", None)
+        self.offline_fraction = getattr(self, "offline_fraction", 0.5)
         #: train on online rows only once their episode has closed (see ``finetune``)
-        self.wait_for_episode_end: bool = getattr(self, "wait_for_episode_end", False)
+        self.wait_for_episode_end = getattr(self, "wait_for_episode_end", False)
         #: the env last given to ``finetune()`` (not saved): given again, its episodes continue
-        self._finetune_source: Any = None
+        self._finetune_source = None
         #: the timestep where the first fine-tuning began (``None``: never fine-tuned)
-        self.finetune_start_timesteps: int | None = getattr(self, "finetune_start_timesteps", None)
+        self.finetune_start_timesteps = getattr(self, "finetune_start_timesteps", None)
 
     def _finetune_env(self, env: GymEnv | str) -> VecEnv:
         """``env`` as a VecEnv, refused (before any step) where its spaces are not the model's. The env of the
@@ -290,7 +313,8 @@ class FinetuningMixin(_Host):
     def _normalized_online(self, batch: OfflineSamples) -> OfflineSamples:
         """Online rows as the dataset's are stored: observations normalised with the saved statistics (the
         normaliser is the identity when the model does not normalise), rewards scaled and shifted."""
-        normalize = self.policy.obs_normalizer
+        # SB3 types the policy as BasePolicy; the offline algorithms' policies have an obs_normalizer
+        normalize: Callable[[th.Tensor], th.Tensor] = self.policy.obs_normalizer  # type: ignore[assignment]
         rewards = batch.rewards
         if self.reward_scale != 1.0 or self.reward_bias != 0.0:
             rewards = rewards * self.reward_scale + self.reward_bias

@@ -14,6 +14,9 @@ class ObservationNormalizer(nn.Module):
     Identity (mean 0, std 1) until :meth:`set_statistics` is called.
     """
 
+    mean: th.Tensor
+    std: th.Tensor
+
     def __init__(self, observation_space: spaces.Box):
         super().__init__()
         shape = observation_space.shape

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.type_aliases import (
     GymEnv,
-    ReplayBufferSamples,
     Schedule,
 )
 from stable_baselines3.common.utils import (
@@ -19,9 +20,11 @@ from stable_baselines3.common.utils import (
     polyak_update,
     update_learning_rate,
 )
+from stable_baselines3.sac.policies import Actor
 from torch.nn import functional as F
 
 from sb3_bcql.accel import apply_speed_options, make_speed_options
+from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
@@ -143,6 +146,9 @@ class CQL(OfflineAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
     _file_marker: ClassVar[str | None] = "cql_alpha"
     policy: CQLPolicy
+    actor: Actor
+    critic: ContinuousCritic
+    critic_target: ContinuousCritic
 
     def __init__(
         self,
@@ -318,7 +324,7 @@ class CQL(OfflineAlgorithm):
         for _ in range(gradient_steps):
             self._update(self._sample_batch(batch_size))
 
-    def _update(self, batch: ReplayBufferSamples) -> None:
+    def _update(self, batch: OfflineSamples) -> None:
         """One gradient step of CQL on ``batch``: SAC's update with the conservative term in the critics' loss."""
         obs, actions, next_obs = batch.observations, batch.actions, batch.next_observations
         n_obs = obs.shape[0]
@@ -327,7 +333,8 @@ class CQL(OfflineAlgorithm):
 
         # the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
         mean, log_std = self.forwards.actor_params(th.cat([obs, next_obs]))
-        actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])
+        # SB3 types action_dist as any of its distributions; SAC's is the squashed Gaussian
+        actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])  # type: ignore[call-arg]
         log_prob = log_prob.reshape(-1, 1)
 
         # entropy coefficient (SAC): L(alpha_ent) = -log(alpha_ent) * E[log pi(a|s) + H_target]
@@ -340,7 +347,7 @@ class CQL(OfflineAlgorithm):
         q_data, conservative_loss, cql_alpha_loss = self._conservative_loss(
             obs, actions, mean.detach(), log_std.detach(), batch, metrics
         )
-        bellman_loss = sum(F.mse_loss(q_i, target_q) for q_i in q_data)  # un-halved, summed over critics
+        bellman_loss = functools.reduce(operator.add, [F.mse_loss(q_i, target_q) for q_i in q_data])  # un-halved
         critic_loss = bellman_loss if conservative_loss is None else bellman_loss + conservative_loss
         metrics.update({"train/bellman_loss": bellman_loss, "train/q_data": q_data.mean()})
         metrics["train/critic_loss"] = critic_loss
@@ -390,7 +397,7 @@ class CQL(OfflineAlgorithm):
         loss = None
         if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
             ent_coef = th.exp(self.log_ent_coef.detach())
-            loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+            loss = -(self.log_ent_coef * (log_prob + float(self.target_entropy)).detach()).mean()
             metrics["train/ent_coef_loss"] = loss
         else:
             ent_coef = self.ent_coef_tensor
@@ -399,13 +406,14 @@ class CQL(OfflineAlgorithm):
 
     @th.no_grad()
     def _bellman_target(
-        self, batch: ReplayBufferSamples, next_mean: th.Tensor, next_log_std: th.Tensor, ent_coef: th.Tensor
+        self, batch: OfflineSamples, next_mean: th.Tensor, next_log_std: th.Tensor, ent_coef: th.Tensor
     ) -> th.Tensor:
         """``y = r + gamma * (1 - done) * min_i Q'_i(s', a')`` with ``a' ~ pi(.|s')``, shape ``(B,)``; with
         ``cql_max_target_backup`` the max over ``N`` sampled ``a'_j`` of ``min_i Q'_i(s', a'_j)``; with
         ``backup_entropy`` SAC's ``- ent_coef * log pi(a'|s')``."""
         next_obs = batch.next_observations
-        next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)
+        # SB3 types action_dist as any of its distributions; SAC's is the squashed Gaussian
+        next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)  # type: ignore[call-arg]
         if self.cql_max_target_backup:
             many, many_log_prob = sample_squashed_gaussian(next_mean, next_log_std, self.cql_n_actions)
             q_next, best = self.forwards.q_values_many(next_obs, many, target=True).min(dim=0).values.max(dim=0)
@@ -422,7 +430,7 @@ class CQL(OfflineAlgorithm):
         actions: th.Tensor,
         mean: th.Tensor,
         log_std: th.Tensor,
-        batch: ReplayBufferSamples,
+        batch: OfflineSamples,
         metrics: dict[str, th.Tensor],
     ) -> tuple[th.Tensor, th.Tensor | None, th.Tensor | None]:
         """The critics' values of the data actions ``(n_critics, B)``, CQL(H)'s conservative loss and the
@@ -434,7 +442,7 @@ class CQL(OfflineAlgorithm):
         dual ascent on ``alpha'``, which grows while the gap exceeds ``tau``."""
         if not (self._alpha_now > 0 or self.cql_lagrange):
             return self.forwards.q_values(obs, actions), None, None
-        lower_bound = batch.returns_to_go if self.cql_calibrated else None  # type: ignore[attr-defined]
+        lower_bound = batch.returns_to_go if self.cql_calibrated else None
         q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean, log_std, lower_bound, metrics)
         logsumexp_q = self.cql_temperature * th.logsumexp(q_sampled / self.cql_temperature, dim=1)
         gap = logsumexp_q - q_data
@@ -519,7 +527,7 @@ class CQL(OfflineAlgorithm):
     def _returns_to_go_gamma(self) -> float | None:
         return self.gamma if self.cql_calibrated else None
 
-    def _actor_regularizer(self, batch: ReplayBufferSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
+    def _actor_regularizer(self, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
         """Extra term of the actor loss (none in CQL; BCQL adds the boundary entropy here)."""
         return None
 

@@ -30,6 +30,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import gymnasium as gym
 import minari
@@ -208,10 +209,11 @@ def replay_episodes(buffer: ReplayBuffer, agent: BaseAlgorithm, n_steps: int) ->
     rewards = buffer.rewards[:n_steps, 0]
     dones = buffer.dones[:n_steps, 0].astype(bool)
     timeouts = buffer.timeouts[:n_steps, 0].astype(bool)
-    ends = list(np.flatnonzero(dones))
+    ends = [int(end) for end in np.flatnonzero(dones)]
     if not ends or ends[-1] != n_steps - 1:
         ends.append(n_steps - 1)
-    episodes, start = [], 0
+    episodes: list[EpisodeBuffer] = []
+    start = 0
     for end in ends:
         terminations = dones[start : end + 1] & ~timeouts[start : end + 1]
         truncations = ~terminations & (dones[start : end + 1] | (np.arange(start, end + 1) == n_steps - 1))
@@ -318,7 +320,7 @@ def train_behavior(
     eval_env = gym.make(env_id)
     random_ret = random_return(eval_env, seed, eval_episodes)
     eval_freq = eval_freq or max(sac_timesteps // 20, 1)
-    kwargs = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
+    kwargs: dict[str, Any] = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
     kwargs.update(copy.deepcopy(sac_kwargs or {}))  # SAC adds keys to policy_kwargs: keep the caller's intact
     agent = SAC("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
     checkpoints = _CheckpointReturns(
