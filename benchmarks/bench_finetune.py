@@ -134,19 +134,13 @@ def summary(curve: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
-def paired_interval(differences: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
-    """The mean of per-seed differences and its 95% percentile-bootstrap interval over seeds."""
-    rng = np.random.default_rng(seed)
-    resampled = rng.choice(differences, size=(BOOTSTRAP, differences.size), replace=True).mean(axis=1)
-    low, high = np.percentile(resampled, [2.5, 97.5])
-    return float(differences.mean()), float(low), float(high)
-
-
 def report(results: dict, args: argparse.Namespace) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from sb3_bcql.reproduce.sections import paired_difference_interval
 
     def mean_std(values: np.ndarray) -> str:
         return f"{values.mean():.1f} ± {values.std():.1f}"
@@ -196,7 +190,7 @@ def report(results: dict, args: argparse.Namespace) -> None:
                 continue
             cells = []
             for key in ("switch", "dip", "final"):
-                mean, low, high = paired_interval(stats[left][key] - stats[right][key])
+                mean, low, high = paired_difference_interval(stats[left][key] - stats[right][key], BOOTSTRAP)
                 cells.append(f"{mean:+.1f} [{low:+.1f}, {high:+.1f}]")
             lines.append(f"| {left} - {right} | " + " | ".join(cells) + " |")
         ax.set(title=task, xlabel="env steps of fine-tuning", ylabel="normalised score")

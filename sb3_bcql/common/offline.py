@@ -310,7 +310,17 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
             for name in sorted(names - self._NOT_CHECKED_ON_LOAD - skip)
             if name not in ("args", "kwargs") and hasattr(self, name)
         }
-        type(self)(self.policy_class, None, _init_setup_model=False, **settings)
+        type(self).check_settings(self.policy_class, **settings)
+
+    @classmethod
+    def check_settings(cls, policy: str | type[BasePolicy] = "MlpPolicy", **settings: Any) -> None:
+        """Run the constructor's checks of ``settings`` (its keyword arguments, the dataset apart) without
+        building anything: no networks, no dataset opened.
+
+        :raises ValueError: a value the constructor refuses
+        :raises TypeError: a name that is not one of its settings
+        """
+        cls(policy, None, None, _init_setup_model=False, **settings)
 
     def set_dataset(self, dataset: DatasetLike, download: bool = False) -> None:
         """Attach a dataset to a (loaded) model so that ``learn()`` can continue.

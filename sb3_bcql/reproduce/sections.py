@@ -106,18 +106,27 @@ def _save_figure(fig: Any, folder: pathlib.Path, name: str, caption: str) -> lis
     return ["", f"![{caption}]({name})"]
 
 
+def paired_difference_interval(
+    differences: Any, reps: int = BOOTSTRAP_REPS, seed: int = 0
+) -> tuple[float, float, float]:
+    """The mean of paired ``differences`` (one per task and seed) and its 95% percentile-bootstrap interval:
+    ``(mean, low, high)``, over ``reps`` resamples drawn with ``seed``."""
+    rng = np.random.default_rng(seed)
+    diffs = np.asarray(differences, dtype=np.float64)
+    means = rng.choice(diffs, size=(reps, len(diffs))).mean(axis=1)
+    low, high = np.percentile(means, [2.5, 97.5])
+    return float(diffs.mean()), float(low), float(high)
+
+
 def _difference_claim(claim: str, differences: list[float]) -> str:
     """``claim`` judged by the 95% bootstrap interval of the mean of the paired ``differences`` (BCQL - CQL)."""
     if not differences:
         return f"- **{claim}**: not judged (jobs missing)."
-    rng = np.random.default_rng(0)
-    diffs = np.asarray(differences)
-    means = rng.choice(diffs, size=(BOOTSTRAP_REPS, len(diffs))).mean(axis=1)
-    low, high = np.percentile(means, [2.5, 97.5])
+    mean, low, high = paired_difference_interval(differences)
     result = (
         "holds" if low > 0 else "does not hold" if high < 0 else "not resolved at this scale (0 is in the interval)"
     )
-    return f"- **{claim}**: {result} (BCQL - CQL: {diffs.mean():+.1f} [{low:+.1f}, {high:+.1f}])."
+    return f"- **{claim}**: {result} (BCQL - CQL: {mean:+.1f} [{low:+.1f}, {high:+.1f}])."
 
 
 def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:

@@ -173,7 +173,7 @@ class OfflineExperimentManager(ExperimentManager):
         model_class = ALGOS[self.algo]
         settings = {name: value for name, value in hyperparams.items() if name not in ("policy", "dataset")}
         try:
-            model_class(hyperparams.get("policy", "MlpPolicy"), None, None, _init_setup_model=False, **settings)
+            model_class.check_settings(hyperparams.get("policy", "MlpPolicy"), **settings)
         except TypeError as error:
             unknown = str(error).rsplit("argument", 1)[-1].strip(" '")
             raise ZooConfigError(
