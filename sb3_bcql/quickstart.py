@@ -132,6 +132,7 @@ def behaviour_cloning(dataset_id: str, n_steps: int, seed: int) -> CQL:
     and whose critics are never trained. Its deterministic action is the fitted policy's mean."""
     model = CQL("MlpPolicy", None, dataset=dataset_id, seed=seed, **MODEL_SETTINGS)
     start = time.perf_counter()
+    assert model.replay_buffer is not None
     train_bc(model.policy, model.replay_buffer, n_steps, model.batch_size, seed, Logger(None, []))
     print(f"BC: {n_steps} gradient steps in {time.perf_counter() - start:.0f} s on {dataset_id}")
     return model

@@ -49,12 +49,12 @@ def main(argv: list[str] | None = None) -> None:
 
     managers = []
 
-    def manager(*args, **kwargs):  # type: ignore[no-untyped-def]
+    def manager(*args, **kwargs):
         managers.append(OfflineExperimentManager(*args, dataset=dataset, trust_config=trust_config, **kwargs))
         return managers[-1]
 
     # rl_zoo3's train() builds its ExperimentManager by name: give it the offline one
-    rl_zoo3.train.ExperimentManager = manager  # type: ignore[assignment]
+    rl_zoo3.train.ExperimentManager = manager  # type: ignore[misc,assignment]  # a factory in the class's place
     sys.argv = [sys.argv[0], *rest]
     try:
         rl_zoo3.train.train()

@@ -21,9 +21,9 @@ from sb3_bcql.accel.options import SpeedOptions
 SPEED_MODES = (mixed_precision, compiled, blocked_critic)
 
 
-def make_speed_options(**kwargs: object) -> SpeedOptions:
+def make_speed_options(**kwargs: Any) -> SpeedOptions:
     """:class:`SpeedOptions` of ``kwargs``, refused with a clear error where a speed mode cannot take them."""
-    options = SpeedOptions(**kwargs)  # type: ignore[arg-type]
+    options = SpeedOptions(**kwargs)
     for mode in SPEED_MODES:
         mode.validate(options)
     return options

@@ -40,6 +40,7 @@ documentation and ``benchmarks/README.md``.
 from __future__ import annotations
 
 import numbers
+from collections.abc import Sequence
 from typing import Any
 
 import torch as th
@@ -61,7 +62,7 @@ def supports_blocked_critic(critic: nn.Module) -> bool:
     if len(shapes) != 1:  # the 16-bit path stacks the critics' weights
         return False
     for q_net in critic.q_networks:
-        layers = list(q_net)
+        layers = list(q_net.children())
         if len(layers) < 3 or len(layers) % 2 == 0 or layers[-1].out_features != 1:
             return False
         for i, layer in enumerate(layers):
@@ -75,7 +76,7 @@ def cache_sized_block_rows(critic: ContinuousCritic, cache_bytes: int = 2**21, d
     """Rows per block such that one layer's activations of a block in ``dtype`` take about
     ``cache_bytes`` (default 2 MiB, a core's L2 cache): in fp32 2048 rows at 256 units, 8192 at 64; in
     bf16 twice as many."""
-    widest = max(layer.out_features for q_net in critic.q_networks for layer in list(q_net)[:-1:2])
+    widest = max(layer.out_features for q_net in critic.q_networks for layer in _linears(q_net)[:-1])
     element_bytes = th.empty((), dtype=dtype).element_size()
     return max(1, cache_bytes // (element_bytes * widest))
 
@@ -108,10 +109,10 @@ def blocked_q_values(
     obs = obs.reshape(obs.shape[0], -1)
     n_samples, n_obs, _ = actions.shape
     block_samples = max(1, block_rows // n_obs)
-    compute_dtype = dtype or critic.q_networks[0][0].weight.dtype
+    compute_dtype = dtype or _linears(critic.q_networks[0])[0].weight.dtype
     first_inputs = first_layer_inputs(obs.detach(), actions.detach(), compute_dtype)  # for every critic
     # list slices: slicing a Sequential would build a new module each step
-    linears = [list(q_net)[::2] for q_net in critic.q_networks]
+    linears = [_linears(q_net) for q_net in critic.q_networks]
     widths = [layer.out_features for layer in linears[0][:-1]]
     if compute_dtype.itemsize == 2:  # all critics at once, in batched matmuls
         n_critics = len(linears)
@@ -131,10 +132,15 @@ def blocked_q_values(
     values = []
     for index, q_linears in enumerate(linears):
         hidden = _buffers(workspace, index, [(n_samples, n_obs, w) for w in widths], compute_dtype, obs.device)
-        scratch = _buffers(workspace, ("grad", index), [(rows, w) for w in widths], compute_dtype, obs.device)
+        grads = _buffers(workspace, ("grad", index), [(rows, w) for w in widths], compute_dtype, obs.device)
         params = [p for layer in q_linears for p in (layer.weight, layer.bias)]
-        values.append(_BlockedMLPQ.apply(obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params))
+        values.append(_BlockedMLPQ.apply(obs, actions, first_inputs, block_samples, dtype, hidden, grads, *params))
     return th.stack(values)
+
+
+def _linears(q_net: nn.Module) -> list[nn.Linear]:
+    """The ``Linear`` layers of a Q-network for which :func:`supports_blocked_critic` holds."""
+    return [layer for layer in q_net.children() if isinstance(layer, nn.Linear)]
 
 
 def first_layer_inputs(obs: th.Tensor, actions: th.Tensor, dtype: th.dtype) -> th.Tensor:
@@ -157,7 +163,7 @@ def activation_row_width(width: int, dtype: th.dtype) -> int:
 def _buffers(
     workspace: dict | None,
     key: object,
-    shapes: list[tuple[int, ...]],
+    shapes: Sequence[tuple[int, ...]],
     dtype: th.dtype,
     device: th.device,
     widths: list[int] | None = None,
@@ -233,7 +239,7 @@ class _BlockedMLPQ(th.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params):  # type: ignore[no-untyped-def, override]
+    def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params):
         param_dtype = params[0].dtype
         dtype = dtype or param_dtype
         n_samples = actions.shape[0]
@@ -259,7 +265,7 @@ class _BlockedMLPQ(th.autograd.Function):
         return q.to(param_dtype)
 
     @staticmethod
-    def backward(ctx, grad_q):  # type: ignore[no-untyped-def, override]
+    def backward(ctx, grad_q):
         obs, actions, inputs, *rest = ctx.saved_tensors
         n_hidden = (len(rest) - 1) // 2  # the hidden activations, then the weights of all layers
         hidden, weights = rest[:n_hidden], rest[n_hidden:]
@@ -333,7 +339,7 @@ class _StackedMLPQ(th.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params):  # type: ignore[no-untyped-def, override]
+    def forward(ctx, obs, actions, first_inputs, block_samples, dtype, hidden, scratch, *params):
         n_critics = hidden[0].shape[0]
         n_layers = len(params) // (2 * n_critics)
         n_samples, n_obs, _ = actions.shape
@@ -366,7 +372,7 @@ class _StackedMLPQ(th.autograd.Function):
         return q.to(params[0].dtype)
 
     @staticmethod
-    def backward(ctx, grad_q):  # type: ignore[no-untyped-def, override]
+    def backward(ctx, grad_q):
         obs, actions, inputs, *rest = ctx.saved_tensors
         param_dtype, widths = ctx.param_dtype, ctx.widths
         hidden, weights = rest[: -len(widths) - 1], rest[-len(widths) - 1 :]  # activations, then all layers' weights

@@ -12,8 +12,10 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import ConstantSchedule, configure_logger
+from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_bcql.bcql.generators import (
     ENTROPY_ESTIMATORS,
@@ -32,6 +34,7 @@ from sb3_bcql.bcql.reference import (
 )
 from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples
 from sb3_bcql.common.data import DatasetLike
+from sb3_bcql.common.policies import NormalizedObservationMixin
 from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
@@ -165,7 +168,7 @@ class BCQL(CQL):
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
         super()._setup_model()
-        obs_dim = int(np.prod(self.observation_space.shape))  # type: ignore[union-attr]
+        obs_dim = get_flattened_obs_dim(self.observation_space)
         seed = None if self.seed is None else self.seed + 2
         kwargs = {"seed": seed, **self.generator_kwargs}
         with preserved_rng():
@@ -184,7 +187,7 @@ class BCQL(CQL):
         self.reference_network = policy
         self._reference_arch = (type(policy), _policy_kwargs(policy))
 
-    def _setup_learn(self, *args: Any, **kwargs: Any):  # type: ignore[no-untyped-def]
+    def _setup_learn(self, *args: Any, **kwargs: Any):
         total_timesteps, callback = super()._setup_learn(*args, **kwargs)
         if not bool(self.generator.fitted):
             self.fit_boundary_generator()
@@ -229,6 +232,7 @@ class BCQL(CQL):
         kind = None if isinstance(spec, BaseAlgorithm) else str(spec)
         progress = self.verbose >= 1
         seed = None if self.seed is None else self.seed + 1
+        policy: BasePolicy
         if kind == "bc":
             assert isinstance(self.replay_buffer, OfflineReplayBuffer)
             lr_schedule = ConstantSchedule(self.reference_learning_rate)
@@ -254,11 +258,12 @@ class BCQL(CQL):
     def _reference_distribution(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``pi_pre``'s pre-tanh (mean, log std) at states given as this model's policy sees them."""
         assert self.reference_network is not None
-        normalizer = self.policy.obs_normalizer
+        normalizer = self.obs_normalizer
         raw = states * normalizer.std + normalizer.mean
         reference = self.reference_network
-        inputs = reference.obs_normalizer(raw) if hasattr(reference, "obs_normalizer") else raw
-        mean, log_std, _ = reference.actor.get_action_dist_params(inputs)  # type: ignore[union-attr]
+        assert isinstance(reference, SACPolicy)  # a CQL, BCQL or SAC policy (checked when it was obtained)
+        inputs = reference.obs_normalizer(raw) if isinstance(reference, NormalizedObservationMixin) else raw
+        mean, log_std, _ = reference.actor.get_action_dist_params(inputs)
         return mean, log_std
 
     # ------------------------------------------------------------------ the boundary term of Eq. 6
@@ -276,8 +281,9 @@ class BCQL(CQL):
     def _boundary_weight_now(self) -> float:
         """lambda of the phase: ``finetune_boundary_weight`` (when given) while fine-tuning, else
         ``boundary_weight``."""
-        online = self.phase == "finetune" and self.finetune_boundary_weight is not None
-        return float(self.finetune_boundary_weight if online else self.boundary_weight)  # type: ignore[arg-type]
+        if self.phase == "finetune" and self.finetune_boundary_weight is not None:
+            return float(self.finetune_boundary_weight)
+        return float(self.boundary_weight)
 
     # ------------------------------------------------------------------ diagnostics (paper Sec. 5.3-5.4)
     @th.no_grad()
@@ -319,9 +325,10 @@ class BCQL(CQL):
             }
             if self.reference_ent_coef is not None:
                 result["ref_ent_coef"] = self.reference_ent_coef
-            if hasattr(self.generator, "discriminator_logits"):
-                real = (self.generator.discriminator_logits(data) > 0).float().mean()
-                fake = (self.generator.discriminator_logits(generated) < 0).float().mean()
+            discriminator = getattr(self.generator, "discriminator_logits", None)  # a generator with a critic of states
+            if discriminator is not None:
+                real = (discriminator(data) > 0).float().mean()
+                fake = (discriminator(generated) < 0).float().mean()
                 result["discriminator_accuracy"] = float(0.5 * (real + fake))
         return result
 

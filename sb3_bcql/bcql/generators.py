@@ -94,6 +94,7 @@ class BaseBoundaryGenerator(nn.Module):
         self.obs_dim = obs_dim
         self.seed = seed
         self._rng: th.Generator | None = None
+        self.fitted: th.Tensor
         self.register_buffer("fitted", th.zeros((), dtype=th.bool))
 
     def rng(self, device: th.device) -> th.Generator:
@@ -148,7 +149,7 @@ class GaussianNoiseGenerator(BaseBoundaryGenerator):
         check_number("scale", scale, low=0.0)
         self.scale = scale
 
-    def fit(self, observations, reference, n_steps, batch_size=256, logger=None, progress=False):  # type: ignore[no-untyped-def]
+    def fit(self, observations, reference, n_steps, batch_size=256, logger=None, progress=False):
         self.fitted.fill_(True)
         return {}
 
@@ -214,8 +215,10 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         self.entropy_samples = entropy_samples
         self.learning_rate = learning_rate
         self.generator = mlp(self.noise_dim + obs_dim, obs_dim, hidden)
-        nn.init.zeros_(self.generator[-1].weight)  # G starts as the identity on s
-        nn.init.zeros_(self.generator[-1].bias)
+        output_layer = self.generator[-1]
+        assert isinstance(output_layer, nn.Linear)
+        nn.init.zeros_(output_layer.weight)  # G starts as the identity on s
+        nn.init.zeros_(output_layer.bias)
         self.discriminator = mlp(obs_dim, 1, hidden)
         # PyTorch's fused Adam, as CQL's optimisers (the same update up to float rounding, fewer kernels)
         self.generator_optimizer = th.optim.Adam(self.generator.parameters(), lr=learning_rate, fused=True)

@@ -45,13 +45,14 @@ def boundary_entropies(
 
     data, generated = _sample_states(model, n_states, seed)
     with th.no_grad():
-        return tuple(  # type: ignore[return-value]
-            policy_entropy(*model._reference_distribution(states), entropy_samples).cpu().numpy()
-            for states in (data, generated)
-        )
+        entropies = []
+        for states in (data, generated):
+            mean, log_std = model._reference_distribution(states)
+            entropies.append(policy_entropy(mean, log_std, n_samples=entropy_samples).cpu().numpy())
+    return entropies[0], entropies[1]
 
 
-def plot_boundary_states(  # type: ignore[no-untyped-def]
+def plot_boundary_states(
     model: Any, n_states: int = 1000, dims: tuple[int, int] | None = None, ax: Any = None, raw: bool = False
 ):
     """Scatter data states and their boundary states in 2-D.

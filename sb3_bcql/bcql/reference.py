@@ -18,6 +18,7 @@ from gymnasium import spaces
 from minari import MinariDataset
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
 from tqdm.auto import tqdm
@@ -109,11 +110,13 @@ def train_bc(
     rng = th.Generator(device=device)
     rng.manual_seed(seed)
     optimizer = policy.actor.optimizer
+    squashed = policy.actor.action_dist
+    assert isinstance(squashed, SquashedDiagGaussianDistribution), "the BC reference is a CQLPolicy (no gSDE)"
     for step in tqdm(range(1, n_steps + 1), desc="reference policy (BC)", disable=not progress, mininterval=1.0):
         batch = buffer._get_samples(th.randint(buffer.size(), (batch_size,), generator=rng, device=device))
         actions = batch.actions.clamp(-1 + 1e-6, 1 - 1e-6)
         mean, log_std, _ = policy.actor.get_action_dist_params(batch.observations)
-        distribution = policy.actor.action_dist.proba_distribution(mean, log_std)
+        distribution = squashed.proba_distribution(mean, log_std)
         loss = -distribution.log_prob(actions, th.atanh(actions)).mean()
         optimizer.zero_grad()
         loss.backward()

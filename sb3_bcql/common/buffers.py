@@ -34,8 +34,12 @@ def concatenate_samples(parts: list[OfflineSamples]) -> OfflineSamples:
         return parts[0]
     returns = [part.returns_to_go for part in parts]
     return OfflineSamples(
-        *(th.cat([getattr(part, name) for part in parts]) for name in OfflineSamples._fields[:5]),
-        returns_to_go=None if any(r is None for r in returns) else th.cat(returns),  # type: ignore[arg-type]
+        observations=th.cat([part.observations for part in parts]),
+        actions=th.cat([part.actions for part in parts]),
+        next_observations=th.cat([part.next_observations for part in parts]),
+        dones=th.cat([part.dones for part in parts]),
+        rewards=th.cat([part.rewards for part in parts]),
+        returns_to_go=None if any(r is None for r in returns) else th.cat([r for r in returns if r is not None]),
     )
 
 
@@ -113,6 +117,7 @@ class OfflineReplayBuffer(BaseBuffer):
         )
         observations = transitions.observations
         if obs_mean is not None:
+            assert obs_std is not None, "obs_mean and obs_std are given together"
             observations -= obs_mean.astype(np.float32)
             observations /= obs_std.astype(np.float32)
         rewards = transitions.rewards
@@ -150,7 +155,7 @@ class OfflineReplayBuffer(BaseBuffer):
     def add(self, *args, **kwargs) -> None:
         raise NotImplementedError("An offline buffer is read-only: it is filled once from a dataset.")
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> OfflineSamples:
         """Draw ``batch_size`` transitions uniformly, with replacement."""
         if env is not None:
             raise ValueError("Offline buffers normalise observations themselves; VecNormalize is not supported.")
@@ -162,6 +167,7 @@ class OfflineReplayBuffer(BaseBuffer):
         )
         return self._get_samples(indices)
 
+    # a torch index (SB3's: numpy) and OfflineSamples, which has ReplayBufferSamples' fields and one more
     def _get_samples(self, batch_inds: th.Tensor, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
         rows = self.obs_index[batch_inds]
         return OfflineSamples(
@@ -223,7 +229,7 @@ class OnlineReplayBuffer(ReplayBuffer):
         self.rng = np.random.default_rng(seed)
         self.grows = grows
 
-    def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:  # type: ignore[no-untyped-def,override]
+    def add(self, obs, next_obs, action, reward, done, infos: list[dict[str, Any]]) -> None:
         row = self.pos
         super().add(obs, next_obs, action, reward, done, infos)
         self.returns_to_go[row] = -np.inf
@@ -277,7 +283,7 @@ class OnlineReplayBuffer(ReplayBuffer):
         self.episode_rows = [[int(where[row]) for row in rows] for rows in self.episode_rows]
         self.buffer_size, self.pos, self.full = new_size, stored, False
 
-    def sample(  # type: ignore[override]
+    def sample(  # type: ignore[override]  # OfflineSamples: ReplayBufferSamples' fields and one more
         self, batch_size: int, env: VecNormalize | None = None, closed_only: bool = False
     ) -> OfflineSamples:
         """Draw ``batch_size`` transitions uniformly, with replacement, with the buffer's own generator.
@@ -298,6 +304,7 @@ class OnlineReplayBuffer(ReplayBuffer):
             return self._rows(picked // self.n_envs, picked % self.n_envs)
         return self._get_samples(self.rng.integers(0, upper, size=batch_size))
 
+    # OfflineSamples: ReplayBufferSamples' fields and one more
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> OfflineSamples:  # type: ignore[override]
         return self._rows(batch_inds, self.rng.integers(0, self.n_envs, size=len(batch_inds)))
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import io
 import pathlib
-from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
@@ -30,6 +30,7 @@ from sb3_bcql.common.buffers import (
     concatenate_samples,
 )
 from sb3_bcql.common.data import DatasetError, box_mismatch
+from sb3_bcql.common.policies import ObservationNormalizer
 from sb3_bcql.common.validation import check_flag, check_integer, check_number
 
 SelfFinetuning = TypeVar("SelfFinetuning", bound="FinetuningMixin")
@@ -54,6 +55,9 @@ class FinetuningMixin(_Host):
 
     if TYPE_CHECKING:  # what it reads of its host, OfflineAlgorithm
         dataset_id: str | None
+        observation_space: spaces.Box
+        action_space: spaces.Box
+        replay_buffer: OfflineReplayBuffer | None  # type: ignore[assignment]  # as OfflineAlgorithm declares it
         eval_env_id: str | None
         reward_scale: float
         reward_bias: float
@@ -61,6 +65,8 @@ class FinetuningMixin(_Host):
         _metric_sums: dict[str, th.Tensor]
         _metric_counts: dict[str, int]
 
+        @property
+        def obs_normalizer(self) -> ObservationNormalizer: ...
         def _returns_to_go_gamma(self) -> float | None: ...
         def _raise_if_skipped_updates(self) -> None: ...
         def _restore_saved_rng(self) -> None: ...
@@ -150,14 +156,14 @@ class FinetuningMixin(_Host):
             )
         if vec_env is not self.env:
             first = self.finetune_start_timesteps is None
-            self.env, self.n_envs, self._last_obs = vec_env, n_envs, None  # type: ignore[assignment]
+            self.env, self.n_envs, self._last_obs = vec_env, n_envs, None
             self._vec_normalize_env = None
             if seed is None and self.seed is not None:
                 seed = self.seed if first else self.seed + self.num_timesteps
         if seed is not None:
             vec_env.seed(seed)
             vec_env.action_space.seed(seed)
-            self._last_obs = None  # type: ignore[assignment]  # a seed takes effect at a reset
+            self._last_obs = None  # a seed takes effect at a reset
         if self.online_buffer is None:
             self.online_buffer = OnlineReplayBuffer(
                 buffer_size or max(total_timesteps, 1),
@@ -193,7 +199,7 @@ class FinetuningMixin(_Host):
                 self,
                 total_timesteps,
                 callback=callback,
-                log_interval=log_interval,  # type: ignore[arg-type]
+                log_interval=log_interval,
                 tb_log_name=f"{type(self).__name__}_finetune" if tb_log_name is None else tb_log_name,
                 reset_num_timesteps=reset_num_timesteps,
                 progress_bar=progress_bar,
@@ -232,7 +238,7 @@ class FinetuningMixin(_Host):
             return env
         if not isinstance(env, str) and env is self._finetune_source and self.env is not None:
             return self.env
-        vec_env = self._wrap_env(maybe_make_env(env, self.verbose), self.verbose)  # type: ignore[arg-type]
+        vec_env = self._wrap_env(maybe_make_env(env, self.verbose), self.verbose)
         if unwrap_vec_normalize(vec_env) is not None:
             raise ValueError(
                 "VecNormalize is not supported for fine-tuning: the model normalises observations itself, with "
@@ -240,7 +246,7 @@ class FinetuningMixin(_Host):
             )
         for name, ours in (("observation", self.observation_space), ("action", self.action_space)):
             theirs = getattr(vec_env, f"{name}_space")
-            if box_mismatch(ours, theirs) is not None:  # type: ignore[arg-type]
+            if box_mismatch(ours, theirs) is not None:
                 vec_env.close()
                 raise DatasetError(
                     f"The env's {name} space {theirs} differs from the model's {ours} (the dataset's"
@@ -265,7 +271,7 @@ class FinetuningMixin(_Host):
             self, total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
 
-    def collect_rollouts(  # type: ignore[override]
+    def collect_rollouts(
         self,
         env: VecEnv,
         callback: BaseCallback,
@@ -281,7 +287,7 @@ class FinetuningMixin(_Host):
             env, callback, train_freq, self.online_buffer, action_noise, learning_starts, log_interval
         )
 
-    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1):  # type: ignore[no-untyped-def]
+    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1):
         """SB3's, drawing from the env steps' own torch stream (:attr:`collect_rng_state`)."""
         with th.random.fork_rng(devices=[]):
             th.set_rng_state(self.collect_rng_state.cpu())
@@ -293,8 +299,10 @@ class FinetuningMixin(_Host):
     def _sample_batch(self, batch_size: int) -> OfflineSamples:
         """A training batch: from the dataset offline; while fine-tuning, ``offline_fraction`` of its rows from
         the dataset and the rest from the online buffer, normalised as the dataset's rows are."""
+        assert self.replay_buffer is not None or self.offline_fraction == 0, "a dataset is attached (finetune checks)"
         if self.phase == "offline":
-            return self.replay_buffer.sample(batch_size)  # type: ignore[union-attr,return-value]
+            assert self.replay_buffer is not None
+            return self.replay_buffer.sample(batch_size)
         n_offline = round(self.offline_fraction * batch_size)
         online = None
         if n_offline < batch_size:
@@ -304,17 +312,16 @@ class FinetuningMixin(_Host):
             except NoClosedEpisodeError:
                 n_offline = batch_size  # no online episode has closed yet: the dataset's rows only
         parts = []
-        if n_offline > 0:
-            parts.append(self.replay_buffer.sample(n_offline))  # type: ignore[union-attr]
+        if n_offline > 0 and self.replay_buffer is not None:
+            parts.append(self.replay_buffer.sample(n_offline))
         if online is not None:
             parts.append(self._normalized_online(online))
-        return concatenate_samples(parts)  # type: ignore[arg-type]
+        return concatenate_samples(parts)
 
     def _normalized_online(self, batch: OfflineSamples) -> OfflineSamples:
         """Online rows as the dataset's are stored: observations normalised with the saved statistics (the
         normaliser is the identity when the model does not normalise), rewards scaled and shifted."""
-        # SB3 types the policy as BasePolicy; the offline algorithms' policies have an obs_normalizer
-        normalize: Callable[[th.Tensor], th.Tensor] = self.policy.obs_normalizer  # type: ignore[assignment]
+        normalize = self.obs_normalizer
         rewards = batch.rewards
         if self.reward_scale != 1.0 or self.reward_bias != 0.0:
             rewards = rewards * self.reward_scale + self.reward_bias

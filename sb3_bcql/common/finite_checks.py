@@ -43,12 +43,12 @@ class FiniteChecks:
     def setup(self, optimizers: Iterable[th.optim.Optimizer | None], device: th.device) -> None:
         """Resolve the period for the device and ``optimizers`` (the ones that step the checked losses), and
         guard them on the device between checks when they are all fused Adam."""
-        optimizers = [optimizer for optimizer in optimizers if optimizer is not None]
-        fused = guardable(optimizers)
+        present = [optimizer for optimizer in optimizers if optimizer is not None]
+        fused = guardable(present)
         if self.freq is None:
             self.every = DEVICE_CHECK_FREQ if fused and device.type != "cpu" else 1
         if self.every != 0 and fused:
-            self.guard = NonFiniteGuard(optimizers, device)
+            self.guard = NonFiniteGuard(present, device)
 
     def check(self, losses: dict[str, th.Tensor], n_updates: int, num_timesteps: int) -> None:
         """Before the optimiser steps of ``losses`` (gradient step ``n_updates + 1``): raise
@@ -111,7 +111,7 @@ class NonFiniteGuard:
         #: host side: steps were guarded since the last read (only then is reading ``skip`` worth a sync)
         self.recorded = False
         for optimizer in optimizers:
-            optimizer.found_inf = self.skip  # type: ignore[attr-defined]
+            optimizer.found_inf = self.skip  # type: ignore[attr-defined]  # read by the guarded step
 
     def record(self, names: Iterable[str], values: th.Tensor, step: int) -> None:
         """Record on the device whether the losses ``values`` (named ``names``) of gradient ``step``

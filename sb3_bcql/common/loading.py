@@ -58,12 +58,13 @@ def saved_data(source: str | os.PathLike | io.BufferedIOBase) -> dict[str, Any] 
         return None
     finally:
         if position is not None:
-            source.seek(position)  # type: ignore[union-attr]
+            source.seek(position)  # type: ignore[union-attr]  # position is set only for a file object
     return data if isinstance(data, dict) else None
 
 
 def _subclasses(cls: type) -> list[type]:
-    found = []
+    found: list[type] = []
+    sub: type
     for sub in cls.__subclasses__():
         found += [sub, *_subclasses(sub)]
     return found

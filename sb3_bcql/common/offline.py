@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
-import io
-import os
-import pathlib
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -48,9 +44,9 @@ from sb3_bcql.common.data import (
 )
 from sb3_bcql.common.finetuning import FinetuningMixin
 from sb3_bcql.common.finite_checks import FiniteChecks
-from sb3_bcql.common.loading import check_saved_algorithm
-from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
-from sb3_bcql.common.save_util import atomic_write
+from sb3_bcql.common.policies import NormalizedObservationMixin, ObservationNormalizer
+from sb3_bcql.common.reference_scores import reference_scores_and_source
+from sb3_bcql.common.saving import SavingMixin
 from sb3_bcql.common.validation import check_flag, check_integer, check_net_arch, check_number, check_rate
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
@@ -83,14 +79,14 @@ class SpacesOnlyEnv(gym.Env):
         self.observation_space = observation_space
         self.action_space = action_space
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         raise RuntimeError("The dataset records no env: pass `env=` to the model to evaluate it.")
 
-    def step(self, action):  # type: ignore[no-untyped-def]
+    def step(self, action):
         raise RuntimeError("The dataset records no env: pass `env=` to the model to evaluate it.")
 
 
-class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
+class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
     """Base of the offline algorithms: ``learn()`` runs gradient steps on a fixed dataset.
 
     One timestep is one gradient step, so ``learn(total_timesteps)``, ``EvalCallback.eval_freq``,
@@ -139,6 +135,10 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
     _file_marker: ClassVar[str | None] = None
     #: RNG states saved with the model, so that a loaded model continues a run exactly
     _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state", "collect_rng_state")
+    # narrower than SB3's declarations: the offline algorithms take Box spaces and hold the dataset's buffer
+    observation_space: spaces.Box
+    action_space: spaces.Box
+    replay_buffer: OfflineReplayBuffer | None  # type: ignore[assignment]  # SB3: ReplayBuffer, ours subclasses it
 
     def __init__(
         self,
@@ -199,7 +199,7 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
         self.finite_check_freq = finite_check_freq
         super().__init__(
             policy,
-            env,  # type: ignore[arg-type]
+            env,  # type: ignore[arg-type]  # SB3 types it as required; None (no env) works, as in SB3's load
             learning_rate,
             buffer_size=0 if self.dataset is None else self.dataset.total_steps,
             learning_starts=0,
@@ -251,10 +251,16 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
         if self.dataset is not None:
             self._fill_buffer(self._read_transitions(self.dataset))
 
+    @property
+    def obs_normalizer(self) -> ObservationNormalizer:
+        """The policy's observation normaliser (the identity when observations are not normalised)."""
+        assert isinstance(self.policy, NormalizedObservationMixin), "offline policies normalise observations"
+        return self.policy.obs_normalizer
+
     def _read_transitions(self, dataset: MinariDataset) -> TransitionArrays:
         """Read and check every transition of ``dataset`` (its values, its actions against the bounds)."""
         transitions = load_transitions(dataset)
-        check_action_bounds(transitions, self.action_space, dataset.id, clip=self.clip_actions)  # type: ignore[arg-type]
+        check_action_bounds(transitions, self.action_space, dataset.id, clip=self.clip_actions)
         return transitions
 
     def _fill_buffer(
@@ -271,10 +277,11 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
                 obs_std = transitions.observations.std(axis=0, dtype=np.float64) + OBS_STD_EPS
             else:
                 obs_mean, obs_std = obs_stats
+            self.obs_normalizer.set_statistics(obs_mean, obs_std)
         buffer = OfflineReplayBuffer(
             transitions,
-            self.observation_space,  # type: ignore[arg-type]
-            self.action_space,  # type: ignore[arg-type]
+            self.observation_space,
+            self.action_space,
             device=self.device,
             obs_mean=obs_mean,
             obs_std=obs_std,
@@ -283,34 +290,11 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
             seed=self.seed,
             returns_to_go_gamma=self._returns_to_go_gamma(),
         )
-        if obs_mean is not None:
-            self.policy.obs_normalizer.set_statistics(obs_mean, obs_std)
         self.replay_buffer = buffer
 
     def _returns_to_go_gamma(self) -> float | None:
         """The discount of the returns-to-go the buffer keeps for the algorithm (``None``: it needs none)."""
         return None
-
-    #: constructor parameters that are no settings to re-check on load
-    _NOT_CHECKED_ON_LOAD = frozenset(("self", "policy", "env", "dataset", "download", "device", "_init_setup_model"))
-
-    def _check_loaded_settings(self, skip: set[str]) -> None:
-        """Run the constructor's checks again on the settings a zip gave (``load()`` sets them without them):
-        an unmodified save passes; an edited value (``cql_alpha=-50``, ``gamma=7``) is refused as the
-        constructor refuses it.
-
-        :param skip: settings the caller replaced (``custom_objects``: rl_zoo3's ``enjoy`` gives
-            ``learning_rate=0.0``), which are not the file's"""
-        names: set[str] = set()
-        for klass in type(self).__mro__:
-            if issubclass(klass, OfflineAlgorithm):
-                names.update(inspect.signature(klass.__init__).parameters)
-        settings = {
-            name: getattr(self, name)
-            for name in sorted(names - self._NOT_CHECKED_ON_LOAD - skip)
-            if name not in ("args", "kwargs") and hasattr(self, name)
-        }
-        type(self).check_settings(self.policy_class, **settings)
 
     @classmethod
     def check_settings(cls, policy: str | type[BasePolicy] = "MlpPolicy", **settings: Any) -> None:
@@ -334,7 +318,7 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
         dataset_env_spec(resolved)  # a stored env that differs from the registry's is refused first
         check_spaces(resolved, self.observation_space, self.action_space)
         transitions = self._read_transitions(resolved)
-        normalizer = self.policy.obs_normalizer
+        normalizer = self.obs_normalizer
         stats = (normalizer.mean.cpu().numpy().copy(), normalizer.std.cpu().numpy().copy())
         self._fill_buffer(transitions, stats if self.normalize_observations else None)
         self._adopt_dataset(resolved)
@@ -345,18 +329,6 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
         self.dataset, self.dataset_id = dataset, dataset.id
         self.ref_scores, self.ref_scores_source = reference_scores_and_source(dataset)
         self.eval_env_id = dataset_env_id(dataset)
-
-    def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "dataset",
-            "_metric_sums",
-            "_metric_counts",
-            "finite_checks",
-            "online_buffer",
-            "_phase",
-            "_finetune_source",
-        ]
 
     # ------------------------------------------------------------------ the offline loop
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
@@ -505,67 +477,3 @@ class OfflineAlgorithm(FinetuningMixin, OffPolicyAlgorithm):
         unit = "env steps" if self.phase == "finetune" else "gradient steps"
         self.logger.record("time/timestep_unit", unit, exclude="tensorboard")
         super().dump_logs()
-
-    # ------------------------------------------------------------------ saving
-    def save(
-        self,
-        path: str | pathlib.Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None = None,
-        include: Iterable[str] | None = None,
-    ) -> None:
-        """Save the model as SB3 does, atomically: an interrupted save leaves an existing file intact.
-
-        The zip is written by :func:`~sb3_bcql.common.save_util.atomic_write`: to a temporary file beside the
-        target, then renamed over it, with the mode an ordinary write would give it; a symbolic link writes
-        the file it points to (except another user's link in a shared sticky folder), and the temporary files
-        of killed saves are cleaned, so that saves from several machines can share a folder.
-        """
-        if not isinstance(path, (str, os.PathLike)):
-            super().save(path, exclude=exclude, include=include)
-            return
-        self.rng_state = th.get_rng_state()
-        if isinstance(self.replay_buffer, OfflineReplayBuffer) and self.replay_buffer.generator.device.type == "cpu":
-            self.sampler_rng_state = self.replay_buffer.generator.get_state()
-        final = pathlib.Path(path)
-        if final.suffix == "":
-            final = final.with_suffix(".zip")
-        with atomic_write(final) as file:
-            super().save(file, exclude=exclude, include=include)  # type: ignore[arg-type]
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfOfflineAlgorithm],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        dataset: DatasetLike | None = None,
-        download: bool = False,
-        **kwargs: Any,
-    ) -> SelfOfflineAlgorithm:
-        """Load a saved model (SB3's ``load``); no dataset is needed to ``predict()``.
-
-        :param dataset: attach this dataset, to continue training with ``learn()``
-        :param download: fetch a missing ``dataset`` id from the Minari hub
-
-        Other parameters: see SB3's ``BaseAlgorithm.load``. A file that holds another algorithm's model (a
-        SAC's, a BCQL's given to ``CQL.load``) is refused with
-        :class:`~sb3_bcql.common.loading.ModelFileError` before anything is loaded. A model zip holds
-        pickled objects: load only files from a trusted source.
-        """
-        if isinstance(path, (str, os.PathLike)):
-            file = pathlib.Path(path)
-            if not file.is_file() and not (file.suffix != ".zip" and file.with_name(file.name + ".zip").is_file()):
-                tried = str(file) if file.suffix == ".zip" else f"{file} nor {file}.zip"
-                raise FileNotFoundError(f"No saved model at {tried}: give the path `model.save()` wrote.")
-        check_saved_algorithm(cls, path, OfflineAlgorithm)
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        model._check_loaded_settings(skip=set(custom_objects or ()))
-        if model.ref_scores is not None:  # SB3's JSON gives the saved tuple back as a list; a tampered file is refused
-            model.ref_scores = check_reference_returns(model.ref_scores, f"The ref_scores saved in {path}")
-        model._restore_rng_on_learn = True
-        if dataset is not None:
-            model.set_dataset(dataset, download=download)
-        return model

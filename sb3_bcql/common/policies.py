@@ -44,8 +44,8 @@ class NormalizedObservationMixin:
     def _build_normalizer(self, observation_space: spaces.Box) -> None:
         self.obs_normalizer = ObservationNormalizer(observation_space)
 
-    def obs_to_tensor(self, observation):  # type: ignore[no-untyped-def]
-        obs_tensor, vectorized_env = super().obs_to_tensor(observation)  # type: ignore[misc]
+    def obs_to_tensor(self, observation):
+        obs_tensor, vectorized_env = super().obs_to_tensor(observation)
         return self.obs_normalizer(obs_tensor), vectorized_env
 
     def normalize_observations(self, observation: np.ndarray | th.Tensor) -> th.Tensor:

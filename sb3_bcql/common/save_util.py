@@ -44,7 +44,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO[Any]]
     fd, tmp_name = tempfile.mkstemp(prefix=temporary_prefix(final), suffix=".tmp", dir=final.parent)
     os.close(fd)
     try:
-        with open(tmp_name, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as file:
+        with open(tmp_name, mode, encoding=None if "b" in mode else "utf-8") as file:
             yield file
         os.chmod(tmp_name, file_mode)
         os.replace(tmp_name, final)
@@ -117,7 +117,7 @@ def remove_stale_temporary_files(final: pathlib.Path, now: float | None = None) 
     ``model[1].zip`` is handled like any other name."""
     now = time.time() if now is None else now
     start, tag = f".{final.name}.", machine_tag()
-    removed = []
+    removed: list[pathlib.Path] = []
     try:
         names = os.listdir(final.parent)
     except FileNotFoundError:

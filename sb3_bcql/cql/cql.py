@@ -7,9 +7,9 @@ import math
 import operator
 from typing import Any, ClassVar, TypeVar
 
-import numpy as np
 import torch as th
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import (
     GymEnv,
     Schedule,
@@ -285,7 +285,7 @@ class CQL(OfflineAlgorithm):
         )
 
         if self.target_entropy == "auto":
-            self.target_entropy = float(-np.prod(self.action_space.shape).astype(np.float32))  # type: ignore[union-attr]
+            self.target_entropy = -float(get_action_dim(self.action_space))
         else:
             self.target_entropy = float(self.target_entropy)
 
@@ -334,7 +334,7 @@ class CQL(OfflineAlgorithm):
         # the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
         mean, log_std = self.forwards.actor_params(th.cat([obs, next_obs]))
         # SB3 types action_dist as any of its distributions; SAC's is the squashed Gaussian
-        actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])  # type: ignore[call-arg]
+        actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean[:n_obs], log_std[:n_obs])  # type: ignore[call-arg]  # not gSDE's
         log_prob = log_prob.reshape(-1, 1)
 
         # entropy coefficient (SAC): L(alpha_ent) = -log(alpha_ent) * E[log pi(a|s) + H_target]
@@ -413,7 +413,7 @@ class CQL(OfflineAlgorithm):
         ``backup_entropy`` SAC's ``- ent_coef * log pi(a'|s')``."""
         next_obs = batch.next_observations
         # SB3 types action_dist as any of its distributions; SAC's is the squashed Gaussian
-        next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)  # type: ignore[call-arg]
+        next_actions, next_log_prob = self.actor.action_dist.log_prob_from_params(next_mean, next_log_std)  # type: ignore[call-arg]  # not gSDE's
         if self.cql_max_target_backup:
             many, many_log_prob = sample_squashed_gaussian(next_mean, next_log_std, self.cql_n_actions)
             q_next, best = self.forwards.q_values_many(next_obs, many, target=True).min(dim=0).values.max(dim=0)
@@ -516,8 +516,9 @@ class CQL(OfflineAlgorithm):
     @property
     def _alpha_now(self) -> float:
         """The alpha of the phase: ``finetune_cql_alpha`` (when given) while fine-tuning, else ``cql_alpha``."""
-        online = self.phase == "finetune" and self.finetune_cql_alpha is not None
-        return float(self.finetune_cql_alpha if online else self.cql_alpha)  # type: ignore[arg-type]
+        if self.phase == "finetune" and self.finetune_cql_alpha is not None:
+            return float(self.finetune_cql_alpha)
+        return float(self.cql_alpha)
 
     def _set_phase(self, phase: str) -> None:
         """The conservative weight's tensor follows the phase's alpha."""

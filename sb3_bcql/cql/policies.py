@@ -39,13 +39,13 @@ class CQLPolicy(NormalizedObservationMixin, SACPolicy):
     def __init__(self, *args, **kwargs):
         kwargs["optimizer_kwargs"] = fused_adam_kwargs(kwargs.get("optimizer_class"), kwargs.get("optimizer_kwargs"))
         super().__init__(*args, **kwargs)
-        self._build_normalizer(self.observation_space)  # type: ignore[arg-type]
+        self._build_normalizer(self.observation_space)
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> Actor:
         actor = super().make_actor(features_extractor)
         if type(actor.action_dist) is SquashedDiagGaussianDistribution:
             dist = actor.action_dist
-            actor.action_dist = UncheckedSquashedDiagGaussian(dist.action_dim, dist.epsilon)  # type: ignore[assignment]
+            actor.action_dist = UncheckedSquashedDiagGaussian(dist.action_dim, dist.epsilon)
         return actor
 
 
@@ -59,9 +59,7 @@ class UncheckedSquashedDiagGaussian(SquashedDiagGaussianDistribution):
     (``finite_check_freq``).
     """
 
-    def proba_distribution(  # type: ignore[override]
-        self, mean_actions: th.Tensor, log_std: th.Tensor
-    ) -> UncheckedSquashedDiagGaussian:
+    def proba_distribution(self, mean_actions: th.Tensor, log_std: th.Tensor) -> UncheckedSquashedDiagGaussian:
         action_std = th.ones_like(mean_actions) * log_std.exp()
         self.distribution = Normal(mean_actions, action_std, validate_args=False)
         return self

@@ -41,6 +41,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.sac.policies import SACPolicy
 from tqdm.auto import tqdm
 
 from sb3_bcql.common.data import check_new_dataset_id, replacing_dataset
@@ -131,7 +132,7 @@ def collect_episodes(
     return episodes
 
 
-def _episode(index: int, obs, act, rew, term, trunc) -> EpisodeBuffer:  # type: ignore[no-untyped-def]
+def _episode(index: int, obs, act, rew, term, trunc) -> EpisodeBuffer:
     return EpisodeBuffer(
         id=index,
         observations=np.asarray(obs),
@@ -268,7 +269,9 @@ class _CheckpointReturns(BaseCallback):
                 self.n_episodes,
                 seed=self.seed + self.n_calls,
             )
-            state = {k: v.detach().clone() for k, v in self.model.policy.actor.state_dict().items()}
+            policy = self.model.policy
+            assert isinstance(policy, SACPolicy), "the behaviour learner is SAC"
+            state = {k: v.detach().clone() for k, v in policy.actor.state_dict().items()}
             self.checkpoints.append((self.num_timesteps, ret, state))
             if self.report:
                 elapsed = time.perf_counter() - self._start
@@ -290,10 +293,10 @@ class _CheckpointReturns(BaseCallback):
 class BehaviorAgents:
     """What training the SAC behaviour learner gives the recipes."""
 
-    expert: BaseAlgorithm
+    expert: SAC
     random_return: float
     expert_return: float
-    medium: BaseAlgorithm | None = None
+    medium: SAC | None = None
     medium_return: float | None = None
     medium_step: int | None = None
     replay: ReplayBuffer | None = None
@@ -404,7 +407,7 @@ def load_agent(path: str | pathlib.Path) -> BaseAlgorithm:
     """Load a saved SB3 agent of any of SB3's algorithms (or of this package's)."""
     import stable_baselines3 as sb3
 
-    from sb3_bcql import CQL
+    from sb3_bcql.cql.cql import CQL
 
     return load_model(path, (SAC, sb3.TD3, sb3.DDPG, sb3.PPO, sb3.A2C, CQL))
 
@@ -477,6 +480,8 @@ def build_datasets(
     ):
         if not isinstance(space, gym.spaces.Box):
             raise ValueError(f"{env_id} has a {type(space).__name__} {name} space; the builder needs Box spaces.")
+    action_space = env.action_space
+    assert isinstance(action_space, gym.spaces.Box)
     root = pathlib.Path(minari.storage.get_dataset_path())
     existing = [ids[level] for level, folder in folders.items() if folder.exists()]
     if existing and not overwrite:
@@ -525,7 +530,7 @@ def build_datasets(
             )
             if reuse_behavior:
                 save_behavior(behavior, cache)
-    expert = behavior.expert if behavior is not None else None
+    expert: BaseAlgorithm | None = behavior.expert if behavior is not None else None
     if behavior_policy is not None:
         expert = behavior_policy if isinstance(behavior_policy, BaseAlgorithm) else load_agent(behavior_policy)
 
@@ -580,7 +585,7 @@ def build_datasets(
             eps = rollout(agent_policy(expert), n_steps, 2, "expert")
         elif level == "noisy-expert":
             assert expert is not None
-            noisy = noisy_policy(expert, env.action_space, *NOISY_EXPERT_NOISE, seed=seed + 4)
+            noisy = noisy_policy(expert, action_space, *NOISY_EXPERT_NOISE, seed=seed + 4)
             eps = rollout(noisy, n_steps, 4, "noisy expert")
         elif level == "medium":
             assert behavior is not None and behavior.medium is not None
@@ -636,7 +641,7 @@ def _warn_if_still_improving(env_id: str, behavior: BehaviorAgents) -> None:
         )
 
 
-def _create(**kwargs) -> MinariDataset:  # type: ignore[no-untyped-def]
+def _create(**kwargs) -> MinariDataset:
     return minari.create_dataset_from_buffers(author="sb3_bcql dataset builder", **kwargs)
 
 
@@ -651,7 +656,9 @@ def _renumber(episode: EpisodeBuffer, index: int) -> EpisodeBuffer:
     )
 
 
-def _description(env_id: str, level: str, n_steps: int, sac_timesteps: int, seed: int, behavior) -> str:  # type: ignore[no-untyped-def]
+def _description(
+    env_id: str, level: str, n_steps: int, sac_timesteps: int | None, seed: int, behavior: BehaviorAgents | None
+) -> str:
     text = f"D4RL-style '{level}' data on {env_id}, {n_steps} steps, seed {seed}, built by sb3_bcql."
     if level == "noisy-expert":
         noise_std, random_prob = NOISY_EXPERT_NOISE

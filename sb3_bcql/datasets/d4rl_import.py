@@ -34,7 +34,7 @@ def d4rl_episodes(data: dict[str, np.ndarray]) -> list[EpisodeBuffer]:
     timeouts = data["timeouts"].astype(bool) & ~terminals
     next_obs = data.get("next_observations")
     n = len(rewards)
-    ends = list(np.flatnonzero(terminals | timeouts))
+    ends = [int(end) for end in np.flatnonzero(terminals | timeouts)]
     if not ends or ends[-1] != n - 1:
         ends.append(n - 1)
     episodes: list[EpisodeBuffer] = []

@@ -112,7 +112,7 @@ class AdversarialObservation(gym.ObservationWrapper):
     def _seed(self, seed: int | None) -> None:
         self.attack_rng = th.Generator().manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._seed(seed)
         return super().reset(seed=seed, options=options)

@@ -72,11 +72,11 @@ class NormalizedScoreInfo(gym.Wrapper):
         self.ref_scores = (float(low), float(high))
         self._return = 0.0
 
-    def reset(self, **kwargs: Any):  # type: ignore[no-untyped-def]
+    def reset(self, **kwargs: Any):
         self._return = 0.0
         return self.env.reset(**kwargs)
 
-    def step(self, action):  # type: ignore[no-untyped-def]
+    def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._return += float(reward)
         if terminated or truncated:

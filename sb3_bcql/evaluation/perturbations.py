@@ -35,7 +35,7 @@ class _SeededWrapper(gym.Wrapper):
     def _seed_noise(self, seed: int | None) -> None:
         self.noise_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5B3, self._stream)))
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self._seed_noise(seed)
         return self.env.reset(seed=seed, options=options)
@@ -88,11 +88,11 @@ class ObservationNoise(_SeededWrapper):
         noise = self.scale * self.std * self.noise_rng.standard_normal(self.std.shape)
         return (obs + noise).astype(obs.dtype)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = super().reset(seed=seed, options=options)
         return self._noisy(obs), info
 
-    def step(self, action):  # type: ignore[no-untyped-def]
+    def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self._noisy(obs), reward, terminated, truncated, info
 
@@ -119,9 +119,9 @@ class InitialStateNoise(_SeededWrapper):
         super().__init__(env, seed)
         self.qpos_scale, self.qvel_scale = float(qpos_scale), float(qvel_scale)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):  # type: ignore[override]
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
         _, info = super().reset(seed=seed, options=options)
-        mujoco_env = self.env.unwrapped
+        mujoco_env = _mujoco(self.env, "InitialStateNoise")
         qpos = mujoco_env.data.qpos + self.qpos_scale * self.noise_rng.standard_normal(mujoco_env.model.nq)
         qvel = mujoco_env.data.qvel + self.qvel_scale * self.noise_rng.standard_normal(mujoco_env.model.nv)
         mujoco_env.set_state(qpos, qvel)
@@ -158,10 +158,10 @@ class RandomPush(_SeededWrapper):
         super().__init__(env, seed)
         self.scale, self.probability = float(scale), float(probability)
 
-    def step(self, action):  # type: ignore[no-untyped-def]
+    def step(self, action):
         pushed = bool(self.noise_rng.random() < self.probability)
         if pushed:
-            mujoco_env = self.env.unwrapped
+            mujoco_env = _mujoco(self.env, "RandomPush")
             qvel = mujoco_env.data.qvel.copy()
             qvel[self.dofs] += self.scale * self.noise_rng.standard_normal(len(self.dofs))
             mujoco_env.set_state(mujoco_env.data.qpos.copy(), qvel)
@@ -191,7 +191,7 @@ class ActuatorNoise(_SeededWrapper):
         self.scale, self.probability = float(scale), float(probability)
         self._half_range = (space.high - space.low) / 2.0
 
-    def step(self, action):  # type: ignore[no-untyped-def]
+    def step(self, action):
         space = self.env.action_space
         if self.noise_rng.random() < self.probability:
             noise = self.scale * self._half_range * self.noise_rng.standard_normal(space.shape)

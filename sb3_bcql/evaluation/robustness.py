@@ -56,7 +56,9 @@ class RobustnessResult:
             )
         scored = [result for result in self.rows.values() if result.ref_scores is not None]
         if scored:
-            low, high = scored[0].ref_scores  # type: ignore[misc]
+            ref = scored[0].ref_scores
+            assert ref is not None
+            low, high = ref
             lines += ["", f"Normalised scores: 0 = return {low:.1f}, 100 = return {high:.1f} ({scored[0].ref_source})."]
         return "\n".join(lines)
 
@@ -118,10 +120,10 @@ def evaluate_robustness(
         if perturbation is None:
             perturbed = base
         elif getattr(perturbation, "takes_model", False):  # an attack on the evaluated model (ObservationAttack)
-            perturbed = perturbation(base, model)  # type: ignore[call-arg]
+            perturbed = perturbation(base, model)  # type: ignore[call-arg]  # typed as the env-only wrappers
         else:
             perturbed = perturbation(base)
-        wrapped = Monitor(perturbed)
+        wrapped: gym.Env = Monitor(perturbed)
         wrapped.reset(seed=seed)
         try:
             result.rows[name] = evaluate_normalized(

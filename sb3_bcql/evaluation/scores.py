@@ -70,7 +70,7 @@ def make_eval_env(model: Any, seed: int | None = None) -> gym.Env:
 
 
 def _monitored(env_id: str, seed: int | None) -> gym.Env:
-    env = Monitor(gym.make(env_id))
+    env: gym.Env = Monitor(gym.make(env_id))
     if seed is not None:
         env.reset(seed=seed)
     return env
@@ -202,8 +202,8 @@ class NormalizedEvalCallback(EvalCallback):
         normalized = None if ref is None else normalized_score(rewards, ref)
         if self.log_path is not None:
             self.evaluations_timesteps.append(self.num_timesteps)
-            self.evaluations_results.append(list(episode_rewards))
-            self.evaluations_length.append(list(episode_lengths))
+            self.evaluations_results.append(rewards.tolist())
+            self.evaluations_length.append(np.asarray(episode_lengths, dtype=np.int64).tolist())
             self.evaluations_phase.append(getattr(self.model, "phase", "offline"))
             extra: dict[str, Any] = {"phases": np.asarray(self.evaluations_phase)}
             start = getattr(self.model, "finetune_start_timesteps", None)
@@ -218,7 +218,7 @@ class NormalizedEvalCallback(EvalCallback):
                 timesteps=self.evaluations_timesteps,
                 results=self.evaluations_results,
                 ep_lengths=self.evaluations_length,
-                **extra,  # type: ignore[arg-type]
+                **extra,
             )
         mean_reward, std_reward = float(np.mean(rewards)), float(np.std(rewards))
         self.last_mean_reward = mean_reward

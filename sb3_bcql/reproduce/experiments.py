@@ -23,7 +23,12 @@ import json
 import pathlib
 from typing import Any
 
+from sb3_bcql.bcql.bcql import BCQL
+from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.save_util import write_json
+from sb3_bcql.cql.cql import CQL
+from sb3_bcql.evaluation.robustness import evaluate_robustness
+from sb3_bcql.evaluation.scores import evaluate_normalized
 from sb3_bcql.reproduce.scales import Scale, dataset_id
 
 #: the seed of the shared attacker is the job's seed plus this
@@ -44,9 +49,12 @@ def model_settings(scale: Scale, env_id: str, level: str, seed: int) -> dict[str
 
 def model_score(model: Any, scale: Scale, seed: int) -> float:
     """The mean D4RL-normalised score of ``scale.episodes`` episodes, the first reset seeded with ``seed``."""
-    from sb3_bcql import evaluate_normalized
+    return _known(evaluate_normalized(model, n_eval_episodes=scale.episodes, seed=seed).mean_normalized)
 
-    return float(evaluate_normalized(model, n_eval_episodes=scale.episodes, seed=seed).mean_normalized)
+
+def _known(score: float | None) -> float:
+    assert score is not None, "the scale's datasets record their reference scores"
+    return float(score)
 
 
 def train_with_curve(model: Any, scale: Scale, steps: int, seed: int) -> Curve:
@@ -59,7 +67,7 @@ def train_with_curve(model: Any, scale: Scale, steps: int, seed: int) -> Curve:
     return curve
 
 
-def _saved_model(cls: type, path: pathlib.Path, dataset: str, train: Any) -> tuple[Any, Curve]:
+def _saved_model(cls: type[OfflineAlgorithm], path: pathlib.Path, dataset: str, train: Any) -> tuple[Any, Curve]:
     """The model saved at ``path`` (with its dataset attached) and its curve, or ``train()``'s, saved there."""
     curve_path = path.with_suffix(".curve.json")
     if path.is_file() and curve_path.is_file():
@@ -78,8 +86,6 @@ def cql_model(
     scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int, steps: int | None = None
 ) -> tuple[Any, Curve]:
     """The CQL of ``seed`` trained ``steps`` (default ``scale.steps``) gradient steps, and its curve."""
-    from sb3_bcql import CQL
-
     steps = scale.steps if steps is None else steps
     settings = model_settings(scale, env_id, level, seed)
 
@@ -104,8 +110,6 @@ def bcql_model(
     """The BCQL of ``seed`` (its reference: the CQL of ``seed`` trained ``scale.reference_steps`` steps), and its
     curve. ``boundary_weight=0`` is CQL exactly (the same seed gives the same weights), so it is that CQL;
     ``fit_only``: the generator fitted, no RL step taken, not saved (Table 2's runs)."""
-    from sb3_bcql import BCQL
-
     if boundary_weight == 0 and not fit_only:
         return cql_model(scale, results, env_id, level, seed)
     settings = model_settings(scale, env_id, level, seed)
@@ -170,12 +174,10 @@ def random_perturbations(scale: Scale, std: Any, seed: int) -> dict[str, Any]:
 
 def _scores_under(models: dict[str, Any], env_id: str, perturbations: dict, scale: Scale, seed: int) -> dict:
     """Model name → perturbation name → mean normalised score."""
-    from sb3_bcql import evaluate_robustness
-
     scores = {}
     for name, model in models.items():
         result = evaluate_robustness(model, env_id, perturbations, n_eval_episodes=scale.episodes, seed=seed)
-        scores[name] = {perturbation: float(row.mean_normalized) for perturbation, row in result.rows.items()}
+        scores[name] = {perturbation: _known(row.mean_normalized) for perturbation, row in result.rows.items()}
     return scores
 
 

@@ -45,7 +45,7 @@ def interval_estimates(scores: dict[str, np.ndarray], seed: int = 0) -> dict[str
     task (the stratified bootstrap of Agarwal et al., 2021, as their ``rliable`` library does).
     """
     rng = np.random.default_rng(seed)
-    estimates = {}
+    estimates: dict[str, dict[str, Estimate]] = {}
     for algo, matrix in scores.items():
         matrix = np.asarray(matrix, dtype=np.float64)
         n_runs, n_tasks = matrix.shape
@@ -56,10 +56,10 @@ def interval_estimates(scores: dict[str, np.ndarray], seed: int = 0) -> dict[str
             "mean": resampled.mean(axis=(1, 2)),
         }
         points = {"IQM": iqm(matrix), "mean": float(matrix.mean())}
-        estimates[algo] = {
-            name: (points[name], *map(float, np.percentile(values, [2.5, 97.5])))  # type: ignore[misc]
-            for name, values in replications.items()
-        }
+        estimates[algo] = {}
+        for name, values in replications.items():
+            low, high = np.percentile(values, [2.5, 97.5])
+            estimates[algo][name] = (points[name], float(low), float(high))
     return estimates
 
 
@@ -145,7 +145,7 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
         for algo in ("cql", "bcql")
     }
     if all(m is not None for m in matrices.values()):
-        estimates = interval_estimates({algo.upper(): m for algo, m in matrices.items()})  # type: ignore[misc]
+        estimates = interval_estimates({algo.upper(): m for algo, m in matrices.items() if m is not None})
         lines += ["", "| aggregate | CQL | BCQL |", "|---|---|---|"]
         for name in ("IQM", "mean"):
             lines.append(f"| {name} | {_interval(estimates['CQL'][name])} | {_interval(estimates['BCQL'][name])} |")
@@ -243,7 +243,7 @@ def lambda_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot
     positive = [x for x in scale.lambdas if x > 0]
     claim = "- **The boundary term helps (lambda > 0 beats lambda = 0)** (paper Table 3): "
     if 0.0 in scale.lambdas and positive and all(m is not None for m in lambda_matrices.values()):
-        estimates = interval_estimates(lambda_matrices)  # type: ignore[arg-type]
+        estimates = interval_estimates({name: m for name, m in lambda_matrices.items() if m is not None})
         lines += ["", "| aggregate | " + " | ".join(estimates) + " |", "|---|" + "---|" * len(estimates)]
         for name in ("IQM", "mean"):
             lines.append(f"| {name} | " + " | ".join(_interval(e[name]) for e in estimates.values()) + " |")

@@ -31,4 +31,5 @@ def register() -> None:
 
     ALGOS.update(cql=CQL, bcql=BCQL)
     HYPERPARAMS_SAMPLER.update(cql=sample_cql_params, bcql=sample_bcql_params)
-    HYPERPARAMS_CONVERTER.update(cql=convert_cql_params, bcql=convert_bcql_params)
+    # rl_zoo3 types its converters as one-argument functions; ours also take the entry to merge into
+    HYPERPARAMS_CONVERTER.update(cql=convert_cql_params, bcql=convert_bcql_params)  # type: ignore[arg-type]

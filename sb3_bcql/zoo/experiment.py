@@ -20,6 +20,7 @@ from __future__ import annotations
 import os
 import pathlib
 from collections import OrderedDict
+from collections.abc import Callable
 from pprint import pprint
 from typing import Any
 
@@ -31,6 +32,7 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER
 from stable_baselines3.common.callbacks import EvalCallback
 
 from sb3_bcql.common.data import check_spaces, normalized_score, resolve_dataset
+from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.reference_scores import reference_scores_and_source
 from sb3_bcql.common.validation import check_integer
 from sb3_bcql.evaluation.scores import NormalizedEvalCallback
@@ -121,7 +123,8 @@ class OfflineExperimentManager(ExperimentManager):
         if self.storage and self.study_name and self.trial_id is not None:  # rl_zoo3 skips trial 0
             print("Loading from Optuna study...")
             params = self.load_trial(self.storage, self.study_name, self.trial_id, convert=False)
-            hyperparams.update(HYPERPARAMS_CONVERTER[self.algo](params, hyperparams))
+            convert: Callable[..., dict[str, Any]] = HYPERPARAMS_CONVERTER[self.algo]  # ours: (params, base)
+            hyperparams.update(convert(params, hyperparams))
         if self.custom_hyperparams is not None:
             hyperparams.update(self.custom_hyperparams)
         if self.env_kwargs and "env_kwargs" in hyperparams:
@@ -147,7 +150,7 @@ class OfflineExperimentManager(ExperimentManager):
             env.close()
         self.ref_scores, self.ref_scores_source = reference_scores_and_source(dataset)
 
-    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):  # type: ignore[no-untyped-def]
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):
         """rl_zoo3's, with the strings it would ``eval`` (``policy_kwargs``, ...) evaluated first with
         :func:`~sb3_bcql.zoo.safe_config.evaluate`: literals and torch classes only, no code run; the names of
         classes checked (:func:`~sb3_bcql.zoo.safe_config.check_named_classes`); and the
@@ -171,6 +174,7 @@ class OfflineExperimentManager(ExperimentManager):
         from rl_zoo3.utils import ALGOS
 
         model_class = ALGOS[self.algo]
+        assert issubclass(model_class, OfflineAlgorithm), "the offline zoo registers only offline algorithms"
         settings = {name: value for name, value in hyperparams.items() if name not in ("policy", "dataset")}
         try:
             model_class.check_settings(hyperparams.get("policy", "MlpPolicy"), **settings)
@@ -225,7 +229,7 @@ class OfflineExperimentManager(ExperimentManager):
     def objective(self, trial: optuna.Trial) -> float:
         """rl_zoo3's objective, with the normalised score as the value (the order of trials is unchanged)."""
         proxy = _NormalizedTrial(trial, self.ref_scores, self._hyperparams, set(self.custom_hyperparams or {}))
-        mean_return = super().objective(proxy)  # type: ignore[arg-type]
+        mean_return = super().objective(proxy)  # type: ignore[arg-type]  # a Trial's stand-in, rl_zoo3 reads it so
         value = proxy.normalize(mean_return)
         trial.set_user_attr("mean_return", float(mean_return))
         return value if np.isfinite(value) else float("-inf")

@@ -27,7 +27,7 @@ def _base_kwargs(base: dict[str, Any] | None, name: str) -> dict[str, Any]:
 
 def convert_cql_params(params: dict[str, Any], base: dict[str, Any] | None = None) -> dict[str, Any]:
     """Sampled (or stored) trial params → CQL kwargs; ``base``: the entry's hyperparameters, to merge into."""
-    kwargs = {
+    kwargs: dict[str, Any] = {
         key: params[key]
         for key in ("learning_rate", "actor_learning_rate", "cql_alpha", "batch_size", "gamma")
         if key in params
@@ -72,7 +72,7 @@ BCQL_SPACE = {
 
 def _suggest(trial: optuna.Trial, space: dict[str, tuple[str, Callable[[optuna.Trial], Any]]]) -> None:
     """Suggest every parameter of ``space`` but those whose model argument the user fixed (``-params``)."""
-    fixed = getattr(trial, "fixed_hyperparams", set())
+    fixed: set[str] = getattr(trial, "fixed_hyperparams", set())
     for argument, suggest in space.values():
         if argument not in fixed:
             suggest(trial)

@@ -72,7 +72,7 @@ def _ordered_dict(loader: ZooLoader, node: yaml.Node) -> collections.OrderedDict
 
 
 def _tuple(loader: ZooLoader, node: yaml.Node) -> tuple:
-    return tuple(loader.construct_sequence(node, deep=True))  # type: ignore[arg-type]
+    return tuple(loader.construct_sequence(node, deep=True))
 
 
 def _refuse(loader: ZooLoader, suffix: str, node: yaml.Node) -> Any:
@@ -139,7 +139,7 @@ def _value(node: ast.AST, text: str) -> Any:
     if isinstance(node, ast.Tuple):
         return tuple(_value(item, text) for item in node.elts)
     if isinstance(node, ast.Dict) and None not in node.keys:
-        return {_value(key, text): _value(value, text) for key, value in zip(node.keys, node.values)}  # type: ignore[arg-type]
+        return {_value(key, text): _value(value, text) for key, value in zip(node.keys, node.values) if key is not None}
     if isinstance(node, (ast.Name, ast.Attribute)):
         name = _dotted(node)
         if name in NAMED_CLASSES:
@@ -147,7 +147,7 @@ def _value(node: ast.AST, text: str) -> Any:
     if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in CALLABLES:
         if not any(isinstance(arg, ast.Starred) for arg in node.args) and all(k.arg for k in node.keywords):
             args = [_value(arg, text) for arg in node.args]
-            kwargs = {k.arg: _value(k.value, text) for k in node.keywords}
+            kwargs = {k.arg: _value(k.value, text) for k in node.keywords if k.arg is not None}
             return CALLABLES[node.func.id](*args, **kwargs)
     segment = ast.get_source_segment(text, node) or ast.dump(node)
     raise UnsafeConfigError(
@@ -298,7 +298,7 @@ class SafeStoreDict(argparse.Action):
         self._nargs = nargs
         super().__init__(option_strings, dest, nargs=nargs, **kwargs)
 
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option_string=None):  # type: ignore[no-untyped-def]
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option_string=None):
         parsed = {}
         for argument in values:
             key, _, value = argument.partition(":")
@@ -342,7 +342,7 @@ def harden_rl_zoo3(trust: bool = False) -> None:
 
     safe_yaml = _SafeYaml(trust)
     for module in (rl_zoo3.utils, rl_zoo3.enjoy):
-        module.yaml = safe_yaml  # type: ignore[attr-defined]
+        module.yaml = safe_yaml  # type: ignore[attr-defined]  # rl_zoo3's module attribute, replaced
     for module in (rl_zoo3.train, rl_zoo3.enjoy, rl_zoo3.utils):
         if hasattr(module, "StoreDict"):
-            module.StoreDict = SafeStoreDict  # type: ignore[attr-defined]
+            module.StoreDict = SafeStoreDict  # type: ignore[attr-defined]  # rl_zoo3's module attribute, replaced
