@@ -147,9 +147,9 @@ def run_experiment(name: str, scale: Any, intro: list[str]) -> pathlib.Path:
     return path
 
 
-#: the tasks of the two-task benchmarks (fine-tuning, attacks): env id → (dataset steps, SAC steps of the
-#: behaviour learner) of its locally built data
-TASK_DATA = {"InvertedPendulum-v5": (10_000, 10_000), "Hopper-v5": (20_000, 20_000)}
+#: the tasks of the two-task benchmarks (fine-tuning, attacks, off-policy evaluation): env id → (dataset steps,
+#: SAC steps of the behaviour learner) of its locally built data
+TASK_DATA = {"InvertedPendulum-v5": (10_000, 10_000), "Hopper-v5": (20_000, 20_000), "Pendulum-v1": (20_000, 10_000)}
 DEFAULT_TASKS = ["InvertedPendulum-v5:medium", "Hopper-v5:medium"]
 
 

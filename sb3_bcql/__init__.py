@@ -14,6 +14,7 @@ from sb3_bcql.evaluation import (
     plot_attack_sweep,
     plot_robustness,
 )
+from sb3_bcql.evaluation.ope import FQE, OPECallback, select_policy
 
 __version__ = "0.1.0"
 
@@ -23,8 +24,10 @@ __all__ = [
     "GaussianNoiseGenerator",
     "CQL",
     "DatasetError",
+    "FQE",
     "NonFiniteLossError",
     "NormalizedEvalCallback",
+    "OPECallback",
     "OfflineAlgorithm",
     "RobustnessResult",
     "evaluate_dataset",
@@ -33,4 +36,5 @@ __all__ = [
     "plot_attack_sweep",
     "plot_robustness",
     "resolve_dataset",
+    "select_policy",
 ]

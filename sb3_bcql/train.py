@@ -9,6 +9,11 @@ Every rl_zoo3 flag works as in rl_zoo3 (``--algo``, ``--env``, ``-conf``, ``-n``
                          env_wrapper, vec_env_wrapper, replay_buffer_class); without it, only classes of
                          gymnasium, stable_baselines3, sb3_contrib, rl_zoo3 and sb3_bcql are. Importing a
                          module can run any code: use it only for configs you wrote
+  --objective {score,ope}
+                         what -optimize maximises: ``score`` (default), the normalised score of
+                         evaluation episodes in the env; ``ope``, the value fitted Q evaluation estimates
+                         from the dataset alone (no env is stepped: for tasks without a simulator)
+  --ope-steps N          FQE gradient steps per evaluation with ``--objective ope`` (default 5000)
 
 Without ``-conf``, the hyperparameters are read from ``zoo_hyperparams/<algo>.yml``.
 
@@ -21,28 +26,34 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from sb3_bcql.common.data import DatasetError
-from sb3_bcql.zoo import ZooConfigError, register
+from sb3_bcql.zoo import OBJECTIVES, ZooConfigError, register
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, harden_rl_zoo3
 
 
-def _split_argv(argv: list[str]) -> tuple[str | None, bool, list[str]]:
-    """Take ``--dataset`` and ``--trust-config`` out of the command line; the rest is rl_zoo3's."""
-    parser = argparse.ArgumentParser(add_help=False)
+def _split_argv(argv: list[str]) -> tuple[dict[str, Any], list[str]]:
+    """Take this package's flags out of the command line (as the manager's keyword arguments); the rest is
+    rl_zoo3's."""
+    parser = argparse.ArgumentParser(prog="sb3-bcql-train", add_help=False)
     parser.add_argument("--dataset", default=None)
     parser.add_argument("--trust-config", action="store_true")
+    parser.add_argument("--objective", choices=OBJECTIVES, default="score")
+    parser.add_argument("--ope-steps", type=int, default=5000)
     known, rest = parser.parse_known_args(argv)
-    return known.dataset, known.trust_config, rest
+    if known.ope_steps < 1:
+        parser.error(f"--ope-steps must be a positive number of FQE gradient steps, not {known.ope_steps}")
+    return vars(known), rest
 
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if "-h" in argv or "--help" in argv:
         print(__doc__)
-    dataset, trust_config, rest = _split_argv(argv)
+    options, rest = _split_argv(argv)
     register()
-    harden_rl_zoo3(trust_config)  # -params parsed, and YAML read, without running code
+    harden_rl_zoo3(options["trust_config"])  # -params parsed, and YAML read, without running code
     import rl_zoo3.train
 
     from sb3_bcql.zoo.experiment import OfflineExperimentManager
@@ -50,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
     managers = []
 
     def manager(*args, **kwargs):
-        managers.append(OfflineExperimentManager(*args, dataset=dataset, trust_config=trust_config, **kwargs))
+        managers.append(OfflineExperimentManager(*args, **options, **kwargs))
         return managers[-1]
 
     # rl_zoo3's train() builds its ExperimentManager by name: give it the offline one

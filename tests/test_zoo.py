@@ -179,6 +179,30 @@ def test_learning_curves(trained_run, tmp_path):
     np.testing.assert_allclose(processed["Pendulum-v1"]["CQL-logs"]["mean"], curve.scores.mean(axis=0))
 
 
+# ---------------------------------------------------------------- -optimize without an env: the FQE objective
+def test_optimize_with_the_ope_objective_needs_no_env_episodes(pendulum_random, tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    run_cli(
+        "sb3_bcql.train",
+        *("--algo", "cql", "--env", "Pendulum-v1", "--dataset", "random", "-conf", CONF["cql"]),
+        *("-n", "40", "-optimize", "--n-trials", "2", "--n-evaluations", "2", "--storage", storage),
+        *("--study-name", "ope", "--sampler", "random", "--pruner", "none", "--no-optim-plots", "--seed", "0"),
+        *("--objective", "ope", "--ope-steps", "30"),
+        *("-params", "batch_size:64", "policy_kwargs:dict(net_arch=[32])"),
+        *TINY,
+        cwd=tmp_path,
+    )
+    trials = optuna.load_study(study_name="ope", storage=storage).trials
+    assert [t.state for t in trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    for trial in trials:  # FQE's value (Pendulum's rewards are negative), not a score of env episodes
+        assert trial.value < 0 and "mean_return" not in trial.user_attrs
+        assert trial.user_attrs["fqe_initial_value_std"] > 0
+        assert sorted(trial.intermediate_values) == [1, 2]  # one report per evaluation
+    result = run_cli("sb3_bcql.train", "--algo", "cql", "--env", "Pendulum-v1", "--objective", "x", cwd=tmp_path,
+                     check=False)  # fmt: skip
+    assert result.returncode != 0 and "invalid choice: 'x'" in result.stderr
+
+
 # ---------------------------------------------------------------- -optimize with a storage
 def test_optimize_with_storage_then_train_from_a_trial(pendulum_random, tmp_path):
     storage = f"sqlite:///{tmp_path / 'study.db'}"

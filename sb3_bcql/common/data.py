@@ -280,12 +280,12 @@ def make_dataset_env(dataset: MinariDataset, **env_kwargs: Any) -> gym.Env:
     return gym.make(spec.id, max_episode_steps=limit, **env_kwargs)
 
 
-def box_mismatch(mine: gym.Space, theirs: gym.Space) -> str | None:
+def box_mismatch(mine: spaces.Box, theirs: gym.Space) -> str | None:
     """How the Box space ``theirs`` differs from ``mine``: ``"shape"`` (also where it is no Box), ``"bounds"``,
     or ``None`` where they match (bounds compared with ``np.allclose``)."""
     if not isinstance(theirs, spaces.Box) or mine.shape != theirs.shape:
         return "shape"
-    if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):  # type: ignore[attr-defined]
+    if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):
         return "bounds"
     return None
 
@@ -452,3 +452,28 @@ def normalized_score(returns: np.ndarray | float, ref_scores: tuple[float, float
     """D4RL's normalised score, ``100 * (R - R_random) / (R_expert - R_random)``."""
     low, high = ref_scores
     return 100.0 * (np.asarray(returns, dtype=np.float64) - low) / (high - low)
+
+
+def select_episodes(transitions: TransitionArrays, episodes: np.ndarray) -> TransitionArrays:
+    """The transitions of the episodes numbered ``episodes`` (positions in ``transitions.episode_starts``, at
+    least one), in that order, as new arrays (``transitions`` is left as it is)."""
+    episodes = np.asarray(episodes, dtype=np.int64)
+    if episodes.size == 0:
+        raise ValueError("select_episodes needs at least one episode.")
+    starts = transitions.episode_starts
+    ends = np.append(starts[1:], transitions.n_steps)
+    lengths = ends[episodes] - starts[episodes]
+    steps = np.concatenate([np.arange(starts[e], ends[e]) for e in episodes])
+    first_rows = transitions.obs_index[starts[episodes]].astype(np.int64)
+    rows = np.concatenate([np.arange(r, r + n + 1) for r, n in zip(first_rows, lengths)])
+    new_first_rows = np.cumsum(lengths + 1) - (lengths + 1)
+    obs_index = np.concatenate([np.arange(r, r + n) for r, n in zip(new_first_rows, lengths)])
+    return TransitionArrays(
+        observations=transitions.observations[rows],
+        obs_index=obs_index.astype(transitions.obs_index.dtype),
+        actions=transitions.actions[steps],
+        rewards=transitions.rewards[steps],
+        terminations=transitions.terminations[steps],
+        truncations=transitions.truncations[steps],
+        episode_starts=np.cumsum(lengths) - lengths,
+    )

@@ -80,6 +80,12 @@ def marked_class(cls: type) -> type:
     return next((base for base in cls.__mro__ if _declared_marker(base) is not None), cls)
 
 
+def marked_algorithms(family: type[BaseAlgorithm]) -> list[type[BaseAlgorithm]]:
+    """``family`` and its subclasses (those imported so far) that declare a ``_file_marker``: the algorithms
+    whose files :func:`saved_algorithm` tells apart."""
+    return [cls for cls in [family, *_subclasses(family)] if _declared_marker(cls) is not None]
+
+
 def saved_algorithm(data: dict[str, Any], family: type[BaseAlgorithm]) -> str | None:
     """The name of the algorithm whose saved ``data`` this is, or ``None`` where it cannot be told.
 

@@ -13,6 +13,8 @@ __all__ = ["ZooConfigError", "entry_key", "load_table", "register", "select_entr
 
 #: the names the offline algorithms take in rl_zoo3
 ZOO_NAMES = ("cql", "bcql")
+#: what ``-optimize`` maximises: the normalised score of evaluation episodes, or FQE's estimate from the data
+OBJECTIVES = ("score", "ope")
 
 
 def register() -> None:

@@ -34,8 +34,10 @@ from stable_baselines3.common.callbacks import EvalCallback
 from sb3_bcql.common.data import check_spaces, normalized_score, resolve_dataset
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.reference_scores import reference_scores_and_source
-from sb3_bcql.common.validation import check_integer
+from sb3_bcql.common.validation import check_choice, check_integer
+from sb3_bcql.evaluation.ope.selection import OPECallback
 from sb3_bcql.evaluation.scores import NormalizedEvalCallback
+from sb3_bcql.zoo import OBJECTIVES
 from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
 from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, check_named_classes, evaluate_strings
 
@@ -88,6 +90,22 @@ class _NormalizedTrial:
         return getattr(self._trial, name)
 
 
+class _PruningOPECallback(OPECallback):
+    """:class:`OPECallback` that reports each estimate to an Optuna trial and stops the trial its pruner prunes."""
+
+    def __init__(self, trial: optuna.Trial, eval_freq: int, n_steps: int, fqe_kwargs: dict[str, Any]):
+        super().__init__(eval_freq=eval_freq, n_steps=n_steps, fqe_kwargs=fqe_kwargs)
+        self.trial, self.is_pruned = trial, False
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.eval_freq != 0:
+            return True
+        estimate = self.evaluate()
+        self.trial.report(estimate.initial_value, len(self.evaluations))
+        self.is_pruned = self.trial.should_prune()
+        return not self.is_pruned
+
+
 def log_interval_kwargs(log_interval: int) -> dict[str, Any]:
     """``learn()``'s keyword for rl_zoo3's ``--log-interval``, as rl_zoo3 maps it: -1 (its default) the
     algorithm's default, below -1 no logging (``None``), a positive value itself (0, which rl_zoo3 passes on and
@@ -101,14 +119,29 @@ class OfflineExperimentManager(ExperimentManager):
     """rl_zoo3's experiment manager for the offline algorithms (``cql``, ``bcql``).
 
     Takes rl_zoo3's arguments, plus ``dataset``: the ``--dataset`` choice (a task name such as
-    ``medium-replay``, a dataset id, or ``None`` for the env's default entry), and ``trust_config``: accept any
-    importable class in the keys that name classes (``--trust-config``), not only the trusted packages'.
+    ``medium-replay``, a dataset id, or ``None`` for the env's default entry), ``trust_config``: accept any
+    importable class in the keys that name classes (``--trust-config``), not only the trusted packages', and
+    for ``-optimize``: ``objective``, ``"score"`` (the normalised score of evaluation episodes in the env) or
+    ``"ope"`` (the FQE-estimated value of the trained policy from the dataset alone: no env is stepped), with
+    ``ope_steps`` FQE gradient steps per evaluation.
     """
 
-    def __init__(self, *args: Any, dataset: str | None = None, trust_config: bool = False, **kwargs: Any):
+    def __init__(
+        self,
+        *args: Any,
+        dataset: str | None = None,
+        trust_config: bool = False,
+        objective: str = "score",
+        ope_steps: int = 5000,
+        **kwargs: Any,
+    ):
+        check_choice("objective", objective, OBJECTIVES)
+        check_integer("ope_steps", ope_steps)
         super().__init__(*args, **kwargs)
         self.dataset_choice = dataset
         self.trust_config = trust_config
+        self.objective_kind = objective
+        self.ope_steps = ope_steps
         if kwargs.get("config") is None:
             self.config = default_config(self.algo)
         self.ref_scores: tuple[float, float] | None = None
@@ -227,9 +260,45 @@ class OfflineExperimentManager(ExperimentManager):
 
     # ------------------------------------------------------------------ optimisation
     def objective(self, trial: optuna.Trial) -> float:
-        """rl_zoo3's objective, with the normalised score as the value (the order of trials is unchanged)."""
+        """rl_zoo3's objective, with the normalised score as the value (the order of trials is unchanged); with
+        ``objective="ope"``, :meth:`ope_objective`."""
+        if self.objective_kind == "ope":
+            return self.ope_objective(trial)
         proxy = _NormalizedTrial(trial, self.ref_scores, self._hyperparams, set(self.custom_hyperparams or {}))
         mean_return = super().objective(proxy)  # type: ignore[arg-type]  # a Trial's stand-in, rl_zoo3 reads it so
         value = proxy.normalize(mean_return)
         trial.set_user_attr("mean_return", float(mean_return))
         return value if np.isfinite(value) else float("-inf")
+
+    def ope_objective(self, trial: optuna.Trial) -> float:
+        """Train the trial's model offline and return FQE's estimate of its value at the data's initial states.
+
+        As rl_zoo3's objective, the model is evaluated ``n_evaluations`` times along its ``n_timesteps``; each
+        evaluation continues one FQE of the policy (:class:`~sb3_bcql.evaluation.ope.selection.OPECallback`,
+        ``ope_steps`` gradient steps, seed 0 for every trial) and reports its estimate to Optuna's pruner.
+        The value is the last estimate; its bootstrap std is kept as the trial's ``fqe_initial_value_std``.
+        """
+        from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
+        from rl_zoo3.utils import ALGOS
+
+        sampler_trial: Any = _NormalizedTrial(trial, None, self._hyperparams, set(self.custom_hyperparams or {}))
+        kwargs = self._hyperparams.copy()
+        kwargs.update(HYPERPARAMS_SAMPLER[self.algo](sampler_trial, self.n_actions, 1, {}))
+        verbose = self.verbose if self.verbose >= 2 else 0
+        model = ALGOS[self.algo](env=None, tensorboard_log=None, seed=None, verbose=verbose, device=self.device,
+                                 **kwargs)  # fmt: skip
+        assert isinstance(model, OfflineAlgorithm)
+        eval_freq = max(int(self.n_timesteps / self.n_evaluations), 1)
+        callback = _PruningOPECallback(trial, eval_freq, self.ope_steps, {"gamma": model.gamma})
+        try:
+            model.learn(self.n_timesteps, callback=callback)
+        except (AssertionError, ValueError) as error:  # as rl_zoo3: settings that diverge are pruned
+            print(error)
+            raise optuna.exceptions.TrialPruned() from error
+        if callback.is_pruned:
+            raise optuna.exceptions.TrialPruned()
+        if not callback.evaluations:
+            callback.evaluate()
+        estimate = callback.evaluations[-1][1]
+        trial.set_user_attr("fqe_initial_value_std", estimate.initial_value_std)
+        return estimate.initial_value if np.isfinite(estimate.initial_value) else float("-inf")

@@ -1,0 +1,209 @@
+"""Choosing a policy without a simulator: candidates ranked by FQE, and an FQE curve along training."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import pathlib
+import random
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+
+from sb3_bcql.common.data import DatasetError, DatasetLike
+from sb3_bcql.common.validation import check_integer
+from sb3_bcql.evaluation.ope.fqe import FQE, FQEEstimate
+
+Candidate = BaseAlgorithm | BasePolicy | str | os.PathLike
+
+
+@dataclasses.dataclass
+class RankedPolicy:
+    """One candidate of :func:`select_policy`: its name and FQE's estimate of it."""
+
+    name: str
+    estimate: FQEEstimate
+
+
+class PolicyRanking(list):
+    """The candidates of :func:`select_policy`, best estimated first (a list of :class:`RankedPolicy`)."""
+
+    @property
+    def best(self) -> str:
+        """The name of the candidate with the highest estimated initial value."""
+        return self[0].name
+
+    @property
+    def names(self) -> list[str]:
+        return [entry.name for entry in self]
+
+    def to_markdown(self) -> str:
+        """A table of the ranking: initial value with its bootstrap std, Bellman error, SoftOPC."""
+        lines = [
+            "| rank | policy | initial value | bootstrap std | Bellman error | SoftOPC |",
+            "|---|---|---|---|---|---|",
+        ]
+        for rank, entry in enumerate(self, 1):
+            est = entry.estimate
+            bellman = "n/a" if est.bellman_error is None else f"{est.bellman_error:.4g}"
+            soft_opc = "n/a" if est.soft_opc is None else f"{est.soft_opc:.4g}"
+            lines.append(
+                f"| {rank} | {entry.name} | {est.initial_value:.4g} | {est.initial_value_std:.2g} | {bellman} "
+                f"| {soft_opc} |"
+            )
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.to_markdown()
+
+
+def select_policy(
+    candidates: Mapping[str, Candidate] | Sequence[Candidate],
+    dataset: DatasetLike,
+    n_steps: int = 10_000,
+    *,
+    seed: int = 0,
+    return_threshold: float | None = None,
+    progress_bar: bool = False,
+    **fqe_kwargs: Any,
+) -> PolicyRanking:
+    """Rank policies by their FQE-estimated value on ``dataset``: one FQE each, with the same settings and seed.
+
+    Use it to pick a checkpoint (the zips of a ``CheckpointCallback``), a hyperparameter setting or an
+    algorithm with no simulator. The estimates are discounted values at the data's initial states; two
+    candidates whose values differ by less than their ``initial_value_std`` are not told apart.
+
+    :param candidates: models, policies or paths of saved models; a mapping names them, a sequence takes a
+        path's file name (without ``.zip``) or ``candidate <i>`` as the name
+    :param dataset: the dataset every FQE is fitted on
+    :param n_steps: gradient steps of each FQE
+    :param seed: the seed of every FQE (the same held-out episodes and batches for all)
+    :param return_threshold: see :meth:`FQE.estimate`
+    :param progress_bar: show each FQE's progress bar
+    :param fqe_kwargs: further settings of every :class:`~sb3_bcql.evaluation.ope.fqe.FQE`
+    :return: the candidates, best first
+    """
+    check_integer("n_steps", n_steps)
+    FQE.check_settings(**fqe_kwargs)  # a bad setting or candidate is refused before any FQE is fitted
+    named = _named(candidates)
+    ranked = PolicyRanking()
+    for name, candidate in named.items():
+        fqe = FQE(candidate, dataset, seed=seed, **fqe_kwargs)
+        fqe.learn(n_steps, progress_bar=progress_bar)
+        ranked.append(RankedPolicy(name, fqe.estimate(return_threshold)))
+        del fqe
+    ranked.sort(key=lambda entry: entry.estimate.initial_value, reverse=True)
+    return ranked
+
+
+def _named(candidates: Mapping[str, Candidate] | Sequence[Candidate]) -> dict[str, Candidate]:
+    if isinstance(candidates, Mapping):
+        named = {str(name): candidate for name, candidate in candidates.items()}
+    elif isinstance(candidates, Sequence) and not isinstance(candidates, str):
+        named = {}
+        for i, candidate in enumerate(candidates):
+            name = pathlib.Path(candidate).stem if isinstance(candidate, (str, os.PathLike)) else f"candidate {i}"
+            named[name if name not in named else f"{name} ({i})"] = candidate
+    else:
+        raise TypeError("select_policy takes a mapping of names to candidates, or a sequence of candidates.")
+    if not named:
+        raise ValueError("select_policy needs at least one candidate.")
+    for name, candidate in named.items():
+        if isinstance(candidate, (str, os.PathLike)):
+            path = pathlib.Path(candidate)
+            if not path.is_file() and not path.with_name(path.name + ".zip").is_file():
+                raise FileNotFoundError(f"Candidate {name!r}: no saved model at {path}.")
+    return named
+
+
+@contextlib.contextmanager
+def _kept_random_state() -> Iterator[None]:
+    """Run the block without changing the global RNGs (torch's, NumPy's, Python's): an FQE fitted inside a
+    training run seeds them, which would otherwise change the run."""
+    torch_state = th.get_rng_state()
+    cuda_states = th.cuda.get_rng_state_all() if th.cuda.is_initialized() else None
+    numpy_state, python_state = np.random.get_state(), random.getstate()
+    try:
+        yield
+    finally:
+        th.set_rng_state(torch_state)
+        if cuda_states is not None:
+            th.cuda.set_rng_state_all(cuda_states)
+        np.random.set_state(numpy_state)
+        random.setstate(python_state)
+
+
+class OPECallback(BaseCallback):
+    """Every ``eval_freq`` steps, fit an FQE of the policy being trained and log its estimated value.
+
+    A run without an env still gets a learning curve: ``ope/initial_value`` (with ``ope/initial_value_std``,
+    ``ope/bellman_error`` and ``ope/soft_opc``) in the model's logger, and every estimate in
+    :attr:`evaluations`. With ``warm_start`` one FQE follows the run, each evaluation continuing its fit from
+    the last one with the policy's new weights (cheaper; its estimate trails the policy a little); without, each
+    evaluation fits a fresh FQE. The FQE's seeding leaves the training run's random streams untouched.
+
+    :param eval_freq: evaluate every this many calls (gradient steps for the offline algorithms)
+    :param n_steps: FQE gradient steps per evaluation
+    :param dataset: the dataset to fit on (default: the trained model's own)
+    :param warm_start: continue one FQE across evaluations (see above)
+    :param fqe_kwargs: settings of the :class:`~sb3_bcql.evaluation.ope.fqe.FQE` (its ``seed``: default 0)
+    :param verbose: 1: print each estimate
+    """
+
+    def __init__(
+        self,
+        eval_freq: int = 10_000,
+        n_steps: int = 5_000,
+        dataset: DatasetLike | None = None,
+        warm_start: bool = True,
+        fqe_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        check_integer("eval_freq", eval_freq)
+        check_integer("n_steps", n_steps)
+        self.fqe_kwargs = {"seed": 0, **(fqe_kwargs or {})}
+        FQE.check_settings(**self.fqe_kwargs)
+        self.eval_freq, self.n_steps, self.dataset, self.warm_start = eval_freq, n_steps, dataset, warm_start
+        self.fqe: FQE | None = None
+        #: ``(num_timesteps, estimate)`` of every evaluation
+        self.evaluations: list[tuple[int, FQEEstimate]] = []
+
+    def _init_callback(self) -> None:
+        if self.dataset is None and getattr(self.model, "dataset", None) is None:
+            raise DatasetError(
+                "OPECallback fits FQE on a dataset: give `dataset=` (the trained model has none of its own)."
+            )
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.eval_freq == 0:
+            self.evaluate()
+        return True
+
+    def evaluate(self) -> FQEEstimate:
+        """Fit (or continue) the FQE of the current policy, log and keep its estimate."""
+        dataset = self.dataset if self.dataset is not None else self.model.dataset  # type: ignore[attr-defined]
+        with _kept_random_state():
+            if self.fqe is None or not self.warm_start:
+                self.fqe = FQE(self.model, dataset, **{"device": self.model.device, **self.fqe_kwargs})
+            else:
+                self.fqe.set_evaluated_policy(self.model)
+            self.fqe.learn(self.n_steps, reset_num_timesteps=False)
+            estimate = self.fqe.estimate()
+        self.evaluations.append((self.num_timesteps, estimate))
+        self.logger.record("ope/initial_value", estimate.initial_value)
+        self.logger.record("ope/initial_value_std", estimate.initial_value_std)
+        if estimate.bellman_error is not None:
+            self.logger.record("ope/bellman_error", estimate.bellman_error)
+        if estimate.soft_opc is not None:
+            self.logger.record("ope/soft_opc", estimate.soft_opc)
+        if self.verbose >= 1:
+            print(f"Step {self.num_timesteps}: FQE initial value {estimate.initial_value:.4g} +/- "
+                  f"{estimate.initial_value_std:.2g}")  # fmt: skip
+        return estimate
