@@ -14,9 +14,11 @@ from stable_baselines3.common.logger import configure
 from sb3_bcql import CQL, FQE, OPECallback, select_policy
 from sb3_bcql.common.data import DatasetError
 from sb3_bcql.datasets import build_datasets
+from sb3_bcql.evaluation.ope.fqe import FQEEstimate
+from sb3_bcql.evaluation.ope.selection import RankedPolicy, mark_diverged
 
 GAMMA = 0.9
-#: the FQE settings of these tests: on this task lr 3e-4 fits within 2% in 3000 steps (1e-4 needs about 8000)
+#: the FQE settings of these tests: on this task lr 3e-4 fits within 4% in 3000 steps (1e-4 needs more)
 FQE_SETTINGS = {"learning_rate": 3e-4, "gamma": GAMMA}
 CQL_SETTINGS = {"seed": 0, "batch_size": 64, "gamma": GAMMA, "policy_kwargs": {"net_arch": [32, 32]}}
 
@@ -63,11 +65,13 @@ def test_fqe_matches_the_closed_form_value_and_ranks_policies_by_it(lq_random):
     assert ranking.names == ["gain -0.6", "gain 0"]  # -0.48 against -1.15
     for entry in ranking:
         gain = -0.6 if entry.name == "gain -0.6" else 0.0
-        # measured: 0.4% and 1.7% off
-        assert entry.estimate.initial_value == pytest.approx(truth[gain], rel=0.05)
+        # measured: 2.6% and 3.7% off (target copied every 10 steps, clipped)
+        assert entry.estimate.initial_value == pytest.approx(truth[gain], rel=0.06)
         assert 0 < entry.estimate.initial_value_std < 0.2
         assert entry.estimate.n_held_out == 20 and entry.estimate.n_episodes == 200
         assert entry.estimate.bellman_error is not None and entry.estimate.bellman_error < 0.01
+        # rewards are <= 0 on this task: no value is above 0, and no fit here diverged
+        assert entry.estimate.value_range[1] == 0.0 and entry.estimate.in_range and entry.reliable
     assert "gain -0.6" in str(ranking) and "initial value" in str(ranking[0].estimate)
 
 
@@ -94,6 +98,20 @@ def test_fqe_values_a_later_cql_checkpoint_higher_and_the_callback_leaves_traini
     assert ranking.best == "cql_1000_steps"
     values = {entry.name: entry.estimate.initial_value for entry in ranking}
     assert values["cql_1000_steps"] > values["cql_250_steps"] + 0.2  # measured: -0.88 against -1.31
+
+
+def test_select_policy_ranks_a_diverged_fit_last():
+    def ranked(name, value, bellman, value_range=(-100.0, 100.0)):
+        return RankedPolicy(name, FQEEstimate(value, 0.1, bellman, None, None, 0.0, 10, 1, 0.99, value_range))
+
+    candidates = [ranked("a", 50.0, 1.0), ranked("b", 60.0, 1.5), ranked("diverged", 90.0, 40.0),
+                  ranked("impossible", 250.0, 1.2)]  # fmt: skip
+    with pytest.warns(UserWarning, match="diverged, impossible diverged"):
+        mark_diverged(candidates, max_bellman_ratio=10.0)
+    assert [c.reliable for c in candidates] == [True, True, False, False]
+    with pytest.warns(UserWarning, match="fit of impossible diverged"):  # a looser rule trusts the first
+        mark_diverged(candidates, max_bellman_ratio=100.0)
+    assert [c.reliable for c in candidates] == [True, True, True, False]
 
 
 def test_fqe_save_load_and_resume_are_exact(lq_random, tmp_path):
@@ -141,6 +159,8 @@ def test_fqe_refuses_bad_input_before_any_work(lq_random, pendulum_random, handm
             select_policy([tmp_path / "missing.zip"], lq_random, **setting)
         with pytest.raises(ValueError):
             OPECallback(fqe_kwargs=setting)
+    with pytest.raises(ValueError, match="max_bellman_ratio"):
+        select_policy([linear_policy(-0.6)], lq_random, max_bellman_ratio=0.5)
     with pytest.raises(FileNotFoundError, match="no saved model"):
         select_policy([tmp_path / "missing.zip"], lq_random)
     with pytest.raises(DatasetError, match="at least one episode to fit on"):

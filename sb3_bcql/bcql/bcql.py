@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import random
-from collections.abc import Iterator
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -34,23 +31,13 @@ from sb3_bcql.bcql.reference import (
 )
 from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples
 from sb3_bcql.common.data import DatasetLike
-from sb3_bcql.common.policies import NormalizedObservationMixin
+from sb3_bcql.common.policies import NormalizedObservationMixin, constructor_arguments
+from sb3_bcql.common.rng import preserved_rng
 from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
 
 SelfBCQL = TypeVar("SelfBCQL", bound="BCQL")
-
-
-@contextlib.contextmanager
-def preserved_rng() -> Iterator[None]:
-    """Run a block without moving torch's, NumPy's or Python's global RNG streams."""
-    np_state, py_state = np.random.get_state(), random.getstate()
-    devices = list(range(th.cuda.device_count())) if th.cuda.is_available() else []
-    with th.random.fork_rng(devices=devices):
-        yield
-    np.random.set_state(np_state)
-    random.setstate(py_state)
 
 
 class BCQL(CQL):
@@ -102,6 +89,8 @@ class BCQL(CQL):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
     _file_marker: ClassVar[str | None] = "boundary_weight"
+    _saved_state_dicts: ClassVar[tuple[str, ...]] = (*CQL._saved_state_dicts, "generator", "reference_network")
+    _unsaved: ClassVar[tuple[str, ...]] = (*CQL._unsaved, "reference_policy_spec")
 
     def __init__(
         self,
@@ -185,7 +174,7 @@ class BCQL(CQL):
         for parameter in policy.parameters():
             parameter.requires_grad_(False)
         self.reference_network = policy
-        self._reference_arch = (type(policy), _policy_kwargs(policy))
+        self._reference_arch = (type(policy), constructor_arguments(policy))
 
     def _setup_learn(self, *args: Any, **kwargs: Any):
         total_timesteps, callback = super()._setup_learn(*args, **kwargs)
@@ -333,20 +322,3 @@ class BCQL(CQL):
         return result
 
     # ------------------------------------------------------------------ SB3 plumbing
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "reference_policy_spec"]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts, variables = super()._get_torch_save_params()
-        state_dicts = [*state_dicts, "generator"]
-        if self.reference_network is not None:
-            state_dicts.append("reference_network")
-        return state_dicts, variables
-
-
-def _policy_kwargs(policy: BasePolicy) -> dict[str, Any]:
-    """The constructor arguments of an SB3 policy, to rebuild its architecture at load time."""
-    data = policy._get_constructor_parameters()
-    for key in ("observation_space", "action_space", "lr_schedule"):
-        data.pop(key, None)
-    return data

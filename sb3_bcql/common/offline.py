@@ -450,6 +450,19 @@ class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
                 self._metric_sums[name] = value.clone()
                 self._metric_counts[name] = 1
 
+    @staticmethod
+    def _optimize(optimizer: th.optim.Optimizer | None, loss: th.Tensor | None, **backward: Any) -> None:
+        """One optimiser step of ``loss`` (none when either is ``None``: a setting that is off)."""
+        if optimizer is None or loss is None:
+            return
+        optimizer.zero_grad()
+        loss.backward(**backward)
+        optimizer.step()
+
+    @staticmethod
+    def _present(**losses: th.Tensor | None) -> dict[str, th.Tensor]:
+        return {name: loss for name, loss in losses.items() if loss is not None}
+
     def _setup_finite_check(self, optimizers: Iterable[th.optim.Optimizer | None]) -> None:
         """Set up the finite checks of the losses that ``optimizers`` step (see ``finite_check_freq``)."""
         self.finite_checks.setup(optimizers, self.device)

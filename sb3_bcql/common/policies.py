@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
 
@@ -52,3 +55,13 @@ class NormalizedObservationMixin:
         """Raw observations → what the networks see, as a float32 tensor on the policy's device."""
         obs = th.as_tensor(observation, device=self.obs_normalizer.mean.device)
         return self.obs_normalizer(obs)
+
+
+def constructor_arguments(policy: BasePolicy) -> dict[str, Any]:
+    """What rebuilds an SB3 policy's architecture: its constructor's arguments less the spaces and the learning
+    rate schedule (which only sets up its optimiser), so ``type(policy)(obs_space, action_space, schedule,
+    **arguments)`` builds the same networks."""
+    data = policy._get_constructor_parameters()
+    for key in ("observation_space", "action_space", "lr_schedule"):
+        data.pop(key, None)
+    return data

@@ -37,6 +37,15 @@ class SavingMixin(_Host):
     """Atomic ``save`` and checked ``load`` for :class:`~sb3_bcql.common.offline.OfflineAlgorithm` (placed
     before SB3's classes in its bases)."""
 
+    #: what SB3 saves as state dicts (``_get_torch_save_params``): each attribute path that is set (not ``None``)
+    _saved_state_dicts: ClassVar[tuple[str, ...]] = ("policy",)
+    #: what SB3 saves as tensors, beside the RNG states, each that is set
+    _saved_tensors: ClassVar[tuple[str, ...]] = ()
+    #: attributes not saved in the zip's data (SB3's ``_excluded_save_params``, extended)
+    _unsaved: ClassVar[tuple[str, ...]] = (
+        "dataset", "_metric_sums", "_metric_counts", "finite_checks", "online_buffer", "_phase", "_finetune_source",
+    )  # fmt: skip
+
     #: constructor parameters that are no settings to re-check on load
     _NOT_CHECKED_ON_LOAD = frozenset(("self", "policy", "env", "dataset", "download", "device", "_init_setup_model"))
 
@@ -59,16 +68,17 @@ class SavingMixin(_Host):
         return next(klass for klass in cls.__mro__ if SavingMixin in klass.__bases__)
 
     def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "dataset",
-            "_metric_sums",
-            "_metric_counts",
-            "finite_checks",
-            "online_buffer",
-            "_phase",
-            "_finetune_source",
-        ]
+        return [*super()._excluded_save_params(), *self._unsaved]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        def is_set(path: str) -> bool:
+            value: Any = self
+            for name in path.split("."):
+                value = getattr(value, name, None)
+            return value is not None
+
+        tensors = [name for name in self._saved_tensors if is_set(name)]
+        return [name for name in self._saved_state_dicts if is_set(name)], [*self._rng_variables, *tensors]
 
     def save(
         self,

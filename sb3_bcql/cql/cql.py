@@ -27,28 +27,11 @@ from sb3_bcql.accel import apply_speed_options, make_speed_options
 from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
-from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
 from sb3_bcql.cql.forwards import NetworkForwards
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian, stepped_parameters
+from sb3_bcql.cql.settings import check_cql_settings
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
-
-
-def check_entropy_coefficient(ent_coef: Any) -> None:
-    """Refuse an ``ent_coef`` that is neither a finite number >= 0, ``"auto"`` nor ``"auto_<initial value > 0>"``."""
-    if isinstance(ent_coef, str):
-        name, _, initial = ent_coef.partition("_")
-        if name != "auto":
-            raise ValueError(f"`ent_coef` must be a number >= 0, 'auto' or 'auto_<initial value>', got {ent_coef!r}.")
-        if initial:
-            try:
-                value = float(initial)
-            except ValueError:
-                value = math.nan
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"`ent_coef={ent_coef!r}`: the initial value after 'auto_' must be a number > 0.")
-        return
-    check_number("ent_coef", ent_coef, low=0.0)
 
 
 class CQL(OfflineAlgorithm):
@@ -103,14 +86,9 @@ class CQL(OfflineAlgorithm):
         next actions instead of a single sample (the "max-backup" of the CQL code)
     :param cql_calibrated: Cal-QL (Nakamoto et al., NeurIPS 2023, https://arxiv.org/abs/2303.05479): the
         Q-values of the policy's actions that the conservative term pushes down are bounded below by the
-        behaviour policy's Monte-Carlo return-to-go of the state,
-        ``Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s))``, ``G(s_t) = sum_k gamma^k r_{t+k}`` to the end of the
-        state's episode (of the dataset, or of an online episode once it has finished; a truncated episode
-        counts its recorded steps). The uniform actions are not bounded. Offline, this keeps the learned values
-        calibrated (never below the data's returns), which Cal-QL's paper finds to avoid the early "unlearning" dip
-        of fine-tuning. ``benchmarks/bench_finetune.py`` (InvertedPendulum medium data, 5 seeds) shows no dip for
-        CQL or Cal-QL, so it does not test that claim; there Cal-QL's offline policy starts lower than CQL's and
-        ends level with it (the fine-tuning guide gives the figures)
+        behaviour policy's Monte-Carlo return-to-go of the state, ``Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s))``,
+        ``G(s_t) = sum_k gamma^k r_{t+k}`` to the end of the state's episode (a truncated one counts its recorded
+        steps); the uniform actions are not bounded. Meant to keep the values calibrated for fine-tuning
     :param finetune_cql_alpha: ``alpha`` during online fine-tuning (:meth:`finetune`); ``None`` (default) keeps
         ``cql_alpha``. Offline training always uses ``cql_alpha``
     :param backup_entropy: subtract ``ent_coef * log pi(a'|s')`` in the target (SAC's soft backup;
@@ -121,10 +99,9 @@ class CQL(OfflineAlgorithm):
     :param reward_bias: see ``reward_scale``
     :param clip_actions: clip dataset actions outside the action space's bounds into them, with a warning;
         ``False`` (default) refuses such a dataset (:func:`~sb3_bcql.common.data.check_action_bounds`)
-    :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite and
-        stop before a NaN reaches the weights (``1``: every step; ``0``: never; ``None``: every step on
-        CPU, where a check is free, and every 1000 on other devices, where a check waits for the device).
-        See :class:`~sb3_bcql.common.offline.OfflineAlgorithm`
+    :param finite_check_freq: check every ``finite_check_freq`` steps that the losses are finite, stopping
+        before a NaN reaches the weights (``0``: never; ``None``: every step on CPU, every 1000 on other devices;
+        see :class:`~sb3_bcql.common.offline.OfflineAlgorithm`)
     :param policy_kwargs: additional arguments passed to the policy on creation
         (``net_arch``, ``n_critics``, ``activation_fn``, ``optimizer_class``, ``optimizer_kwargs``, ...).
         Adam, the default, runs fused (``fused=True``) unless ``optimizer_kwargs`` say otherwise
@@ -145,6 +122,14 @@ class CQL(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
     _file_marker: ClassVar[str | None] = "cql_alpha"
+    # saved: the optimisers' states, and the learned (or fixed) temperature and multiplier (see SavingMixin)
+    _saved_state_dicts: ClassVar[tuple[str, ...]] = (
+        "policy", "actor.optimizer", "critic.optimizer", "ent_coef_optimizer", "cql_alpha_optimizer",
+    )  # fmt: skip
+    _saved_tensors: ClassVar[tuple[str, ...]] = ("log_ent_coef", "ent_coef_tensor", "log_cql_alpha")
+    _unsaved: ClassVar[tuple[str, ...]] = (
+        *OfflineAlgorithm._unsaved, "actor", "critic", "critic_target", "_cql_alpha_tensor", "forwards",
+    )  # fmt: skip
     policy: CQLPolicy
     actor: Actor
     critic: ContinuousCritic
@@ -193,29 +178,14 @@ class CQL(OfflineAlgorithm):
         compile_mode: str | None = None,
         critic_block_rows: int | None = None,
     ):
-        check_rate("actor_learning_rate", actor_learning_rate, allow_none=True)
-        check_entropy_coefficient(ent_coef)
-        check_rate("ent_coef_learning_rate", ent_coef_learning_rate, allow_none=True)
-        check_integer("target_update_interval", target_update_interval)
-        if target_entropy != "auto":
-            check_number("target_entropy", target_entropy)
-        check_number("cql_alpha", cql_alpha, low=0.0)
-        check_integer("cql_n_actions", cql_n_actions)
-        check_number("cql_temperature", cql_temperature, low=0.0, low_open=True)
-        check_flag("cql_lagrange", cql_lagrange)
-        check_number("cql_target_action_gap", cql_target_action_gap)
-        check_number("cql_clip_diff_min", cql_clip_diff_min, allow_infinite=True)
-        check_number("cql_clip_diff_max", cql_clip_diff_max, allow_infinite=True)
-        if not cql_clip_diff_min < cql_clip_diff_max:
-            raise ValueError(
-                f"cql_clip_diff_min ({cql_clip_diff_min}) must be below cql_clip_diff_max ({cql_clip_diff_max}): "
-                "the gap would be clipped to a constant and the conservative term would have no gradient."
-            )
-        check_flag("cql_max_target_backup", cql_max_target_backup)
-        check_flag("cql_calibrated", cql_calibrated)
-        if finetune_cql_alpha is not None:
-            check_number("finetune_cql_alpha", finetune_cql_alpha, low=0.0)
-        check_flag("backup_entropy", backup_entropy)
+        check_cql_settings(
+            actor_learning_rate=actor_learning_rate, ent_coef=ent_coef, ent_coef_learning_rate=ent_coef_learning_rate,
+            target_update_interval=target_update_interval, target_entropy=target_entropy, cql_alpha=cql_alpha,
+            cql_n_actions=cql_n_actions, cql_temperature=cql_temperature, cql_lagrange=cql_lagrange,
+            cql_target_action_gap=cql_target_action_gap, cql_clip_diff_min=cql_clip_diff_min,
+            cql_clip_diff_max=cql_clip_diff_max, cql_max_target_backup=cql_max_target_backup,
+            cql_calibrated=cql_calibrated, finetune_cql_alpha=finetune_cql_alpha, backup_entropy=backup_entropy,
+        )  # fmt: skip
         # how the networks run (sb3_bcql.accel), refused before any work where wrong
         self.speed_options = make_speed_options(
             use_bf16=use_bf16, compile=compile, compile_mode=compile_mode, critic_block_rows=critic_block_rows
@@ -377,19 +347,6 @@ class CQL(OfflineAlgorithm):
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
         self._accumulate(metrics)
 
-    @staticmethod
-    def _optimize(optimizer: th.optim.Optimizer | None, loss: th.Tensor | None, **backward: Any) -> None:
-        """One optimiser step of ``loss`` (none when either is ``None``: a setting that is off)."""
-        if optimizer is None or loss is None:
-            return
-        optimizer.zero_grad()
-        loss.backward(**backward)
-        optimizer.step()
-
-    @staticmethod
-    def _present(**losses: th.Tensor | None) -> dict[str, th.Tensor]:
-        return {name: loss for name, loss in losses.items() if loss is not None}
-
     def _entropy_coefficient(
         self, log_prob: th.Tensor, metrics: dict[str, th.Tensor]
     ) -> tuple[th.Tensor, th.Tensor | None]:
@@ -531,27 +488,3 @@ class CQL(OfflineAlgorithm):
     def _actor_regularizer(self, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
         """Extra term of the actor loss (none in CQL; BCQL adds the boundary entropy here)."""
         return None
-
-    # ------------------------------------------------------------------ SB3 plumbing
-    def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "actor",
-            "critic",
-            "critic_target",
-            "_cql_alpha_tensor",
-            "forwards",
-        ]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
-        saved_pytorch_variables = list(self._rng_variables)
-        if self.ent_coef_optimizer is not None:
-            state_dicts.append("ent_coef_optimizer")
-            saved_pytorch_variables.append("log_ent_coef")
-        else:
-            saved_pytorch_variables.append("ent_coef_tensor")
-        if self.cql_alpha_optimizer is not None:
-            state_dicts.append("cql_alpha_optimizer")
-            saved_pytorch_variables.append("log_cql_alpha")
-        return state_dicts, saved_pytorch_variables

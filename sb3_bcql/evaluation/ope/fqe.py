@@ -9,6 +9,7 @@ policies and their hyperparameters; Fu et al. (ICLR 2021) found it the estimator
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import pathlib
 from typing import Any, ClassVar, TypeVar
@@ -26,6 +27,7 @@ from sb3_bcql.common.buffers import OfflineSamples, scale_actions
 from sb3_bcql.common.data import DatasetError, DatasetLike, TransitionArrays, box_mismatch, select_episodes
 from sb3_bcql.common.loading import load_model, marked_algorithms
 from sb3_bcql.common.offline import OfflineAlgorithm
+from sb3_bcql.common.policies import constructor_arguments
 from sb3_bcql.common.validation import check_flag, check_integer, check_number
 from sb3_bcql.evaluation.ope.policies import FQEPolicy
 
@@ -55,6 +57,8 @@ class FQEEstimate:
     :param n_episodes: episodes whose starts were averaged
     :param n_held_out: episodes held out of the fit, on which ``bellman_error`` is measured
     :param gamma: the discount of every value above
+    :param value_range: the values a policy can have given the data's rewards, ``[min(0, r_min), max(0, r_max)] /
+        (1 - gamma)``: an estimate outside it is the fit diverging (the policy acts where the data never went)
     """
 
     initial_value: float
@@ -66,6 +70,13 @@ class FQEEstimate:
     n_episodes: int
     n_held_out: int
     gamma: float
+    value_range: tuple[float, float] = (-math.inf, math.inf)
+
+    @property
+    def in_range(self) -> bool:
+        """Whether ``initial_value`` is one a policy can have on this data (see ``value_range``)."""
+        low, high = self.value_range
+        return low <= self.initial_value <= high
 
     def __str__(self) -> str:
         bellman = "n/a (no held-out episodes)" if self.bellman_error is None else f"{self.bellman_error:.4g}"
@@ -80,6 +91,11 @@ class FQEEstimate:
                 f"  data's value    {self.data_value:.4g} (the dataset's own discounted return from its starts)",
                 f"  Bellman error   {bellman} on {self.n_held_out} held-out episodes",
                 f"  SoftOPC         {soft_opc}",
+                *(
+                    []
+                    if self.in_range
+                    else [f"  out of range: every value a policy can have on this data is in {self.value_range}"]
+                ),
             ]
         )
 
@@ -117,7 +133,11 @@ class FQE(OfflineAlgorithm):
     :param deterministic: evaluate the policy's deterministic action (its mean); ``False``: its sampled action
     :param held_out_fraction: the fraction of the dataset's episodes (chosen with ``seed``) held out of the fit,
         on which the Bellman error is measured; ``0``: fit on every episode
-    :param target_update_interval: update the target Q-network every this many gradient steps
+    :param clip_target: clip the Bellman target to the values a policy can have given the data's rewards
+        (``value_range`` of :class:`FQEEstimate`): extrapolation at actions the data never took cannot diverge
+    :param target_update_interval: update the target Q-network every this many gradient steps. Each update is
+        one more backup of the reward: ``n`` steps back it up ``n / target_update_interval`` times, and a value of
+        horizon ``1 / (1 - gamma)`` needs several horizons of backups (too few leave it under-estimated)
     :param tau: the target update's coefficient (``1``: a copy, as fitted Q iteration; below: Polyak averaging)
     :param learning_rate: learning rate of the Q-network (a constant or a schedule of the remaining progress)
     :param batch_size: minibatch size of each gradient step
@@ -140,6 +160,8 @@ class FQE(OfflineAlgorithm):
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"FQEPolicy": FQEPolicy}
     _file_marker: ClassVar[str | None] = "held_out_fraction"
+    _saved_state_dicts: ClassVar[tuple[str, ...]] = ("policy", "policy.q_net.optimizer")
+    _unsaved: ClassVar[tuple[str, ...]] = (*OfflineAlgorithm._unsaved, "_estimation_data", "_evaluated_source")
     policy: FQEPolicy
 
     def __init__(
@@ -150,7 +172,8 @@ class FQE(OfflineAlgorithm):
         env: GymEnv | str | None = None,
         deterministic: bool = True,
         held_out_fraction: float = 0.1,
-        target_update_interval: int = 100,
+        clip_target: bool = True,
+        target_update_interval: int = 10,
         tau: float = 1.0,
         learning_rate: float | Schedule = 1e-4,
         batch_size: int = 256,
@@ -169,6 +192,7 @@ class FQE(OfflineAlgorithm):
         _init_setup_model: bool = True,
     ):
         check_flag("deterministic", deterministic)
+        check_flag("clip_target", clip_target)
         check_number("held_out_fraction", held_out_fraction, low=0.0, high=1.0, high_open=True)
         check_integer("target_update_interval", target_update_interval)
         evaluated = None if isinstance(policy, type) and issubclass(policy, FQEPolicy) else _evaluated_policy(policy)
@@ -195,6 +219,8 @@ class FQE(OfflineAlgorithm):
         )
         self.deterministic = deterministic
         self.held_out_fraction = held_out_fraction
+        self.clip_target = clip_target
+        self.value_range: tuple[float, float] = (-math.inf, math.inf)
         self.target_update_interval = target_update_interval
         self._evaluated_source = evaluated
         self._estimation_data: _EstimationData | None = None
@@ -206,7 +232,7 @@ class FQE(OfflineAlgorithm):
                         f"The evaluated policy's {name} space is {theirs}, but the dataset's is {ours}: FQE values "
                         "a policy on the data of its own task. Give a policy trained on this dataset's env."
                     )
-            self.policy_kwargs.update(_constructor_arguments(evaluated))
+            self.policy_kwargs.update(evaluated_class=type(evaluated), evaluated_kwargs=_rebuild_arguments(evaluated))
         if _init_setup_model:
             self._setup_model()
 
@@ -222,12 +248,6 @@ class FQE(OfflineAlgorithm):
             self.policy.evaluated.load_state_dict(self._evaluated_source.state_dict())
             self._evaluated_source = None  # copied: the FQE does not follow later changes of the model
         self._setup_finite_check([self.policy.q_net.optimizer])
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_estimation_data", "_evaluated_source"]
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "policy.q_net.optimizer"], list(self._rng_variables)
 
     def finetune(self, *args: Any, **kwargs: Any) -> Any:
         raise TypeError("FQE evaluates a fixed policy from data; it has no online phase. Use learn() and estimate().")
@@ -261,6 +281,10 @@ class FQE(OfflineAlgorithm):
         fitted, held_out = np.sort(order[n_held_out:]), np.sort(order[:n_held_out])
         held = select_episodes(transitions, held_out) if n_held_out else None
         self._estimation_data = self._estimation_arrays(transitions, held)
+        rewards = transitions.rewards.astype(np.float64) * self.reward_scale + self.reward_bias
+        if self.gamma < 1:  # every value is a discounted sum of the data's rewards, 0 after a terminal state
+            horizon = 1.0 / (1.0 - self.gamma)
+            self.value_range = (min(0.0, rewards.min()) * horizon, max(0.0, rewards.max()) * horizon)
         return transitions if held is None else select_episodes(transitions, fitted)
 
     def _estimation_arrays(self, transitions: TransitionArrays, held: TransitionArrays | None) -> _EstimationData:
@@ -298,14 +322,14 @@ class FQE(OfflineAlgorithm):
             next_q = self.policy.q_value(batch.next_observations, next_actions, target=True)
             # the evaluated policy's Bellman target: y = r + gamma * (1 - d) * Q'(s', pi(s'))
             target = batch.rewards + (1 - batch.dones) * self.gamma * next_q
+            if self.clip_target:  # within the values a policy can have on this data
+                target = target.clamp(*self.value_range)
         # L_Q = 1/2 sum_i E[(Q_i(s, a) - y)^2], each Q-network regressed on the same target
         q_values = self.policy.q_net(batch.observations, batch.actions)
         q_loss = 0.5 * sum(F.mse_loss(q, target) for q in q_values)
         assert isinstance(q_loss, th.Tensor)
         self._check_finite(q_loss=q_loss)
-        self.policy.q_net.optimizer.zero_grad()
-        q_loss.backward()
-        self.policy.q_net.optimizer.step()
+        self._optimize(self.policy.q_net.optimizer, q_loss)
         self._n_updates += 1
         if self._n_updates % self.target_update_interval == 0:
             polyak_update(self.policy.q_net.parameters(), self.policy.q_net_target.parameters(), self.tau)
@@ -373,6 +397,7 @@ class FQE(OfflineAlgorithm):
             n_episodes=len(initial),
             n_held_out=0 if data.held_out is None else len(data.held_out.episode_starts),
             gamma=float(self.gamma),
+            value_range=self.value_range,
         )
 
     def _bellman_error(self, data: _EstimationData) -> float:
@@ -400,14 +425,10 @@ def _evaluated_policy(policy: Any) -> BasePolicy:
     return policy
 
 
-def _constructor_arguments(policy: BasePolicy) -> dict[str, Any]:
-    """What rebuilds ``policy``'s network: its class and constructor arguments (spaces apart; the learning
-    rate, which only sets up its optimiser, a constant)."""
-    kwargs = {
-        name: value
-        for name, value in policy._get_constructor_parameters().items()
-        if name not in ("observation_space", "action_space")
-    }
-    if "lr_schedule" in kwargs:
+def _rebuild_arguments(policy: BasePolicy) -> dict[str, Any]:
+    """What rebuilds ``policy`` after its spaces: its constructor's arguments, a constant learning-rate schedule
+    where it takes one (SB3's policies do; it only sets up their optimisers)."""
+    kwargs = constructor_arguments(policy)
+    if "lr_schedule" in policy._get_constructor_parameters():
         kwargs["lr_schedule"] = ConstantSchedule(0.0)
-    return {"evaluated_class": type(policy), "evaluated_kwargs": kwargs}
+    return kwargs

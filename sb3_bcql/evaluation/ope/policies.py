@@ -25,7 +25,8 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
     :param action_space: the dataset's action space
     :param lr_schedule: learning-rate schedule of the Q-networks' optimiser
     :param evaluated_class: the evaluated policy's class (an SB3 ``BasePolicy`` subclass)
-    :param evaluated_kwargs: the arguments it was built with (its ``_get_constructor_parameters()``, spaces apart)
+    :param evaluated_kwargs: the arguments it was built with (spaces apart; a learning-rate schedule, which only
+        sets up its optimiser, a constant)
     :param net_arch: hidden layers of each Q-network (default ``[256, 256]``)
     :param n_critics: number of Q-networks; the target is the mean of their target networks' values
     :param activation_fn: activation of the Q-networks

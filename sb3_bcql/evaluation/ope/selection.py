@@ -2,22 +2,21 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import os
 import pathlib
-import random
-from collections.abc import Iterator, Mapping, Sequence
+import warnings
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 
 from sb3_bcql.common.data import DatasetError, DatasetLike
-from sb3_bcql.common.validation import check_integer
+from sb3_bcql.common.rng import preserved_rng
+from sb3_bcql.common.validation import check_integer, check_number
 from sb3_bcql.evaluation.ope.fqe import FQE, FQEEstimate
 
 Candidate = BaseAlgorithm | BasePolicy | str | os.PathLike
@@ -25,10 +24,13 @@ Candidate = BaseAlgorithm | BasePolicy | str | os.PathLike
 
 @dataclasses.dataclass
 class RankedPolicy:
-    """One candidate of :func:`select_policy`: its name and FQE's estimate of it."""
+    """One candidate of :func:`select_policy`: its name, FQE's estimate of it, and whether that estimate is
+    trusted (``reliable``: in the data's value range, and a held-out Bellman error within ``max_bellman_ratio``
+    of the candidates' median)."""
 
     name: str
     estimate: FQEEstimate
+    reliable: bool = True
 
 
 class PolicyRanking(list):
@@ -46,8 +48,8 @@ class PolicyRanking(list):
     def to_markdown(self) -> str:
         """A table of the ranking: initial value with its bootstrap std, Bellman error, SoftOPC."""
         lines = [
-            "| rank | policy | initial value | bootstrap std | Bellman error | SoftOPC |",
-            "|---|---|---|---|---|---|",
+            "| rank | policy | initial value | bootstrap std | Bellman error | SoftOPC | trusted |",
+            "|---|---|---|---|---|---|---|",
         ]
         for rank, entry in enumerate(self, 1):
             est = entry.estimate
@@ -55,7 +57,7 @@ class PolicyRanking(list):
             soft_opc = "n/a" if est.soft_opc is None else f"{est.soft_opc:.4g}"
             lines.append(
                 f"| {rank} | {entry.name} | {est.initial_value:.4g} | {est.initial_value_std:.2g} | {bellman} "
-                f"| {soft_opc} |"
+                f"| {soft_opc} | {'yes' if entry.reliable else 'no'} |"
             )
         return "\n".join(lines)
 
@@ -70,6 +72,7 @@ def select_policy(
     *,
     seed: int = 0,
     return_threshold: float | None = None,
+    max_bellman_ratio: float | None = 10.0,
     progress_bar: bool = False,
     **fqe_kwargs: Any,
 ) -> PolicyRanking:
@@ -85,11 +88,17 @@ def select_policy(
     :param n_steps: gradient steps of each FQE
     :param seed: the seed of every FQE (the same held-out episodes and batches for all)
     :param return_threshold: see :meth:`FQE.estimate`
+    :param max_bellman_ratio: a candidate whose held-out Bellman error is more than this many times the
+        candidates' median, or whose value lies outside the data's value range, is not trusted: its fit diverged
+        (typically a policy that acts where the data never went) and it ranks after every trusted one, with a
+        warning. ``None``: rank by value alone
     :param progress_bar: show each FQE's progress bar
     :param fqe_kwargs: further settings of every :class:`~sb3_bcql.evaluation.ope.fqe.FQE`
     :return: the candidates, best first
     """
     check_integer("n_steps", n_steps)
+    if max_bellman_ratio is not None:
+        check_number("max_bellman_ratio", max_bellman_ratio, low=1.0)
     FQE.check_settings(**fqe_kwargs)  # a bad setting or candidate is refused before any FQE is fitted
     named = _named(candidates)
     ranked = PolicyRanking()
@@ -98,8 +107,29 @@ def select_policy(
         fqe.learn(n_steps, progress_bar=progress_bar)
         ranked.append(RankedPolicy(name, fqe.estimate(return_threshold)))
         del fqe
-    ranked.sort(key=lambda entry: entry.estimate.initial_value, reverse=True)
+    if max_bellman_ratio is not None:
+        mark_diverged(ranked, max_bellman_ratio)
+    ranked.sort(key=lambda entry: (entry.reliable, entry.estimate.initial_value), reverse=True)
     return ranked
+
+
+def mark_diverged(ranked: list[RankedPolicy], max_bellman_ratio: float) -> None:
+    """Set ``reliable`` of each candidate: its value in the data's value range, its held-out Bellman error at
+    most ``max_bellman_ratio`` times the candidates' median; warn of those that are not."""
+    errors = [entry.estimate.bellman_error for entry in ranked if entry.estimate.bellman_error is not None]
+    median = float(np.median(errors)) if errors else None
+    for entry in ranked:
+        error = entry.estimate.bellman_error
+        diverged = median is not None and error is not None and error > max_bellman_ratio * median
+        entry.reliable = entry.estimate.in_range and not diverged
+    distrusted = [entry.name for entry in ranked if not entry.reliable]
+    if distrusted:
+        warnings.warn(
+            f"FQE's fit of {', '.join(distrusted)} diverged (a held-out Bellman error over {max_bellman_ratio:g} "
+            "times the candidates' median, or a value no policy can have on this data): they rank last. Such a "
+            "policy acts where the data never went, and FQE cannot value it.",
+            stacklevel=3,
+        )
 
 
 def _named(candidates: Mapping[str, Candidate] | Sequence[Candidate]) -> dict[str, Candidate]:
@@ -120,23 +150,6 @@ def _named(candidates: Mapping[str, Candidate] | Sequence[Candidate]) -> dict[st
             if not path.is_file() and not path.with_name(path.name + ".zip").is_file():
                 raise FileNotFoundError(f"Candidate {name!r}: no saved model at {path}.")
     return named
-
-
-@contextlib.contextmanager
-def _kept_random_state() -> Iterator[None]:
-    """Run the block without changing the global RNGs (torch's, NumPy's, Python's): an FQE fitted inside a
-    training run seeds them, which would otherwise change the run."""
-    torch_state = th.get_rng_state()
-    cuda_states = th.cuda.get_rng_state_all() if th.cuda.is_initialized() else None
-    numpy_state, python_state = np.random.get_state(), random.getstate()
-    try:
-        yield
-    finally:
-        th.set_rng_state(torch_state)
-        if cuda_states is not None:
-            th.cuda.set_rng_state_all(cuda_states)
-        np.random.set_state(numpy_state)
-        random.setstate(python_state)
 
 
 class OPECallback(BaseCallback):
@@ -189,7 +202,7 @@ class OPECallback(BaseCallback):
     def evaluate(self) -> FQEEstimate:
         """Fit (or continue) the FQE of the current policy, log and keep its estimate."""
         dataset = self.dataset if self.dataset is not None else self.model.dataset  # type: ignore[attr-defined]
-        with _kept_random_state():
+        with preserved_rng():
             if self.fqe is None or not self.warm_start:
                 self.fqe = FQE(self.model, dataset, **{"device": self.model.device, **self.fqe_kwargs})
             else:

@@ -1,0 +1,275 @@
+"""Off-policy evaluation: does fitted Q evaluation rank policies as their true returns do?
+
+On each task (a locally built D4RL-style ``medium`` dataset), a set of policies of spread quality: an untrained
+CQL, CQL checkpoints along one run, BC policies of two lengths, a BCQL, and SAC checkpoints trained online. Each
+is rolled out in the env (its true discounted return with FQE's ``gamma``, rolled out long enough that the tail
+weighs less than 1e-3, and its undiscounted normalised score over the env's own episode length), and valued from
+the dataset alone three ways:
+
+- **FQE** (:class:`sb3_bcql.FQE`, one per policy, the same seed), for each setting given (learning rate and
+  target update interval: with a target copied every ``k`` steps, ``n`` steps back up the reward ``n / k`` times,
+  and a value of horizon ``1 / (1 - gamma)`` needs a few times that many);
+- **the policy's own critic**: ``min_i Q_i(s_0, pi(s_0))`` of the model's critics at the data's initial states
+  (the untrained critics of BC and of the untrained CQL included: that is what a user without FQE would have);
+- **the dataset's average discounted return** (one value for every policy: a guess of the value, no ranking).
+
+Per estimator: the Spearman rank correlation with the true discounted return and with the true score, regret@1
+(the best policy's true score minus that of the policy the estimator ranks first; beside it the expected regret
+of a uniformly random choice), and the mean absolute error of the value.
+
+Run: ``python benchmarks/bench_ope.py [--tasks InvertedPendulum-v5:medium Pendulum-v1:medium]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from common import SMALL_TASK_MODEL, WORK, run_tasks, task_dataset, write_results  # noqa: E402
+
+ESTIMATORS = ("own critic", "data's average")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=["InvertedPendulum-v5:medium", "Pendulum-v1:medium"])
+    parser.add_argument("--cql-checkpoints", type=int, nargs="+", default=[250, 1000, 3000, 6000])
+    parser.add_argument("--bc-steps", type=int, nargs="+", default=[200, 2000])
+    parser.add_argument("--bcql-steps", type=int, default=3000)
+    parser.add_argument("--sac-checkpoints", type=int, nargs="+", default=[1000, 5000])
+    parser.add_argument("--fqe-steps", type=int, default=10_000)
+    parser.add_argument(
+        "--fqe-variants", nargs="+", default=["1e-4:10:noclip", "1e-4:10"],
+        help="FQE settings to compare, each LEARNING_RATE:TARGET_UPDATE_INTERVAL[:noclip] (noclip: clip_target=False)",
+    )  # fmt: skip
+    parser.add_argument("--gamma", type=float, default=0.99)
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--tag", default="", help="suffix of the results files")
+    run_tasks(parser.parse_args(), run_task, report)
+
+
+def candidates(env_id: str, dataset: str, args: argparse.Namespace) -> dict:
+    """Name → model, of spread quality, every one seeded with 0."""
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.logger import Logger
+
+    from sb3_bcql import BCQL, CQL
+    from sb3_bcql.bcql.reference import train_bc
+
+    folder = WORK / "ope" / env_id
+    models: dict = {"CQL, untrained": CQL("MlpPolicy", None, dataset=dataset, seed=0, **SMALL_TASK_MODEL)}
+    cql = CQL("MlpPolicy", None, dataset=dataset, seed=0, **SMALL_TASK_MODEL)
+    for steps in sorted(args.cql_checkpoints):
+        cql.learn(steps - cql.num_timesteps, reset_num_timesteps=False)
+        cql.save(folder / f"cql_{steps}")
+        models[f"CQL, {steps} steps"] = CQL.load(folder / f"cql_{steps}")
+    for steps in args.bc_steps:
+        bc = CQL("MlpPolicy", None, dataset=dataset, seed=0, **SMALL_TASK_MODEL)
+        train_bc(bc.policy, bc.replay_buffer, steps, bc.batch_size, 0, Logger(None, []))
+        models[f"BC, {steps} steps"] = bc
+    bcql = BCQL("MlpPolicy", None, dataset=dataset, seed=0, reference_policy=cql, generator_steps=500,
+                **SMALL_TASK_MODEL)  # fmt: skip
+    bcql.learn(args.bcql_steps)
+    models[f"BCQL, {args.bcql_steps} steps"] = bcql
+    sac = SAC("MlpPolicy", gym.make(env_id), seed=0, learning_starts=500, device="cpu",
+              policy_kwargs=SMALL_TASK_MODEL["policy_kwargs"])  # fmt: skip
+    for steps in sorted(args.sac_checkpoints):
+        sac.learn(steps - sac.num_timesteps, reset_num_timesteps=False)
+        sac.save(folder / f"sac_{steps}")
+        models[f"SAC online, {steps} env steps"] = SAC.load(folder / f"sac_{steps}", device="cpu")
+    return models
+
+
+def rollout_truth(model, env_id: str, gamma: float, episodes: int, ref_scores) -> tuple[float, float]:
+    """``(mean discounted return, mean normalised score)`` of ``episodes`` deterministic episodes."""
+    import gymnasium as gym
+
+    from sb3_bcql.common.data import normalized_score
+
+    limit = gym.spec(env_id).max_episode_steps or 1000
+    horizon = max(limit, int(np.ceil(np.log(1e-3) / np.log(gamma))))  # gamma^horizon < 1e-3
+    env = gym.make(env_id, max_episode_steps=horizon)
+    discounted, returns = [], []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=10_000 + episode)
+        value = total = 0.0
+        for t in range(horizon):
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            value += gamma**t * float(reward)
+            total += float(reward) if t < limit else 0.0
+            if terminated or truncated:
+                break
+        discounted.append(value)
+        returns.append(total)
+    return float(np.mean(discounted)), float(np.mean(normalized_score(np.array(returns), ref_scores)))
+
+
+def own_critic_value(model, dataset) -> float:
+    """``mean_starts min_i Q_i(s_0, pi(s_0))`` of the model's own critics."""
+    import torch as th
+
+    starts = np.stack([episode.observations[0] for episode in dataset.iterate_episodes()]).astype(np.float32)
+    policy = model.policy
+    with th.no_grad():
+        obs, _ = policy.obs_to_tensor(starts)
+        actions = policy._predict(obs, deterministic=True)
+        q = th.cat(model.critic(obs, actions), dim=1).min(dim=1).values
+    return float(q.mean())
+
+
+def spearman(x, y) -> float:
+    """Spearman's rank correlation (average ranks for ties)."""
+
+    def ranks(values):
+        values = np.asarray(values, dtype=np.float64)
+        order = values.argsort()
+        rank = np.empty(len(values))
+        rank[order] = np.arange(len(values))
+        for value in np.unique(values):
+            tied = values == value
+            rank[tied] = rank[tied].mean()
+        return rank
+
+    rx, ry = ranks(x), ranks(y)
+    if rx.std() == 0 or ry.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def run_task(env_id: str, level: str, args: argparse.Namespace) -> dict:
+    import minari
+
+    from sb3_bcql import FQE
+
+    dataset_id = task_dataset(env_id, level)
+    dataset = minari.load_dataset(dataset_id)
+    start = time.perf_counter()
+    models = candidates(env_id, dataset_id, args)
+    train_seconds = time.perf_counter() - start
+    ref_scores = models["CQL, untrained"].ref_scores
+    rows = {}
+    for name, model in models.items():
+        discounted, score = rollout_truth(model, env_id, args.gamma, args.episodes, ref_scores)
+        row = {"true_discounted": discounted, "true_score": score, "own critic": own_critic_value(model, dataset)}
+        for variant in args.fqe_variants:
+            lr, interval, *clip = variant.split(":")
+            tic = time.perf_counter()
+            settings = {"learning_rate": float(lr), "target_update_interval": int(interval)}
+            fqe = FQE(model, dataset_id, seed=0, gamma=args.gamma, clip_target=clip != ["noclip"], **settings)
+            fqe.learn(args.fqe_steps)
+            estimate = fqe.estimate()
+            key = fqe_name(variant)
+            row[key] = estimate.initial_value
+            row[f"{key} std"] = estimate.initial_value_std
+            row[f"{key} bellman"] = estimate.bellman_error
+            row[f"{key} in range"] = estimate.in_range
+            row[f"{key} seconds"] = time.perf_counter() - tic
+            row["data's average"] = estimate.data_value
+        rows[name] = row
+        print(env_id, name, {k: round(v, 3) for k, v in row.items() if isinstance(v, float)}, flush=True)
+    return {"dataset": dataset_id, "rows": rows, "train_seconds": train_seconds, "ref_scores": list(ref_scores)}
+
+
+def fqe_name(variant: str) -> str:
+    lr, interval, *clip = variant.split(":")
+    return f"FQE lr {float(lr):g}, target every {int(interval)}" + (", unclipped" if clip == ["noclip"] else "")
+
+
+def trusted(rows: dict, estimator: str) -> list[str]:
+    """The candidates whose fit ``select_policy`` trusts (``mark_diverged``'s rule at its default
+    ``max_bellman_ratio``), best estimated first."""
+    from sb3_bcql.evaluation.ope.fqe import FQEEstimate
+    from sb3_bcql.evaluation.ope.selection import RankedPolicy, mark_diverged
+
+    ranked = []
+    for name, row in rows.items():
+        low, high = (-np.inf, np.inf) if row.get(f"{estimator} in range", True) else (np.inf, np.inf)
+        estimate = FQEEstimate(
+            row[estimator], 0.0, row[f"{estimator} bellman"], None, None, 0.0, 0, 0, 0.0, (low, high)
+        )
+        ranked.append(RankedPolicy(name, estimate))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mark_diverged(ranked, 10.0)
+    ranked.sort(key=lambda entry: entry.estimate.initial_value, reverse=True)
+    return [entry.name for entry in ranked if entry.reliable]
+
+
+def metrics(rows: dict, estimator: str, guarded: bool = False) -> dict:
+    """How ``estimator``'s values rank the candidates against the truth; ``guarded``: as ``select_policy`` does,
+    the diverged fits left out (the correlations over the trusted candidates, the choice among them)."""
+    names = trusted(rows, estimator) if guarded else list(rows)
+    truth = np.array([rows[n]["true_discounted"] for n in names])
+    scores = np.array([rows[n]["true_score"] for n in names])
+    values = np.array([rows[n][estimator] for n in names])
+    constant = np.ptp(values) == 0
+    chosen = int(np.argmax(values))
+    best_score = max(row["true_score"] for row in rows.values())  # over every candidate, trusted or not
+    return {
+        "spearman_discounted": float("nan") if constant else spearman(values, truth),
+        "spearman_score": float("nan") if constant else spearman(values, scores),
+        "regret": float("nan") if constant else float(best_score - scores[chosen]),
+        "chosen": None if constant else names[chosen],
+        "value_mae": float(np.mean(np.abs(values - truth))),
+    }
+
+
+def report(results: dict, args: argparse.Namespace) -> None:
+    lines = [
+        f"FQE: {args.fqe_steps} gradient steps per policy (nets 256x256, batch 256, the target network copied every "
+        f"given number of steps, 10% of the episodes held out), gamma {args.gamma}; truth: {args.episodes} "
+        "deterministic rollouts per "
+        "policy. Candidate models: nets 64x64, batch 256, seed 0.",
+        "",
+    ]
+    summary = {}
+    for task, result in results.items():
+        rows = result["rows"]
+        fqe_names = [fqe_name(variant) for variant in args.fqe_variants]
+        columns = [*fqe_names, *ESTIMATORS]
+        lines += [f"## {task} (`{result['dataset']}`)", ""]
+        lines += ["| policy | true score | true discounted return | " + " | ".join(columns) + " |"]
+        lines += ["|---|---|---|" + "---|" * len(columns)]
+        for name, row in sorted(rows.items(), key=lambda item: -item[1]["true_discounted"]):
+            cells = [f"{row[c]:.2f}" for c in columns]
+            lines.append(
+                f"| {name} | {row['true_score']:.1f} | {row['true_discounted']:.2f} | " + " | ".join(cells) + " |"
+            )
+        scores = np.array([row["true_score"] for row in rows.values()])
+        random_regret = float(np.mean(scores.max() - scores))
+        lines += [
+            "",
+            "| estimator | Spearman (discounted) | Spearman (score) | regret@1 (score) | chosen | value MAE |",
+        ]
+        lines += ["|---|---|---|---|---|---|"]
+        summary[task] = {}
+        for estimator, guarded in [*((name, False) for name in columns), *((name, True) for name in fqe_names)]:
+            m = metrics(rows, estimator, guarded)
+            label = f"{estimator}, as select_policy chooses" if guarded else estimator
+            summary[task][label] = m
+            chosen = m["chosen"] or "(no ranking: one value for all)"
+            lines.append(
+                f"| {label} | {m['spearman_discounted']:.2f} | {m['spearman_score']:.2f} | {m['regret']:.1f} | "
+                f"{chosen} | {m['value_mae']:.2f} |"
+            )
+        lines.append(f"| uniformly random choice | | | {random_regret:.1f} (expected) | | |")
+        seconds = np.mean([row[f"{fqe_names[0]} seconds"] for row in rows.values()])
+        lines += ["", f"One FQE fit: {seconds:.0f} s; training the candidates: {result['train_seconds']:.0f} s.", ""]
+    write_results(
+        "ope" + (f"_{args.tag}" if args.tag else ""),
+        "\n".join(lines),
+        {"results": results, "summary": summary, "args": vars(args)},
+    )
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
