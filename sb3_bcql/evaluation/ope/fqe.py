@@ -76,7 +76,7 @@ class FQEEstimate:
     def in_range(self) -> bool:
         """Whether ``initial_value`` is one a policy can have on this data (see ``value_range``)."""
         low, high = self.value_range
-        return low <= self.initial_value <= high
+        return bool(low <= self.initial_value <= high)
 
     def __str__(self) -> str:
         bellman = "n/a (no held-out episodes)" if self.bellman_error is None else f"{self.bellman_error:.4g}"
@@ -284,7 +284,7 @@ class FQE(OfflineAlgorithm):
         rewards = transitions.rewards.astype(np.float64) * self.reward_scale + self.reward_bias
         if self.gamma < 1:  # every value is a discounted sum of the data's rewards, 0 after a terminal state
             horizon = 1.0 / (1.0 - self.gamma)
-            self.value_range = (min(0.0, rewards.min()) * horizon, max(0.0, rewards.max()) * horizon)
+            self.value_range = (float(min(0.0, rewards.min()) * horizon), float(max(0.0, rewards.max()) * horizon))
         return transitions if held is None else select_episodes(transitions, fitted)
 
     def _estimation_arrays(self, transitions: TransitionArrays, held: TransitionArrays | None) -> _EstimationData:
