@@ -201,6 +201,7 @@ class OPECallback(BaseCallback):
 
     def evaluate(self) -> FQEEstimate:
         """Fit (or continue) the FQE of the current policy, log and keep its estimate."""
+        # BaseAlgorithm has no dataset; the trained model's own is there (_init_callback checked it)
         dataset = self.dataset if self.dataset is not None else self.model.dataset  # type: ignore[attr-defined]
         with preserved_rng():
             if self.fqe is None or not self.warm_start:
