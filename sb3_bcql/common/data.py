@@ -290,6 +290,18 @@ def box_mismatch(mine: spaces.Box, theirs: gym.Space) -> str | None:
     return None
 
 
+def mismatched_space(
+    observation_space: spaces.Box, action_space: spaces.Box, other: Any
+) -> tuple[str, spaces.Box, gym.Space] | None:
+    """The first of ``other``'s observation and action spaces that differs from these (:func:`box_mismatch`), as
+    ``(name, ours, theirs)``, or ``None`` where both match. ``other``: an env, a VecEnv or a policy."""
+    for name, ours in (("observation", observation_space), ("action", action_space)):
+        theirs = getattr(other, f"{name}_space")
+        if box_mismatch(ours, theirs) is not None:
+            return name, ours, theirs
+    return None
+
+
 def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_space: gym.Space) -> None:
     """Refuse a dataset whose spaces the model cannot use, or that differ from the env's."""
     for name, space in (

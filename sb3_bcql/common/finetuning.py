@@ -29,7 +29,7 @@ from sb3_bcql.common.buffers import (
     OnlineReplayBuffer,
     concatenate_samples,
 )
-from sb3_bcql.common.data import DatasetError, box_mismatch
+from sb3_bcql.common.data import DatasetError, mismatched_space
 from sb3_bcql.common.policies import ObservationNormalizer
 from sb3_bcql.common.validation import check_flag, check_integer, check_number
 
@@ -244,15 +244,15 @@ class FinetuningMixin(_Host):
                 "VecNormalize is not supported for fine-tuning: the model normalises observations itself, with "
                 "the statistics it was trained with (`normalize_observations`)."
             )
-        for name, ours in (("observation", self.observation_space), ("action", self.action_space)):
-            theirs = getattr(vec_env, f"{name}_space")
-            if box_mismatch(ours, theirs) is not None:
-                vec_env.close()
-                raise DatasetError(
-                    f"The env's {name} space {theirs} differs from the model's {ours} (the dataset's"
-                    f"{' ' + repr(self.dataset_id) if self.dataset_id else ''}): fine-tune on the env the data "
-                    f"was recorded on ({self.eval_env_id or 'unknown'})."
-                )
+        mismatch = mismatched_space(self.observation_space, self.action_space, vec_env)
+        if mismatch is not None:
+            name, ours, theirs = mismatch
+            vec_env.close()
+            raise DatasetError(
+                f"The env's {name} space {theirs} differs from the model's {ours} (the dataset's"
+                f"{' ' + repr(self.dataset_id) if self.dataset_id else ''}): fine-tune on the env the data "
+                f"was recorded on ({self.eval_env_id or 'unknown'})."
+            )
         self._finetune_source = env
         return vec_env
 
@@ -299,7 +299,6 @@ class FinetuningMixin(_Host):
     def _sample_batch(self, batch_size: int) -> OfflineSamples:
         """A training batch: from the dataset offline; while fine-tuning, ``offline_fraction`` of its rows from
         the dataset and the rest from the online buffer, normalised as the dataset's rows are."""
-        assert self.replay_buffer is not None or self.offline_fraction == 0, "a dataset is attached (finetune checks)"
         if self.phase == "offline":
             assert self.replay_buffer is not None
             return self.replay_buffer.sample(batch_size)
@@ -312,7 +311,8 @@ class FinetuningMixin(_Host):
             except NoClosedEpisodeError:
                 n_offline = batch_size  # no online episode has closed yet: the dataset's rows only
         parts = []
-        if n_offline > 0 and self.replay_buffer is not None:
+        if n_offline > 0:
+            assert self.replay_buffer is not None, "finetune() refuses offline_fraction > 0 without a dataset"
             parts.append(self.replay_buffer.sample(n_offline))
         if online is not None:
             parts.append(self._normalized_online(online))

@@ -24,7 +24,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import ConstantSchedule, polyak_update, update_learning_rate
 
 from sb3_bcql.common.buffers import OfflineSamples, scale_actions
-from sb3_bcql.common.data import DatasetError, DatasetLike, TransitionArrays, box_mismatch, select_episodes
+from sb3_bcql.common.data import DatasetError, DatasetLike, TransitionArrays, mismatched_space, select_episodes
 from sb3_bcql.common.loading import load_model, marked_algorithms
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.policies import constructor_arguments
@@ -225,13 +225,13 @@ class FQE(OfflineAlgorithm):
         self._evaluated_source = evaluated
         self._estimation_data: _EstimationData | None = None
         if evaluated is not None:
-            for name, ours in (("observation", self.observation_space), ("action", self.action_space)):
-                theirs = getattr(evaluated, f"{name}_space")
-                if box_mismatch(ours, theirs) is not None:
-                    raise DatasetError(
-                        f"The evaluated policy's {name} space is {theirs}, but the dataset's is {ours}: FQE values "
-                        "a policy on the data of its own task. Give a policy trained on this dataset's env."
-                    )
+            mismatch = mismatched_space(self.observation_space, self.action_space, evaluated)
+            if mismatch is not None:
+                name, ours, theirs = mismatch
+                raise DatasetError(
+                    f"The evaluated policy's {name} space is {theirs}, but the dataset's is {ours}: FQE values "
+                    "a policy on the data of its own task. Give a policy trained on this dataset's env."
+                )
             self.policy_kwargs.update(evaluated_class=type(evaluated), evaluated_kwargs=_rebuild_arguments(evaluated))
         if _init_setup_model:
             self._setup_model()
@@ -280,16 +280,18 @@ class FQE(OfflineAlgorithm):
         order = np.random.default_rng(self.seed).permutation(n_episodes)
         fitted, held_out = np.sort(order[n_held_out:]), np.sort(order[:n_held_out])
         held = select_episodes(transitions, held_out) if n_held_out else None
-        self._estimation_data = self._estimation_arrays(transitions, held)
         rewards = transitions.rewards.astype(np.float64) * self.reward_scale + self.reward_bias
+        self._estimation_data = self._estimation_arrays(transitions, rewards, held)
         if self.gamma < 1:  # every value is a discounted sum of the data's rewards, 0 after a terminal state
             horizon = 1.0 / (1.0 - self.gamma)
             self.value_range = (float(min(0.0, rewards.min()) * horizon), float(max(0.0, rewards.max()) * horizon))
         return transitions if held is None else select_episodes(transitions, fitted)
 
-    def _estimation_arrays(self, transitions: TransitionArrays, held: TransitionArrays | None) -> _EstimationData:
+    def _estimation_arrays(
+        self, transitions: TransitionArrays, rewards: np.ndarray, held: TransitionArrays | None
+    ) -> _EstimationData:
+        """``rewards``: the transitions' rewards as trained on (scaled and shifted)."""
         ends = np.append(transitions.episode_starts[1:], transitions.n_steps)
-        rewards = transitions.rewards.astype(np.float64) * self.reward_scale + self.reward_bias
         returns = np.add.reduceat(rewards, transitions.episode_starts)
         discounted = np.array(
             [np.sum(rewards[s:e] * self.gamma ** np.arange(e - s)) for s, e in zip(transitions.episode_starts, ends)]

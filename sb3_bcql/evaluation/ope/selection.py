@@ -38,7 +38,7 @@ class PolicyRanking(list):
 
     @property
     def best(self) -> str:
-        """The name of the candidate with the highest estimated initial value."""
+        """The name of the candidate ranked first: the highest estimated initial value among the trusted ones."""
         return self[0].name
 
     @property
