@@ -65,7 +65,7 @@ def test_fqe_matches_the_closed_form_value_and_ranks_policies_by_it(lq_random):
     assert ranking.names == ["gain -0.6", "gain 0"]  # -0.48 against -1.15
     for entry in ranking:
         gain = -0.6 if entry.name == "gain -0.6" else 0.0
-        # measured: 2.6% and 3.7% off (target copied every 10 steps, clipped)
+        # measured: 2.6% and 3.8% off (target copied every 10 steps, clipped)
         assert entry.estimate.initial_value == pytest.approx(truth[gain], rel=0.06)
         assert 0 < entry.estimate.initial_value_std < 0.2
         assert entry.estimate.n_held_out == 20 and entry.estimate.n_episodes == 200
@@ -97,7 +97,7 @@ def test_fqe_values_a_later_cql_checkpoint_higher_and_the_callback_leaves_traini
     ranking = select_policy([early, late], lq_random, 2000, **FQE_SETTINGS)
     assert ranking.best == "cql_1000_steps"
     values = {entry.name: entry.estimate.initial_value for entry in ranking}
-    assert values["cql_1000_steps"] > values["cql_250_steps"] + 0.2  # measured: -0.88 against -1.31
+    assert values["cql_1000_steps"] > values["cql_250_steps"] + 0.2  # measured: -0.84 against -1.37
 
 
 def test_select_policy_ranks_a_diverged_fit_last():
