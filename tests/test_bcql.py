@@ -268,35 +268,75 @@ def test_bad_values(pendulum_random, tmp_path, minari_root):
         BCQL("MlpPolicy", None, dataset=pendulum_random, reference_policy=wrong)
 
 
-def test_the_spread_estimator_moves_the_spread_and_never_the_mean():
+@pytest.mark.parametrize("estimator", ["spread", "squashed"])
+def test_the_spread_estimators_move_the_spread_and_never_the_mean(estimator):
     from sb3_bcql.bcql.generators import policy_entropy
 
     mean = th.tensor([[0.8, -1.5]], requires_grad=True)
     log_std = th.tensor([[-0.5, 0.3]], requires_grad=True)
     th.manual_seed(0)
-    spread = policy_entropy(mean, log_std, n_samples=64, estimator="spread").sum()
+    spread = policy_entropy(mean, log_std, n_samples=200_000, estimator=estimator).sum()
     th.manual_seed(0)
-    sampled = policy_entropy(mean, log_std, n_samples=64, estimator="sampled").sum()
-    assert spread.item() == pytest.approx(sampled.item())  # the same estimate ...
+    sampled = policy_entropy(mean, log_std, n_samples=200_000, estimator="sampled").sum()
+    assert spread.item() == pytest.approx(sampled.item(), abs=0.01)  # the same quantity ...
     grad_mean, grad_std = th.autograd.grad(spread, (mean, log_std), allow_unused=True, materialize_grads=True)
     assert th.equal(grad_mean, th.zeros_like(mean)) and (grad_std.abs() > 1e-3).all()  # ... through the spread only
     grad_mean, _ = th.autograd.grad(sampled, (mean, log_std))
     assert (grad_mean.abs() > 1e-3).all()  # the plain estimate moves the mean too
 
 
-def test_the_spread_estimate_rises_then_falls_below_the_uniforms_entropy():
+def test_the_squashed_estimate_is_the_squashed_entropy():
+    from scipy import integrate
+
+    from sb3_bcql.bcql.generators import squashed_entropy
+
+    def by_integration(mu, log_std):  # H[tanh(u)] = H[u] + E[log(1 - tanh(u)^2)], numerically
+        sd = np.exp(log_std)
+        density = lambda u: np.exp(-0.5 * ((u - mu) / sd) ** 2) / (sd * np.sqrt(2 * np.pi))  # noqa: E731
+        log_sech2 = lambda u: -2.0 * (np.logaddexp(u, -u) - np.log(2.0))  # log(1 - tanh(u)^2), stable  # noqa: E731
+        jacobian = integrate.quad(lambda u: density(u) * log_sech2(u), mu - 12 * sd, mu + 12 * sd, points=[0.0])[0]
+        return log_std + 0.5 * (1 + np.log(2 * np.pi)) + jacobian
+
+    for mu, log_std in [(0.0, -2.0), (0.0, 0.0), (1.3, -0.4), (-2.5, 0.7), (3.0, 1.0)]:
+        value = squashed_entropy(th.tensor([[mu]], dtype=th.float64), th.tensor([[log_std]], dtype=th.float64))
+        assert float(value) == pytest.approx(by_integration(mu, log_std), abs=2e-3)
+
+
+@pytest.mark.parametrize("estimator", ["spread", "squashed"])
+def test_the_spread_estimates_rise_then_fall_below_the_uniforms_entropy(estimator):
     from sb3_bcql.bcql.generators import policy_entropy
 
     th.manual_seed(0)
     log_stds = th.linspace(-2.0, 2.0, 9)
-    values = [
-        float(policy_entropy(th.zeros(1, 1), th.full((1, 1), float(s)), 20_000, estimator="spread")) for s in log_stds
-    ]
-    peak = int(np.argmax(values))
-    assert 0 < peak < len(values) - 1  # bounded: a spread past the tanh's range lowers it
-    assert max(values) <= np.log(2.0) + 0.02  # the uniform on [-1, 1] has the largest entropy there
-    assert values[-1] < values[peak] - 0.3
+    for mean in (0.0, 1.5):
+        values = [
+            float(policy_entropy(th.full((1, 2), mean), th.full((1, 2), float(s)), 20_000, estimator=estimator))
+            for s in log_stds
+        ]
+        peak = int(np.argmax(values))
+        assert 0 < peak < len(values) - 1  # bounded: a spread past the tanh's range lowers it
+        assert max(values) <= 2 * np.log(2.0) + 0.02  # the uniform on [-1, 1]^2 has the largest entropy there
+        assert values[-1] < values[peak] - 0.6 and np.all(np.diff(values[peak:]) < 0)  # it stops, then falls
     gaussian = [
         float(policy_entropy(th.zeros(1, 1), th.full((1, 1), float(s)), estimator="gaussian")) for s in log_stds
     ]
     assert np.all(np.diff(gaussian) > 0)  # the pre-tanh entropy keeps rising: the unbounded one
+
+
+def test_raising_the_squashed_estimate_stops_short_of_the_clamp():
+    """Gradient ascent on each estimator from a narrow policy: the pre-tanh entropy drives the log std to SB3's
+    clamp (2), the squashed one stops at the spread of the largest squashed entropy, far inside it."""
+    from sb3_bcql.bcql.generators import policy_entropy
+
+    final = {}
+    for estimator in ("squashed", "gaussian"):
+        log_std = th.full((1, 1), -2.0, requires_grad=True)
+        optimizer = th.optim.Adam([log_std], lr=0.05)
+        for _ in range(400):
+            loss = -policy_entropy(th.zeros(1, 1), log_std.clamp(-20, 2), estimator=estimator).sum()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        final[estimator] = float(log_std.detach().clamp(-20, 2))
+    assert final["gaussian"] == pytest.approx(2.0)
+    assert -0.5 < final["squashed"] < 0.5  # the peak of the squashed entropy at mean 0: log std about 0

@@ -146,6 +146,33 @@ def test_behaviour_learner_stops_at_the_known_maximum():
     assert behavior.expert.num_timesteps == 200 and [step for step, _ in behavior.log] == [200]
 
 
+def test_the_medium_checkpoint_can_be_chosen_by_its_score(minari_root):
+    from sb3_bcql.datasets.builder import _medium_target
+
+    behavior = {
+        target: train_behavior(
+            "InvertedPendulum-v5",
+            800,
+            eval_freq=200,
+            eval_episodes=1,
+            progress=False,
+            medium_return=target,
+            sac_kwargs=dict(policy_kwargs=dict(net_arch=[8])),
+        )  # fmt: skip
+        for target in (0.0, 1e4)
+    }
+    returns = [ret for _, ret in behavior[0.0].log]
+    assert len(returns) == 4 and behavior[0.0].log == behavior[1e4].log  # the same training ...
+    assert behavior[0.0].medium_return == min(returns) and behavior[1e4].medium_return == max(returns)  # ... chosen
+    # a normalised score on D4RL's hopper references (-20.3, 3234.3), or on given ones
+    assert _medium_target("Hopper-v5", 40.0, None) == pytest.approx(-20.272305 + 0.4 * (3234.3 + 20.272305))
+    assert _medium_target("Pendulum-v1", 50.0, PENDULUM_REF) == pytest.approx(sum(PENDULUM_REF) / 2)
+    assert _medium_target("Hopper-v5", None, None) is None
+    with pytest.raises(ValueError, match="reference returns are not known before"):
+        build_datasets("Pendulum-v1", ["medium"], sac_timesteps=100, medium_score=40.0, progress=False)
+    assert "local/pendulum/medium-v0" not in minari.list_local_datasets()  # refused before any training
+
+
 def test_builds_are_reproducible(minari_root):
     def build(namespace):
         dataset = build_datasets("InvertedPendulum-v5", ["random"], n_steps=300, namespace=namespace, progress=False)

@@ -37,13 +37,41 @@ def test_the_tiny_report_runs_end_to_end_and_holds_every_section(finished):
     ):
         assert section in report
     assert f"{len(jobs(TINY))} of {len(jobs(TINY))} jobs finished" in report
-    assert report.count("- **") == 6  # a verdict per claim
+    # a verdict per claim: Table 1 per estimator, Table 3 and Table 1 the paper's way, Table 2's two, robustness,
+    # and the attacks per estimator
+    assert report.count("- **") == 9
     assert "not judged" not in report
+    assert "BCQL (sampled) scores above CQL" in report and "per-task best lambda" in report
+    assert "Statistical power" in report and "pairs to resolve" in report
     for plot in ("learning.png", "robustness.png", "attacks.png"):
         assert (finished / plot).stat().st_size > 0 and f"]({plot})" in report
     record = json.loads(jobs(TINY)[1].path(finished).read_text())  # main, BCQL
     assert record["variant"] == "bcql" and np.isfinite(record["score"]) and record["diagnostics"]["kl"] >= 0
+    assert record["estimator"] == "squashed" and 0 <= record["mean_abs_action"] <= 1
+    assert 0 <= record["diagnostics"]["policy_abs_action_generated"] <= 1
     assert [step for step, _ in record["curve"]] == [15, 30] and record["curve"][-1][1] == record["score"]
+    assert json.loads(jobs(TINY)[2].path(finished).read_text())["estimator"] == "sampled"
+    attacks = _score(finished, "attacks", "cql-bcql")
+    assert set(attacks["scores"]) == set(attacks["mean_abs_action"]) == {"cql", "bcql", "bcql-sampled"}
+    assert set(attacks["mean_abs_action"]["cql"]) == {"data", "random 0.3", "action_diff 0.3", "min_q 0.3"}
+
+
+def test_a_task_runs_at_its_own_settings(finished):
+    from sb3_bcql.bcql import BCQL
+
+    # the tiny scale sets K = 12 for its one task (10 is the scale's): the saved BCQLs were built with it
+    for estimator in ("squashed", "sampled"):
+        path = finished / "models" / "InvertedPendulum-v5-random" / f"bcql-{estimator}-lambda1-beta1-seed0.zip"
+        model = BCQL.load(path)
+        assert model.generator_steps == 12 and model.boundary_entropy_estimator == estimator
+        assert model.generator.entropy_estimator == estimator  # Eq. 4 estimates what Eq. 6 does
+    assert TINY.for_task("InvertedPendulum-v5", "random").generator_steps == 12 and TINY.generator_steps == 10
+    with pytest.raises(ValueError, match="not a task of the tiny scale"):
+        dataclasses.replace(TINY, task_settings={"Hopper-v5-medium": {"steps": 5}})
+    with pytest.raises(ValueError, match="cannot set \\['seeds'\\]"):
+        dataclasses.replace(TINY, task_settings={"InvertedPendulum-v5-random": {"seeds": (3,)}})
+    with pytest.raises(ValueError, match="Unknown entropy estimator 'entropy'"):
+        dataclasses.replace(TINY, compared_estimators=("entropy",))
 
 
 def _score(results, experiment, variant, seed=0):

@@ -72,11 +72,13 @@ class BCQL(CQL):
     :param finetune_boundary_weight: ``lambda`` during online fine-tuning (:meth:`finetune`); ``None``
         (default) keeps ``boundary_weight``. The generator stays frozen while fine-tuning. The paper is about
         offline learning only and says nothing about fine-tuning
-    :param boundary_entropy_estimator: how ``H[pi(.|s_hat)]`` is estimated: ``"sampled"``
-        (``-mean_m log pi(a_m|s_hat)``, reparameterised; raising it also pulls the policy's mean toward 0),
+    :param boundary_entropy_estimator: how ``H[pi(.|s_hat)]`` is estimated, here and (unless ``generator_kwargs``
+        sets its ``entropy_estimator``) in the generator's Eq. 4: ``"sampled"`` (``-mean_m log pi(a_m|s_hat)``,
+        reparameterised, the paper's term read literally; raising it also pulls the policy's mean toward 0),
         ``"spread"`` (the same estimate with the mean held fixed: the term widens the policy's spread at the
-        boundary states and leaves its mean alone) or ``"gaussian"`` (closed-form pre-tanh entropy, unbounded);
-        see :func:`~sb3_bcql.bcql.generators.policy_entropy`
+        boundary states and leaves its mean alone), ``"squashed"`` (the same quantity by quadrature: no sampling
+        noise, bounded, largest at a finite spread) or ``"gaussian"`` (closed-form pre-tanh entropy, unbounded:
+        for comparison only); see :func:`~sb3_bcql.bcql.generators.policy_entropy`
     :param boundary_entropy_samples: actions per boundary state of the sampled estimator
     :param generator_class: the boundary-state generator (a
         :class:`~sb3_bcql.bcql.generators.BaseBoundaryGenerator`); ``GaussianNoiseGenerator`` is the
@@ -160,6 +162,8 @@ class BCQL(CQL):
         obs_dim = get_flattened_obs_dim(self.observation_space)
         seed = None if self.seed is None else self.seed + 2
         kwargs = {"seed": seed, **self.generator_kwargs}
+        if issubclass(self.generator_class, BoundaryStateGenerator):  # Eq. 4 estimates the same entropy as Eq. 6
+            kwargs.setdefault("entropy_estimator", self.boundary_entropy_estimator)
         with preserved_rng():
             self.generator = self.generator_class(obs_dim, **kwargs).to(self.device)
             if self._reference_arch is not None:  # loading: rebuild the architecture, the weights follow
@@ -282,7 +286,9 @@ class BCQL(CQL):
         :return: ``kl`` (Gaussian KL between generated and data states, paper Table 2),
             ``ref_entropy_generated`` / ``ref_entropy_data`` (``pi_pre``'s entropy, paper Fig. 5),
             ``policy_entropy_generated`` / ``policy_entropy_data`` (the new policy's), ``mean_distance`` (of the
-            boundary states to their data states), ``discriminator_accuracy`` when the generator has a
+            boundary states to their data states), ``policy_abs_action_data`` / ``policy_abs_action_generated``
+            (the new policy's mean absolute deterministic action, scaled to [-1, 1]: an entropy term that pulls the
+            mean toward 0 shrinks them), ``discriminator_accuracy`` when the generator has a
             discriminator, and ``ref_ent_coef``, the final entropy coefficient of a reference CQL trained here
             (its uncertainty is partly SAC's entropy bonus: the larger, the more)
         """
@@ -311,6 +317,8 @@ class BCQL(CQL):
                 "policy_entropy_generated": entropy(policy_params(generated)),
                 "policy_entropy_data": entropy(policy_params(data)),
                 "mean_distance": float((generated - data).norm(dim=1).mean()),
+                "policy_abs_action_data": float(th.tanh(policy_params(data)[0]).abs().mean()),
+                "policy_abs_action_generated": float(th.tanh(policy_params(generated)[0]).abs().mean()),
             }
             if self.reference_ent_coef is not None:
                 result["ref_ent_coef"] = self.reference_ent_coef

@@ -13,10 +13,12 @@ SB3 algorithm. Its interface is small:
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.logger import Logger
 from torch import nn
@@ -27,30 +29,70 @@ from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.policies import sample_squashed_gaussian, stepped_parameters
 
 #: the estimators of a tanh-squashed Gaussian's entropy (:func:`policy_entropy`)
-ENTROPY_ESTIMATORS = ("sampled", "spread", "gaussian")
+ENTROPY_ESTIMATORS = ("sampled", "spread", "squashed", "gaussian")
+#: the estimators whose gradient reaches the policy (and the state) only through the log std
+SPREAD_ESTIMATORS = ("spread", "squashed")
+#: Gauss-Hermite nodes of the ``"squashed"`` estimator: against numerical integration, its error is below 2e-3 nats
+#: per dimension for log std up to 1 (at any mean in [-4, 4]), 0.02 at 1.5 and 0.08 at SB3's clamp, 2, where the
+#: squashed entropy is already 4-7 nats below its peak and still falling
+QUADRATURE_NODES = 32
 
 #: a frozen reference policy as the generator sees it: states → (pre-tanh mean, log std)
 ReferenceFn = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
 
 
+@functools.cache
+def _hermite_rule(n_nodes: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Nodes ``x_k`` and weights ``w_k`` with ``E[f(eps)] ~ sum_k w_k f(x_k)`` for ``eps ~ N(0, 1)``."""
+    nodes, weights = np.polynomial.hermite.hermgauss(n_nodes)
+    return tuple(float(x) for x in nodes * math.sqrt(2.0)), tuple(float(w) for w in weights / math.sqrt(math.pi))
+
+
+def squashed_entropy(mean: th.Tensor, log_std: th.Tensor, n_nodes: int = QUADRATURE_NODES) -> th.Tensor:
+    """The entropy of ``tanh(u)``, ``u ~ N(mean, exp(log_std)^2)`` (diagonal), at each row, ``(batch,)``, by quadrature.
+
+    ``H[tanh(u)] = H[u] + E[sum_d log(1 - tanh(u_d)^2)]``: the pre-tanh Gaussian's entropy plus the expected log
+    Jacobian of the squashing, whose expectation over each dimension's Gaussian is computed with ``n_nodes``
+    Gauss-Hermite nodes (deterministic, no sampling noise). ``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``
+    is used for its stability at large ``|u|``. The value never exceeds ``dim * log 2``, the entropy of the uniform
+    distribution on ``[-1, 1]^dim``.
+    """
+    nodes, weights = _hermite_rule(n_nodes)
+    x = th.tensor(nodes, dtype=mean.dtype, device=mean.device)
+    w = th.tensor(weights, dtype=mean.dtype, device=mean.device)
+    u = mean.unsqueeze(-1) + log_std.exp().unsqueeze(-1) * x  # (batch, dim, nodes)
+    log_jacobian = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+    gaussian = log_std + 0.5 * (1.0 + math.log(2.0 * math.pi))
+    return (gaussian + (log_jacobian * w).sum(-1)).sum(-1)
+
+
 def policy_entropy(mean: th.Tensor, log_std: th.Tensor, n_samples: int = 1, estimator: str = "sampled") -> th.Tensor:
     """Entropy of a tanh-squashed diagonal Gaussian policy at each state, ``(batch,)``.
 
-    :param estimator: ``"sampled"``: ``-mean_m log pi(a_m|s)`` over ``n_samples`` reparameterised
-        actions (differentiable in the state and the policy parameters; the tanh entropy has no closed
-        form). The squashed entropy is largest at mean 0, so raising it moves the mean toward 0 as well as
-        widening the spread. ``"spread"``: the same estimate with the mean held fixed (its gradient reaches
-        the policy and the state only through the log std): it measures the spread around the policy's own
-        mean, and stays bounded (a spread past the tanh's range lowers the squashed entropy).
-        ``"gaussian"``: the closed-form entropy of the pre-tanh Gaussian, ``sum(log_std) + dim/2 * log(2 pi e)``
-        (cheaper, ignores the squashing: unbounded in the log std)
+    :param mean: the pre-tanh means ``(batch, dim)``
+    :param log_std: the pre-tanh log standard deviations ``(batch, dim)``
+    :param n_samples: actions per state of the sampled estimators (``"sampled"``, ``"spread"``)
+    :param estimator: ``"sampled"`` (the paper's term, read literally for continuous actions):
+        ``-mean_m log pi(a_m|s)`` over ``n_samples`` reparameterised actions, differentiable in the state and the
+        policy parameters. The squashed entropy is largest at mean 0, so raising it moves the mean toward 0 as well
+        as widening the spread. ``"spread"``: the same estimate with the mean held fixed (its gradient reaches the
+        policy and the state only through the log std): it measures the spread around the policy's own mean, and
+        stays bounded (a spread past the tanh's range lowers the squashed entropy). ``"squashed"``: the same
+        quantity as ``"spread"`` computed by quadrature (:func:`squashed_entropy`, mean held fixed): no sampling
+        noise, bounded by ``dim * log 2``, largest at a finite spread, so raising it never drives the log std to its
+        clamp. ``"gaussian"``: the closed-form entropy of the pre-tanh Gaussian,
+        ``sum(log_std) + dim/2 * log(2 pi e)``; it ignores the squashing and is unbounded in the log std (raising it
+        drives the log std to the clamp and the squashed policy to a bimodal one whose entropy falls): kept for
+        comparison with earlier runs only
     """
     if estimator == "gaussian":
         return log_std.sum(-1) + 0.5 * log_std.shape[-1] * (1.0 + math.log(2.0 * math.pi))
     if estimator not in ENTROPY_ESTIMATORS:
         raise ValueError(f"Unknown entropy estimator {estimator!r}; use one of {ENTROPY_ESTIMATORS}.")
-    if estimator == "spread":
+    if estimator in SPREAD_ESTIMATORS:
         mean = mean.detach()
+    if estimator == "squashed":
+        return squashed_entropy(mean, log_std)
     _, log_prob = sample_squashed_gaussian(mean, log_std, n_samples)
     return -log_prob.mean(0)
 
@@ -182,8 +224,9 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
     :param learning_rate: learning rate of both (Adam, PyTorch's fused implementation)
     :param entropy_estimator: ``"sampled"`` (reparameterised tanh-Gaussian estimate), ``"spread"`` (the same
         with the reference's mean held fixed: the generator seeks states where the reference's spread is wide,
-        not where its mean is near 0) or ``"gaussian"`` (closed-form pre-tanh entropy); see
-        :func:`policy_entropy`
+        not where its mean is near 0), ``"squashed"`` (that quantity by quadrature, without sampling noise) or
+        ``"gaussian"`` (closed-form pre-tanh entropy, unbounded); see :func:`policy_entropy`. Inside
+        :class:`~sb3_bcql.bcql.bcql.BCQL` it defaults to BCQL's ``boundary_entropy_estimator``
     :param entropy_samples: actions per state of the sampled estimator
     :param seed: seed of the generator's noise stream
     """

@@ -49,6 +49,13 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="expert return for the normalised score",
     )
+    build.add_argument(
+        "--medium-score",
+        type=float,
+        default=None,
+        help="the normalised score the medium checkpoint is chosen nearest (D4RL's medium level: 30-60); default: "
+        "a third of the way to the trained expert's return",
+    )
     build.add_argument("--overwrite", action="store_true", help="replace datasets that exist")
     build.add_argument(
         "--no-reuse-behavior",
@@ -101,6 +108,7 @@ def run(args: argparse.Namespace) -> None:
             overwrite=args.overwrite,
             reuse_behavior=not args.no_reuse_behavior,
             progress=not args.quiet,
+            medium_score=args.medium_score,
         )
         for dataset in built.values():
             meta = dataset.storage.metadata

@@ -52,7 +52,7 @@ from sb3_bcql.common.reference_scores import (
     check_reference_returns,
 )
 from sb3_bcql.common.save_util import atomic_folder
-from sb3_bcql.common.validation import check_integer
+from sb3_bcql.common.validation import check_integer, check_number
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert", "noisy-expert")
 
@@ -312,13 +312,15 @@ def train_behavior(
     sac_kwargs: dict | None = None,
     progress: bool = True,
     max_return: float | None = None,
+    medium_return: float | None = None,
 ) -> BehaviorAgents:
     """Train SB3 SAC online; the final agent is the expert, the checkpoint nearest one third of the
     way from random to expert return is the medium agent, its replay buffer up to then medium-replay.
 
     :param max_return: the env's known maximum return: the training stops at the first evaluation that
         reaches it (the expert has converged), and the medium checkpoint is the one nearest a third of the
-        way to it"""
+        way to it
+    :param medium_return: the return the medium checkpoint is chosen nearest instead of that third"""
     env = gym.make(env_id)
     eval_env = gym.make(env_id)
     random_ret = random_return(eval_env, seed, eval_episodes)
@@ -332,7 +334,7 @@ def train_behavior(
     agent.learn(sac_timesteps, callback=checkpoints, progress_bar=progress)
     expert_ret = mean_return(eval_env, agent_policy(agent), eval_episodes, seed=seed + 30_000)
     top = expert_ret if max_return is None else max_return
-    target = random_ret + (top - random_ret) / 3.0
+    target = random_ret + (top - random_ret) / 3.0 if medium_return is None else medium_return
     step, medium_ret, state = min(checkpoints.checkpoints, key=lambda c: abs(c[1] - target))
     medium = SAC("MlpPolicy", env, seed=seed, verbose=0, **{**kwargs, "buffer_size": 1, "learning_starts": 0})
     medium.policy.actor.load_state_dict(state)
@@ -355,13 +357,16 @@ def behavior_cache_dir(
     eval_episodes: int,
     sac_kwargs: dict | None,
     max_return: float | None = None,
+    medium_return: float | None = None,
 ) -> pathlib.Path:
     """The folder that keeps the behaviour learner of one recipe, under ``MINARI_DATASETS_PATH``: its
-    name holds everything that changes the training (a hash of ``sac_kwargs``, ``eval_episodes`` and the
-    return that stops it early)."""
+    name holds everything that changes the training or the kept medium checkpoint (a hash of ``sac_kwargs``,
+    ``eval_episodes``, the return that stops it early and the medium checkpoint's target return)."""
     recipe = repr((eval_episodes, sorted((sac_kwargs or {}).items())))
     if max_return is not None:
         recipe += f" stop at {max_return!r}"
+    if medium_return is not None:
+        recipe += f" medium near {medium_return!r}"
     digest = hashlib.sha256(recipe.encode()).hexdigest()[:12]
     name = f"{env_id}-sac{sac_timesteps}-seed{seed}-{digest}"
     return pathlib.Path(minari.storage.get_dataset_path()) / BEHAVIOR_CACHE / name
@@ -427,6 +432,7 @@ def build_datasets(
     overwrite: bool = False,
     reuse_behavior: bool = True,
     progress: bool = True,
+    medium_score: float | None = None,
 ) -> dict[str, MinariDataset]:
     """Build D4RL-style Minari datasets for a Box-action Gymnasium env, under ``MINARI_DATASETS_PATH``.
 
@@ -460,6 +466,12 @@ def build_datasets(
         are pickled (SB3's formats), so loading them runs code: the folder must hold only what the builder
         wrote
     :param progress: show progress bars
+    :param medium_score: the normalised score (on the datasets' reference scores) the medium checkpoint is chosen
+        nearest, instead of a third of the way from random to the trained expert's return. D4RL's medium agents
+        score 30-60 on its scale (hopper about 44, walker2d 62, halfcheetah 40), far above a third of what a
+        short SAC training reaches; this builds data of D4RL's medium level from a shorter training, as long
+        as some checkpoint gets there (the dataset's description gives the one chosen). It needs the
+        reference scores before the training: D4RL's robots, or ``ref_scores``
     :return: the built datasets by level
     """
     unknown = [level for level in levels if level not in LEVELS]
@@ -471,6 +483,7 @@ def build_datasets(
     check_integer("eval_episodes", eval_episodes)
     if ref_scores is not None:
         ref_scores = check_reference_returns(ref_scores, "`ref_scores` (--ref-min / --ref-max)")
+    medium_return = _medium_target(env_id, medium_score, ref_scores)
     ids = {level: default_dataset_id(env_id, level, namespace, version) for level in levels}
     folders = {level: check_new_dataset_id(dataset_id) for level, dataset_id in ids.items()}
     env = gym.make(env_id)
@@ -508,7 +521,7 @@ def build_datasets(
         why = f"the behaviour learner of {', '.join(needed_by)}" if needed_by else ""
         if for_reference:
             why += (" and " if why else "") + f"the expert return of the normalised score ({env_id} has none known)"
-        cache = behavior_cache_dir(env_id, sac_timesteps, seed, eval_episodes, sac_kwargs, max_return)
+        cache = behavior_cache_dir(env_id, sac_timesteps, seed, eval_episodes, sac_kwargs, max_return, medium_return)
         behavior = load_behavior(cache) if reuse_behavior else None
         if behavior is not None and progress:
             print(f"Reusing the SAC behaviour learner kept in {cache}")
@@ -527,6 +540,7 @@ def build_datasets(
                 sac_kwargs=sac_kwargs,
                 progress=progress,
                 max_return=max_return,
+                medium_return=medium_return,
             )
             if reuse_behavior:
                 save_behavior(behavior, cache)
@@ -621,6 +635,22 @@ def build_datasets(
             )
         built[level].storage.update_metadata({REF_SOURCE_KEY: ref_source})
     return built
+
+
+def _medium_target(env_id: str, medium_score: float | None, ref_scores: tuple[float, float] | None) -> float | None:
+    """The return of ``medium_score`` on the references known before any training (``None``: no target)."""
+    if medium_score is None:
+        return None
+    check_number("medium_score", medium_score)
+    references = ref_scores or D4RL_REF_SCORES.get(env_short_name(env_id))
+    if references is None:
+        raise ValueError(
+            f"`medium_score` (--medium-score) is a normalised score, and {env_id}'s reference returns are not known "
+            "before its SAC expert is trained: give them (ref_scores=, --ref-min / --ref-max), or leave "
+            "medium_score out (the medium checkpoint is then a third of the way to the expert's return)."
+        )
+    low, high = references
+    return float(low + medium_score / 100.0 * (high - low))
 
 
 def _warn_if_still_improving(env_id: str, behavior: BehaviorAgents) -> None:

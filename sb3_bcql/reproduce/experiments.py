@@ -6,14 +6,18 @@ there and trains (and saves) it otherwise: the same function with the same seed 
 so a result does not depend on which job ran first, and the ``main`` jobs, listed first, save the models that the
 others reuse. Every function returns plain JSON-able data; :mod:`sb3_bcql.reproduce.jobs` writes it.
 
-- ``main`` (paper Table 1): CQL and BCQL (lambda 1, beta_G 1, the CQL of the same seed as the reference): the
-  normalised score along training, and BCQL's boundary diagnostics;
+- ``main`` (paper Table 1): CQL and BCQL (lambda 1, beta_G 1, the CQL of the same seed as the reference; with the
+  scale's entropy estimator, and a BCQL per compared estimator): the normalised score along training, the mean
+  absolute action at data states, and BCQL's boundary diagnostics;
 - ``lambda`` (Table 3): BCQL's normalised score for a ``boundary_weight`` (0 is CQL exactly, so CQL's score);
 - ``beta`` (Table 2): the generator alone, fitted with that reference for a ``beta_G``: the KL divergence of the
   boundary states from the data, the reference policy's entropy on them and on data states;
 - ``robustness``: CQL and BCQL under random observation noise, initial-state noise and velocity pushes;
-- ``attacks``: CQL and BCQL under RORL's attacks (random, action-diff, min-Q) across epsilon, one shared attacker
-  (a CQL of its own seed) judging both.
+- ``attacks``: CQL and BCQL (and the BCQL of each compared estimator) under RORL's attacks (random, action-diff,
+  min-Q) across epsilon, one shared attacker (a CQL of its own seed) judging all; and each model's mean absolute
+  action at data states and at the states each attack makes of them at the largest epsilon.
+
+A job's scale is the scale as its task runs it (:meth:`~sb3_bcql.reproduce.scales.Scale.for_task`).
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ import functools
 import json
 import pathlib
 from typing import Any
+
+import numpy as np
 
 from sb3_bcql.bcql.bcql import BCQL
 from sb3_bcql.common.offline import OfflineAlgorithm
@@ -106,19 +112,24 @@ def bcql_model(
     boundary_weight: float = 1.0,
     beta: float = 1.0,
     fit_only: bool = False,
+    estimator: str | None = None,
 ) -> tuple[Any, Curve]:
     """The BCQL of ``seed`` (its reference: the CQL of ``seed`` trained ``scale.reference_steps`` steps), and its
     curve. ``boundary_weight=0`` is CQL exactly (the same seed gives the same weights), so it is that CQL;
-    ``fit_only``: the generator fitted, no RL step taken, not saved (Table 2's runs)."""
+    ``fit_only``: the generator fitted, no RL step taken, not saved (Table 2's runs); ``estimator``: the entropy
+    estimator of its boundary term and of its generator (default: the scale's)."""
     if boundary_weight == 0 and not fit_only:
         return cql_model(scale, results, env_id, level, seed)
+    estimator = scale.estimator if estimator is None else estimator
     settings = model_settings(scale, env_id, level, seed)
 
     def build() -> Any:  # the reference is obtained only for a model to train (a saved BCQL holds its own)
         reference, _ = cql_model(scale, results, env_id, level, seed, scale.reference_steps)
         return BCQL(
             "MlpPolicy", None, reference_policy=reference, boundary_weight=boundary_weight,
-            generator_kwargs={"entropy_weight": beta}, generator_steps=scale.generator_steps, **settings,
+            boundary_entropy_estimator=estimator,
+            generator_kwargs={"entropy_weight": beta, "entropy_estimator": estimator},
+            generator_steps=scale.generator_steps, **settings,
         )  # fmt: skip
 
     if fit_only:
@@ -130,18 +141,41 @@ def bcql_model(
         model = build()
         return model, train_with_curve(model, scale, scale.steps, seed)
 
-    path = _model_path(results, env_id, level, f"bcql-lambda{boundary_weight:g}-beta{beta:g}-seed{seed}")
+    name = f"bcql-{estimator}-lambda{boundary_weight:g}-beta{beta:g}-seed{seed}"
+    path = _model_path(results, env_id, level, name)
     return _saved_model(BCQL, path, settings["dataset"], train)
 
 
-def run_main(scale: Scale, results: pathlib.Path, env_id: str, level: str, variant: str, seed: int) -> dict:
-    """Table 1: ``variant`` ``"cql"`` or ``"bcql"``: the final score, the curve, BCQL's boundary diagnostics."""
-    if variant == "cql":
+def data_states(scale: Scale, env_id: str, level: str, seed: int) -> np.ndarray:
+    """``scale.diagnostic_states`` observations of the task's dataset, drawn with ``seed``, raw units."""
+    import minari
+
+    dataset = minari.load_dataset(dataset_id(scale, env_id, level))
+    observations = np.concatenate([episode.observations[:-1] for episode in dataset.iterate_episodes()])
+    rows = np.random.default_rng(seed).integers(len(observations), size=scale.diagnostic_states)
+    return observations[rows].astype(np.float64)
+
+
+def mean_abs_action(model: Any, observations: np.ndarray) -> float:
+    """The mean absolute deterministic action (scaled to [-1, 1]) of ``model`` at ``observations``: how far from 0
+    a policy acts (an entropy term that pulls the policy's mean toward 0 makes it smaller)."""
+    actions, _ = model.predict(observations, deterministic=True)
+    return float(np.abs(model.policy.scale_action(np.asarray(actions))).mean())
+
+
+def run_main(scale: Scale, results: pathlib.Path, env_id: str, level: str, estimator: str | None, seed: int) -> dict:
+    """Table 1: ``estimator`` ``None`` (CQL) or BCQL's entropy estimator: the final score, the curve, the mean
+    absolute action at data states, BCQL's boundary diagnostics."""
+    states = data_states(scale, env_id, level, seed)
+    if estimator is None:
         model, curve = cql_model(scale, results, env_id, level, seed)
-        return {"score": curve[-1][1], "curve": curve}
-    model, curve = bcql_model(scale, results, env_id, level, seed)
+        return {"score": curve[-1][1], "curve": curve, "mean_abs_action": mean_abs_action(model, states)}
+    model, curve = bcql_model(scale, results, env_id, level, seed, estimator=estimator)
     diagnostics = model.boundary_diagnostics(n_states=scale.diagnostic_states)
-    return {"score": curve[-1][1], "curve": curve, "diagnostics": diagnostics}
+    return {
+        "score": curve[-1][1], "curve": curve, "estimator": estimator,
+        "mean_abs_action": mean_abs_action(model, states), "diagnostics": diagnostics,
+    }  # fmt: skip
 
 
 def run_lambda(scale: Scale, results: pathlib.Path, env_id: str, level: str, boundary_weight: float, seed: int) -> dict:
@@ -181,11 +215,17 @@ def _scores_under(models: dict[str, Any], env_id: str, perturbations: dict, scal
     return scores
 
 
-def _main_models(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict[str, Any]:
-    return {
+def _main_models(
+    scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int, compared: bool = False
+) -> dict[str, Any]:
+    """The main CQL and BCQL, by the names of their variants (``compared``: with the compared estimators' BCQLs)."""
+    models = {
         "cql": cql_model(scale, results, env_id, level, seed)[0],
         "bcql": bcql_model(scale, results, env_id, level, seed)[0],
     }
+    for estimator in scale.compared_estimators if compared else ():
+        models[f"bcql-{estimator}"] = bcql_model(scale, results, env_id, level, seed, estimator=estimator)[0]
+    return models
 
 
 def run_robustness(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict:
@@ -198,11 +238,26 @@ def run_robustness(scale: Scale, results: pathlib.Path, env_id: str, level: str,
 
 
 def run_attacks(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict:
-    """The main CQL and BCQL under RORL's attack sweep, one CQL of seed ``seed + 1000`` attacking both."""
-    from sb3_bcql.evaluation import attack_sweep, dataset_observation_std
+    """The main CQL and BCQLs under RORL's attack sweep, one CQL of seed ``seed + 1000`` attacking all; and their
+    mean absolute actions at data states and at the attacked states of each attack at the largest epsilon."""
+    import gymnasium as gym
 
-    models = _main_models(scale, results, env_id, level, seed)
+    from sb3_bcql.evaluation import attack_sweep, dataset_observation_std
+    from sb3_bcql.evaluation.attacks import ATTACKS, AdversarialObservation
+
+    models = _main_models(scale, results, env_id, level, seed, compared=True)
     attacker, _ = cql_model(scale, results, env_id, level, seed + ATTACKER_SEED_OFFSET)
     std = dataset_observation_std(dataset_id(scale, env_id, level))
     sweep = attack_sweep(epsilons=scale.epsilons, attacker=attacker, std=std, seed=seed, steps=scale.attack_steps)
-    return {"scores": _scores_under(models, env_id, sweep, scale, seed)}
+    states = data_states(scale, env_id, level, seed)
+    epsilon = max(scale.epsilons)
+    actions: dict[str, dict[str, float]] = {}
+    for name, model in models.items():
+        actions[name] = {"data": mean_abs_action(model, states)}
+        for attack in ATTACKS if epsilon > 0 else ():
+            wrapper = AdversarialObservation(
+                gym.make(env_id), attacker, epsilon, attack, std=std, steps=scale.attack_steps, seed=seed, victim=model
+            )
+            attacked = states + wrapper.choose_delta(states)
+            actions[name][f"{attack} {epsilon:g}"] = mean_abs_action(model, attacked)
+    return {"scores": _scores_under(models, env_id, sweep, scale, seed), "mean_abs_action": actions}

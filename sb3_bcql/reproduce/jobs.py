@@ -70,17 +70,19 @@ def prepare(scale: Scale) -> list[str]:
 
     built = []
     for env_id, level in scale.tasks:
-        dataset = dataset_id(scale, env_id, level)
+        task = scale.for_task(env_id, level)
+        dataset = dataset_id(task, env_id, level)
         with dataset_lock(dataset):
             if dataset in minari.list_local_datasets():
                 continue
             build_datasets(
                 env_id,
                 [level],
-                n_steps=scale.data_steps,
-                sac_timesteps=scale.sac_steps,
-                namespace=scale.namespace,
+                n_steps=task.data_steps,
+                sac_timesteps=task.sac_steps,
+                namespace=task.namespace,
                 progress=False,
+                medium_score=task.medium_score,
             )
         built.append(dataset)
     return built
@@ -90,7 +92,7 @@ def measure(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     """What ``job`` measures (its experiment's ``run``, :mod:`sb3_bcql.reproduce.registry`), without writing it."""
     experiment = REGISTRY[job.experiment]
     value = experiment.variants(scale)[job.variant]
-    return experiment.run(scale, results, job.env_id, job.level, value, job.seed)
+    return experiment.run(scale.for_task(job.env_id, job.level), results, job.env_id, job.level, value, job.seed)
 
 
 def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:

@@ -42,10 +42,15 @@ def _no_variant(run: Callable[[Scale, pathlib.Path, str, str, int], dict]) -> Ru
     return lambda scale, results, env_id, level, _value, seed: run(scale, results, env_id, level, seed)
 
 
+def main_variants(scale: Scale) -> dict[str, str | None]:
+    """``cql`` (no estimator), then the scale's main BCQLs with their estimators."""
+    return {"cql": None, **scale.bcql_variants}
+
+
 REGISTRY: dict[str, Experiment] = {
     entry.name: entry
     for entry in (
-        Experiment("main", lambda scale: {"cql": "cql", "bcql": "bcql"}, experiments.run_main, sections.main_section),
+        Experiment("main", main_variants, experiments.run_main, sections.main_section),
         Experiment(
             "lambda",
             lambda scale: {f"lambda{lam:g}": float(lam) for lam in scale.lambdas},

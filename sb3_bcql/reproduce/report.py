@@ -27,6 +27,16 @@ def load_results(scale: Scale, results: pathlib.Path) -> tuple[dict[str, dict[st
     return found, missing
 
 
+def _setting(value: Any) -> str:
+    return (
+        "x".join(map(str, value))
+        if isinstance(value, (list, tuple))
+        else f"{value:g}"
+        if isinstance(value, float)
+        else str(value)
+    )
+
+
 def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
     """Write ``<results>/report.md`` (and its plots) from the finished jobs; return its path."""
     records, missing = load_results(scale, results)
@@ -36,9 +46,19 @@ def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
         f"{len(records)} of {len(records) + len(missing)} jobs finished"
         + (f" (missing: {', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''})" if missing else "")
         + f". Tasks: {', '.join(scale.task_names)}; seeds {list(scale.seeds)}; {scale.steps} gradient steps per "
-        f"model, nets {'x'.join(map(str, scale.net_arch))}, {scale.episodes} evaluation episodes. Scores are "
-        f"D4RL-normalised; aggregates are over tasks and seeds, with 95% stratified-bootstrap intervals "
-        f"({BOOTSTRAP_REPS} replications).",
+        f"model, nets {'x'.join(map(str, scale.net_arch))}, {scale.episodes} evaluation episodes"
+        + "".join(
+            f"; {task}: " + ", ".join(f"{key.replace('_', ' ')} {_setting(value)}" for key, value in settings.items())
+            for task, settings in scale.task_settings.items()
+        )
+        + f". BCQL's entropy estimator: `{scale.estimator}`"
+        + (
+            f" (compared: {', '.join(f'`{e}`' for e in scale.compared_estimators)})"
+            if scale.compared_estimators
+            else ""
+        )
+        + ". Scores are D4RL-normalised; aggregates are over tasks and seeds, with 95% stratified-bootstrap "
+        f"intervals ({BOOTSTRAP_REPS} replications).",
         "",
     ]
     claims: list[str] = []

@@ -7,6 +7,7 @@ A :class:`Scale` is plain data; the benchmarks in ``benchmarks/`` run single exp
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 #: the paper's 12 D4RL MuJoCo tasks
 PAPER_TASKS = tuple(
@@ -47,6 +48,15 @@ class Scale:
     :param net_arch: hidden layers of every actor and critic
     :param batch_size: batch size of every model
     :param namespace: the datasets' Minari namespace
+    :param medium_score: the normalised score the ``medium`` datasets' behaviour checkpoint is chosen nearest
+        (``None``: a third of the way to the SAC expert, see :func:`~sb3_bcql.datasets.build_datasets`)
+    :param estimator: BCQL's entropy estimator, of its boundary term (Eq. 6) and of its generator (Eq. 4), in
+        every experiment (:func:`~sb3_bcql.bcql.generators.policy_entropy`)
+    :param compared_estimators: further estimators of a BCQL trained in ``main`` and attacked in ``attacks``
+        (variants ``bcql-<estimator>``), to compare with ``estimator``
+    :param task_settings: per task name (``<env id>-<level>``), the fields that differ from the scale's for that
+        task (``steps``, ``net_arch``, ``data_steps``, ...): a locomotion task needs larger nets and budgets than a
+        pendulum (see :meth:`for_task`)
     :param experiments: the experiments this scale runs (of :data:`EXPERIMENTS`)
     """
 
@@ -71,18 +81,58 @@ class Scale:
     net_arch: tuple[int, ...]
     batch_size: int
     namespace: str
+    medium_score: float | None = None
+    estimator: str = "sampled"
+    compared_estimators: tuple[str, ...] = ()
+    task_settings: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     experiments: tuple[str, ...] = EXPERIMENTS
 
     def __post_init__(self) -> None:
+        from sb3_bcql.bcql.generators import ENTROPY_ESTIMATORS
+
         unknown = set(self.experiments) - set(EXPERIMENTS)
         if unknown:
             raise ValueError(f"Unknown experiments {sorted(unknown)}: choose from {', '.join(EXPERIMENTS)}.")
+        for estimator in (self.estimator, *self.compared_estimators):
+            if estimator not in ENTROPY_ESTIMATORS:
+                raise ValueError(f"Unknown entropy estimator {estimator!r}: choose from {ENTROPY_ESTIMATORS}.")
+        if self.estimator in self.compared_estimators:
+            raise ValueError(f"compared_estimators repeats the scale's estimator {self.estimator!r}.")
+        fixed = {"name", "tasks", "seeds", "namespace", "task_settings", "experiments", "estimator"}
+        changeable = {f.name for f in dataclasses.fields(self)} - fixed
+        for task, settings in self.task_settings.items():
+            if task not in self.task_names:
+                raise ValueError(f"task_settings names {task!r}, which is not a task of the {self.name} scale.")
+            wrong = sorted(set(settings) - changeable)
+            if wrong:
+                raise ValueError(f"task_settings of {task} cannot set {wrong}: it may set {sorted(changeable)}.")
+
+    def for_task(self, env_id: str, level: str) -> Scale:
+        """The scale as one task runs it: its fields with that task's :attr:`task_settings` applied."""
+        settings = self.task_settings.get(f"{env_id}-{level}", {})
+        return dataclasses.replace(self, **settings, task_settings={}) if settings else self
+
+    @property
+    def bcql_variants(self) -> dict[str, str]:
+        """The main BCQLs by variant name: ``bcql`` (the scale's estimator), ``bcql-<e>`` per compared estimator."""
+        return {"bcql": self.estimator, **{f"bcql-{e}": e for e in self.compared_estimators}}
 
     @property
     def task_names(self) -> list[str]:
         """``<env id>-<level>`` of each task, as the results folders and the report name them."""
         return [f"{env_id}-{level}" for env_id, level in self.tasks]
 
+
+#: Hopper at the cpu scale: 100k steps of data from the checkpoint of a 150k-step SAC nearest a normalised 40
+HOPPER_CPU: dict[str, Any] = dict(
+    data_steps=100_000,
+    sac_steps=150_000,
+    medium_score=40.0,
+    steps=20_000,
+    reference_steps=20_000,
+    generator_steps=1000,
+    eval_every=5000,
+)
 
 SCALES = {
     # the tests' scale: seconds (random data needs no SAC: InvertedPendulum's references are known)
@@ -91,15 +141,22 @@ SCALES = {
         episodes=1, eval_every=15, lambdas=(0.0, 0.5, 1.0), betas=(0.5, 2.0), diagnostic_states=256,
         epsilons=(0.0, 0.3), attack_steps=2, obs_noise=(0.0, 0.3), init_noise=(0.0, 0.1), pushes=(0.0, 1.0),
         data_steps=1000, sac_steps=None, net_arch=(16, 16), batch_size=64, namespace="reproduce-tiny",
+        estimator="squashed", compared_estimators=("sampled",),
+        task_settings={"InvertedPendulum-v5-random": {"generator_steps": 12}},
     ),
-    # two pendulum tasks on 2 CPU cores, in about two hours
+    # two pendulum tasks and Hopper on 2 CPU cores; Hopper's medium data at D4RL's medium level (a SAC checkpoint
+    # scoring about 40), with larger budgets (task_settings)
     "cpu": Scale(
-        "cpu", (("InvertedPendulum-v5", "medium"), ("InvertedDoublePendulum-v5", "medium")), (0, 1, 2),
+        "cpu",
+        (("InvertedPendulum-v5", "medium"), ("InvertedDoublePendulum-v5", "medium"), ("Hopper-v5", "medium")),
+        (0, 1, 2),
         steps=4000, reference_steps=4000, generator_steps=1000, episodes=5, eval_every=2000,
         lambdas=(0.0, 0.5, 1.0, 1.5), betas=(0.2, 0.5, 1.0, 2.0), diagnostic_states=2048,
         epsilons=(0.0, 0.1, 0.2, 0.3), attack_steps=5, obs_noise=(0.0, 0.1, 0.3, 1.0),
         init_noise=(0.0, 0.05, 0.1, 0.2), pushes=(0.0, 0.5, 1.0, 2.0), data_steps=10_000, sac_steps=10_000,
-        net_arch=(64, 64), batch_size=256, namespace="reproduce-cpu",
+        net_arch=(64, 64), batch_size=256, namespace="reproduce-cpu", estimator="squashed",
+        compared_estimators=("sampled",),
+        task_settings={"Hopper-v5-medium": HOPPER_CPU},
     ),
     # the paper's protocol: 12 D4RL-style tasks, 1M steps, 4 seeds (GPU-sized: 48+ GPU-hours)
     "paper": Scale(

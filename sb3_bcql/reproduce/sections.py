@@ -118,60 +118,147 @@ def paired_difference_interval(
     return float(diffs.mean()), float(low), float(high)
 
 
-def _difference_claim(claim: str, differences: list[float]) -> str:
-    """``claim`` judged by the 95% bootstrap interval of the mean of the paired ``differences`` (BCQL - CQL)."""
+def _difference_claim(claim: str, differences: list[float], name: str = "BCQL") -> str:
+    """``claim`` judged by the 95% bootstrap interval of the mean of the paired ``differences`` (``name`` - CQL)."""
     if not differences:
         return f"- **{claim}**: not judged (jobs missing)."
     mean, low, high = paired_difference_interval(differences)
     result = (
         "holds" if low > 0 else "does not hold" if high < 0 else "not resolved at this scale (0 is in the interval)"
     )
-    return f"- **{claim}**: {result} (BCQL - CQL: {mean:+.1f} [{low:+.1f}, {high:+.1f}])."
+    return f"- **{claim}**: {result} ({name} - CQL: {mean:+.1f} [{low:+.1f}, {high:+.1f}])."
+
+
+#: the paper's mean gain of BCQL over CQL at its fixed lambda of 1 (its Table 3 average 86.3 against 84.6)
+PAPER_FIXED_LAMBDA_GAIN = 1.6
+
+
+def pairs_to_resolve(differences: Any, effect: float = PAPER_FIXED_LAMBDA_GAIN) -> float:
+    """How many paired runs (task and seed) a two-sided 5% test of the mean difference needs to detect ``effect``
+    with 80% power, at the spread of the measured paired ``differences``: ``((1.96 + 0.84) sd / effect)^2``
+    (the normal approximation)."""
+    sd = float(np.std(np.asarray(differences, dtype=np.float64), ddof=1))
+    return ((1.959964 + 0.841621) * sd / effect) ** 2
+
+
+def _variant_label(variant: str, scale: Scale) -> str:
+    """``bcql`` → ``BCQL (<the scale's estimator>)``, ``bcql-<e>`` → ``BCQL (<e>)``, ``cql`` → ``CQL``."""
+    if variant == "cql":
+        return "CQL"
+    estimator = scale.estimator if variant == "bcql" else variant.removeprefix("bcql-")
+    return f"BCQL ({estimator})"
 
 
 def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
-    """Table 1: CQL and BCQL per task, the aggregates with intervals, the learning curves."""
+    """Table 1 at the fixed lambda of 1: CQL and each BCQL per task, the aggregates with intervals, the statistical
+    power of the comparison, the mean absolute actions, the learning curves."""
     tasks, seeds = scale.task_names, list(scale.seeds)
-    lines = ["## Table 1: BCQL against CQL", "", "| task | CQL | BCQL |", "|---|---|---|"]
+    variants = ["cql", *scale.bcql_variants]
+    labels = [_variant_label(v, scale) for v in variants]
+    table = "| task | " + " | ".join(labels) + " |"
+    lines = [
+        "## Table 1: BCQL against CQL, lambda = 1 fixed",
+        "",
+        "BCQL with lambda 1 and beta_G 1 on every task; the estimator of its entropy terms in brackets "
+        f"(`{scale.estimator}` is the scale's). The paper's own Table 1 is the per-task best lambda: see Table 3.",
+        "",
+        table,
+        "|---|" + "---|" * len(variants),
+    ]
     claims = []
     main = {(r["variant"], f"{r['env_id']}-{r['level']}", r["seed"]): r for r in records}
     for task in tasks:
-        cells = [
-            _mean_std([main[(a, task, s)]["score"] for s in seeds if (a, task, s) in main]) for a in ("cql", "bcql")
-        ]
-        lines.append(f"| {task} | {cells[0]} | {cells[1]} |")
+        cells = [_mean_std([main[(a, task, s)]["score"] for s in seeds if (a, task, s) in main]) for a in variants]
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
     matrices = {
-        algo: _matrix({(t, s): r["score"] for (a, t, s), r in main.items() if a == algo}, tasks, seeds)
-        for algo in ("cql", "bcql")
+        variant: _matrix({(t, s): r["score"] for (a, t, s), r in main.items() if a == variant}, tasks, seeds)
+        for variant in variants
     }
-    if all(m is not None for m in matrices.values()):
-        estimates = interval_estimates({algo.upper(): m for algo, m in matrices.items() if m is not None})
-        lines += ["", "| aggregate | CQL | BCQL |", "|---|---|---|"]
+    present = {v: m for v, m in matrices.items() if m is not None}
+    if "cql" in present and len(present) > 1:
+        estimates = interval_estimates(present)
+        lines += ["", "| aggregate | " + " | ".join(_variant_label(v, scale) for v in present) + " |"]
+        lines.append("|---|" + "---|" * len(present))
         for name in ("IQM", "mean"):
-            lines.append(f"| {name} | {_interval(estimates['CQL'][name])} | {_interval(estimates['BCQL'][name])} |")
-        claims.append(
-            f"- **BCQL scores above CQL** (paper Table 1): {verdict(estimates['BCQL']['IQM'], estimates['CQL']['IQM'])}"
-            f" (IQM {estimates['BCQL']['IQM'][0]:.1f} against {estimates['CQL']['IQM'][0]:.1f})."
-        )
+            lines.append(f"| {name} | " + " | ".join(_interval(estimates[v][name]) for v in present) + " |")
+        for variant in present:
+            if variant == "cql":
+                continue
+            claims.append(
+                f"- **{_variant_label(variant, scale)} scores above CQL** (paper Table 1, lambda 1): "
+                f"{verdict(estimates[variant]['IQM'], estimates['cql']['IQM'])} (IQM {estimates[variant]['IQM'][0]:.1f}"
+                f" against {estimates['cql']['IQM'][0]:.1f})."
+            )
+        if "bcql" in present:
+            differences = (present["bcql"] - present["cql"]).ravel()
+            mean, low, high = paired_difference_interval(differences)
+            needed = pairs_to_resolve(differences)
+            lines += [
+                "",
+                "Statistical power: the paired differences BCQL - CQL (per task and seed) are "
+                f"{mean:+.1f} [{low:+.1f}, {high:+.1f}] with a standard deviation of "
+                f"{np.std(differences, ddof=1):.1f}. At that spread a "
+                f"two-sided 5% test with 80% power needs about {needed:.0f} pairs to resolve the paper's "
+                f"{PAPER_FIXED_LAMBDA_GAIN:g}-point gain at a fixed lambda: {needed / len(tasks):.0f} seeds on each of "
+                f"these {len(tasks)} tasks (this scale has {len(seeds)}).",
+            ]
     else:
         claims.append("- **BCQL scores above CQL** (paper Table 1): not judged (jobs missing).")
+    lines += _action_table(scale, main, variants)
     if records:
         plt = _pyplot()
         fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.5), squeeze=False)
         for ax, task in zip(axes[0], tasks):
-            for algo in ("cql", "bcql"):
-                curves = [main[(algo, task, s)]["curve"] for s in seeds if (algo, task, s) in main]
+            for variant in variants:
+                curves = [main[(variant, task, s)]["curve"] for s in seeds if (variant, task, s) in main]
                 if not curves or len({len(c) for c in curves}) != 1:
                     continue
                 steps = [point[0] for point in curves[0]]
                 values = np.array([[point[1] for point in curve] for curve in curves])
-                ax.plot(steps, values.mean(0), marker="o", label=algo.upper())
+                ax.plot(steps, values.mean(0), marker="o", label=_variant_label(variant, scale))
                 ax.fill_between(steps, values.mean(0) - values.std(0), values.mean(0) + values.std(0), alpha=0.2)
             ax.set(title=task, xlabel="gradient steps", ylabel="normalised score")
             ax.grid(alpha=0.3)
-            ax.legend()
+            ax.legend(fontsize=7)
         lines += _save_figure(fig, folder, plot or "learning.png", "normalised score along training, mean ± std")
     return [*lines, ""], claims
+
+
+def _action_table(scale: Scale, main: dict[tuple[str, str, int], dict], variants: list[str]) -> list[str]:
+    """The mean absolute deterministic action of each model at data states, and of each BCQL at its boundary
+    states (an entropy term that pulls the mean toward 0 shrinks them)."""
+    if not any("mean_abs_action" in record for record in main.values()):
+        return []
+    lines = [
+        "",
+        "Mean absolute action (scaled to [-1, 1]) of the deterministic policy at data states, and of each BCQL at its "
+        "boundary states (mean ± std over seeds):",
+        "",
+        "| task | "
+        + " | ".join(f"{_variant_label(v, scale)} at data" for v in variants)
+        + " | "
+        + " | ".join(f"{_variant_label(v, scale)} at boundary" for v in variants[1:])
+        + " |",
+        "|---|" + "---|" * (2 * len(variants) - 1),
+    ]
+    for task in scale.task_names:
+        at_data = [
+            _mean_std([r["mean_abs_action"] for (a, t, _), r in main.items() if a == v and t == task], 3)
+            for v in variants
+        ]
+        at_boundary = [
+            _mean_std(
+                [
+                    r["diagnostics"]["policy_abs_action_generated"]
+                    for (a, t, _), r in main.items()
+                    if a == v and t == task and "policy_abs_action_generated" in r.get("diagnostics", {})
+                ],
+                3,
+            )
+            for v in variants[1:]
+        ]
+        lines.append(f"| {task} | " + " | ".join(at_data + at_boundary) + " |")
+    return lines
 
 
 def beta_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
@@ -252,29 +339,71 @@ def lambda_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot
             f"the best lambda, {best:g}, against 0: "
             f"{verdict(estimates[f'lambda {best:g}']['IQM'], estimates['lambda 0']['IQM'])}."
         )
-    else:
-        claim += "not judged (jobs missing)."
+        matrices = {x: m for x in scale.lambdas if (m := lambda_matrices[f"lambda {x:g}"]) is not None}
+        best_lines, best_claim = _best_lambda_table(tasks, positive, matrices)
+        lines += best_lines
+        return [*lines, ""], [claim, best_claim]
+    claim += "not judged (jobs missing)."
     return [*lines, ""], [claim]
 
 
+def _best_lambda_table(
+    tasks: list[str], positive: list[float], matrices: dict[float, np.ndarray]
+) -> tuple[list[str], str]:
+    """Table 1 as the paper made it: per task, BCQL at the lambda > 0 of the best mean over seeds, against CQL."""
+    best = [max(positive, key=lambda x: float(matrices[x][:, i].mean())) for i in range(len(tasks))]
+    chosen = np.stack([matrices[x][:, i] for i, x in enumerate(best)], axis=1)
+    cql = matrices[0.0]
+    lines = [
+        "",
+        "### Table 1 the paper's way: the per-task best lambda",
+        "",
+        f"The paper's Table 1 gives BCQL, task by task, at the best of lambda {', '.join(f'{x:g}' for x in positive)} "
+        "(its Table 3). Choosing the best of several after seeing their scores favours BCQL: the same seeds choose "
+        "and judge.",
+        "",
+        "| task | CQL (lambda 0) | best lambda | BCQL at it |",
+        "|---|---|---|---|",
+    ]
+    for i, task in enumerate(tasks):
+        lines.append(f"| {task} | {_mean_std(list(cql[:, i]))} | {best[i]:g} | {_mean_std(list(chosen[:, i]))} |")
+    estimates = interval_estimates({"CQL": cql, "BCQL": chosen})
+    lines += ["", "| aggregate | CQL | BCQL (per-task best lambda) |", "|---|---|---|"]
+    for name in ("IQM", "mean"):
+        lines.append(f"| {name} | {_interval(estimates['CQL'][name])} | {_interval(estimates['BCQL'][name])} |")
+    claim = (
+        "- **BCQL at the per-task best lambda scores above CQL** (paper Table 1 as printed): "
+        f"{verdict(estimates['BCQL']['IQM'], estimates['CQL']['IQM'])} (IQM {estimates['BCQL']['IQM'][0]:.1f} "
+        f"against {estimates['CQL']['IQM'][0]:.1f})."
+    )
+    return lines, claim
+
+
 def _sweep_section(
+    scale: Scale,
     records: list[dict],
-    tasks: list[str],
     heading: list[str],
     claim: str,
     folder: pathlib.Path,
     plot: str,
     columns: tuple[str, str],
 ) -> Section:
-    """A perturbation sweep's section: ``heading``, a row (task, kind, strength, CQL, BCQL) per point, the plot,
-    and ``claim`` judged on the paired BCQL - CQL differences at strengths above 0; ``columns``: the names of
-    the kind and strength columns. The records' perturbation
-    names are those of :func:`~sb3_bcql.evaluation.attacks.sweep_curves` (``"none"`` and ``"<kind> <strength>"``)."""
+    """A perturbation sweep's section: ``heading``, a row (task, kind, strength, CQL, each BCQL) per point, the
+    plot, and ``claim`` judged for each BCQL on its paired differences from CQL at strengths above 0; ``columns``:
+    the names of the kind and strength columns. The records' perturbation names are those of
+    :func:`~sb3_bcql.evaluation.attacks.sweep_curves` (``"none"`` and ``"<kind> <strength>"``); their models are
+    ``cql`` and the variants of :attr:`~sb3_bcql.reproduce.scales.Scale.bcql_variants` they hold."""
     from sb3_bcql.evaluation.attacks import sweep_curves
 
+    tasks = scale.task_names
+    models = ["cql", *(v for v in scale.bcql_variants if any(v in r["scores"] for r in records))]
+    if len(models) == 1:
+        models.append("bcql")
     kind_column, xlabel = columns
-    lines = [*heading, "", f"| task | {kind_column} | {xlabel} | CQL | BCQL |", "|---|---|---|---|---|"]
-    differences: list[float] = []
+    labels = [_variant_label(m, scale) for m in models]
+    lines = [*heading, "", f"| task | {kind_column} | {xlabel} | " + " | ".join(labels) + " |"]
+    lines.append("|---|---|---|" + "---|" * len(models))
+    differences: dict[str, list[float]] = {m: [] for m in models[1:]}
     if not records:
         return [*lines, ""], [_difference_claim(claim, [])]
     plt = _pyplot()
@@ -284,24 +413,32 @@ def _sweep_section(
         if not mine:
             continue
         for kind, points in sweep_curves(list(mine[0]["cql"])).items():
-            for model, style in (("cql", "-"), ("bcql", "--")):
+            for model, style in zip(models, ("-", "--", ":", "-.")):
                 ax.plot(
                     [strength for strength, _ in points],
-                    [np.mean([m[model][label] for m in mine]) for _, label in points],
+                    [np.mean([m[model][label] for m in mine if model in m]) for _, label in points],
                     style,
                     marker="o",
-                    label=f"{model.upper()} {kind}",
+                    label=f"{_variant_label(model, scale)} {kind}",
                 )
             for strength, label in points:
-                cql, bcql = ([m[model][label] for m in mine] for model in ("cql", "bcql"))
-                lines.append(f"| {task} | {kind} | {strength:g} | {_mean_std(cql)} | {_mean_std(bcql)} |")
+                scores = {model: [m[model][label] for m in mine if model in m] for model in models}
+                lines.append(
+                    f"| {task} | {kind} | {strength:g} | " + " | ".join(_mean_std(scores[m]) for m in models) + " |"
+                )
                 if strength > 0:
-                    differences += [b - c for b, c in zip(bcql, cql)]
+                    for model in models[1:]:
+                        paired = [m for m in mine if model in m]
+                        differences[model] += [m[model][label] - m["cql"][label] for m in paired]
         ax.set(title=task, xlabel=xlabel, ylabel="normalised score")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     lines += _save_figure(fig, folder, plot, f"normalised score against {xlabel}")
-    return [*lines, ""], [_difference_claim(claim, differences)]
+    claims = [_difference_claim(claim, differences["bcql"])]
+    for model in models[2:]:
+        label = _variant_label(model, scale)
+        claims.append(_difference_claim(claim.replace("BCQL", label, 1), differences[model], label))
+    return [*lines, ""], claims
 
 
 def robustness_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
@@ -314,7 +451,7 @@ def robustness_section(scale: Scale, records: list[dict], folder: pathlib.Path, 
     ]
     claim = "BCQL is more robust than CQL under random perturbations (over kinds, strengths > 0, tasks and seeds)"
     return _sweep_section(
-        records, scale.task_names, heading, claim, folder, plot or "robustness.png", ("perturbation", "strength")
+        scale, records, heading, claim, folder, plot or "robustness.png", ("perturbation", "strength")
     )
 
 
@@ -328,6 +465,26 @@ def attacks_section(scale: Scale, records: list[dict], folder: pathlib.Path, plo
     ]
     claim = "BCQL is more robust than CQL under observation attacks (the paper's motivation, Sec. 1; over attacks, "
     claim += "epsilon > 0, tasks and seeds)"
-    return _sweep_section(
-        records, scale.task_names, heading, claim, folder, plot or "attacks.png", ("attack", "epsilon")
-    )
+    lines, claims = _sweep_section(scale, records, heading, claim, folder, plot or "attacks.png", ("attack", "epsilon"))
+    return [*lines, *_attacked_action_table(scale, records)], claims
+
+
+def _attacked_action_table(scale: Scale, records: list[dict]) -> list[str]:
+    """Each model's mean absolute action at data states and at the states each attack makes of them."""
+    rows = [r for r in records if "mean_abs_action" in r]
+    if not rows:
+        return []
+    where = list(rows[0]["mean_abs_action"]["cql"])
+    lines = [
+        "Mean absolute action (scaled to [-1, 1]) of each deterministic policy at data states and at the states each "
+        "attack makes of them at the largest epsilon (mean ± std over seeds):",
+        "",
+        "| task | model | " + " | ".join(where) + " |",
+        "|---|---|" + "---|" * len(where),
+    ]
+    for task in scale.task_names:
+        mine = [r["mean_abs_action"] for r in rows if f"{r['env_id']}-{r['level']}" == task]
+        for model in mine[0] if mine else ():
+            cells = [_mean_std([m[model][w] for m in mine if model in m], 3) for w in where]
+            lines.append(f"| {task} | {_variant_label(model, scale)} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
