@@ -81,15 +81,20 @@ def add_scale_arguments(
 
 
 def bench_scale(args: Any, experiment: str, **fields: Any) -> Any:
-    """The cpu scale of ``sb3_bcql.reproduce`` with the benchmark's options, running ``experiment`` only."""
+    """The cpu scale of ``sb3_bcql.reproduce`` with the benchmark's options, running ``experiment`` only, with BCQL's
+    default entropy estimator and no per-task settings."""
+    import inspect
+
+    from sb3_bcql.bcql import BCQL
     from sb3_bcql.reproduce import SCALES
 
+    estimator = inspect.signature(BCQL).parameters["boundary_entropy_estimator"].default
     settings = dict(
         name=f"bench-{experiment}", tasks=tuple(tuple(task.split(":")) for task in args.tasks),
         seeds=tuple(args.seeds), steps=args.steps, reference_steps=args.steps, generator_steps=args.generator_steps,
         episodes=args.episodes, eval_every=None, data_steps=args.data_steps, sac_steps=args.sac_steps,
         net_arch=tuple(args.hidden), namespace=f"bench-sac{args.sac_steps // 1000}k-data{args.data_steps // 1000}k",
-        experiments=(experiment,),
+        experiments=(experiment,), estimator=estimator, compared_estimators=(), task_settings={}, medium_score=None,
     )  # fmt: skip
     return dataclasses.replace(SCALES["cpu"], **{**settings, **fields})
 

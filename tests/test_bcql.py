@@ -340,3 +340,26 @@ def test_raising_the_squashed_estimate_stops_short_of_the_clamp():
         final[estimator] = float(log_std.detach().clamp(-20, 2))
     assert final["gaussian"] == pytest.approx(2.0)
     assert -0.5 < final["squashed"] < 0.5  # the peak of the squashed entropy at mean 0: log std about 0
+
+
+def test_the_squashed_boundary_term_leaves_the_policys_actions_where_cql_puts_them(pendulum_random):
+    """On a small trained model the sampled term pulls the actions at data states toward 0; the squashed one, whose
+    gradient reaches the policy only through its spread, leaves them near lambda = 0's (CQL's, same seed).
+    Measured (seed 0, 300 steps, lambda 1): mean |action| CQL 0.086, sampled 0.051, squashed 0.085; mean distance
+    from CQL's actions 0.043 and 0.002."""
+    rows = np.concatenate([episode.observations[:-1] for episode in pendulum_random.iterate_episodes()])[:500]
+
+    def actions(model):
+        model.learn(300)
+        return model.policy.scale_action(model.predict(rows, deterministic=True)[0])
+
+    cql = actions(CQL("MlpPolicy", None, dataset=pendulum_random, seed=0, **NETS))
+    moved = {}
+    for estimator in ("sampled", "squashed"):
+        model = BCQL(
+            "MlpPolicy", None, dataset=pendulum_random, seed=0, boundary_entropy_estimator=estimator, **QUICK, **NETS
+        )
+        moved[estimator] = actions(model)
+    assert np.abs(moved["sampled"]).mean() < 0.8 * np.abs(cql).mean()  # the sampled term shrinks the actions
+    distance = {estimator: np.abs(a - cql).mean() for estimator, a in moved.items()}
+    assert distance["squashed"] < distance["sampled"] / 4

@@ -132,8 +132,8 @@ def test_list_job_and_report(finished, capsys):
     assert f"missing: {target.name}" in (finished / "report.md").read_text()
     main(["--scale", "tiny", "--out", str(finished), "--job", "3"])
     after = json.loads(target.path(finished).read_text())
-    assert {k: v for k, v in after.items() if k != "seconds"} == {
-        k: v for k, v in json.loads(before).items() if k != "seconds"
+    assert {k: v for k, v in after.items() if k not in ("seconds", "finished")} == {
+        k: v for k, v in json.loads(before).items() if k not in ("seconds", "finished")
     }  # the job reruns alone and gives the same result
     main(["--scale", "tiny", "--out", str(finished)])  # a rerun skips every finished job
     assert capsys.readouterr().out.count("skip ") == len(jobs(TINY))

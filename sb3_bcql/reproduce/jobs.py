@@ -10,6 +10,7 @@ a Ray cluster, a shell loop) can run them in any order, on any number of machine
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import pathlib
 import time
@@ -104,6 +105,7 @@ def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     record: dict[str, Any] = {"job": job.name, **dataclasses.asdict(job), "scale": scale.name}
     record.update(measure(scale, job, results))
     record["seconds"] = time.perf_counter() - start
+    record["finished"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     record["torch_threads"] = th.get_num_threads()
     write_json(job.path(results), record)
     return record
