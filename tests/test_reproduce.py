@@ -147,6 +147,15 @@ def test_the_jobs_of_the_paper_scale():
     assert len(paper) == len({job.name for job in paper})  # one result file per job
 
 
+def test_the_power_line_counts_the_pairs_a_difference_needs():
+    from sb3_bcql.reproduce.sections import pairs_to_resolve
+
+    differences = np.array([-1.6, 1.6] * 10) + 1.0  # spread 1.64 (ddof 1)
+    sd = np.std(differences, ddof=1)
+    assert pairs_to_resolve(differences) == pytest.approx((2.8016 * sd / 1.6) ** 2, rel=1e-3)
+    assert pairs_to_resolve(differences, effect=3.2) == pytest.approx(pairs_to_resolve(differences) / 4)
+
+
 def test_intervals_and_verdicts():
     scores = np.arange(40, dtype=float).reshape(10, 4)
     assert iqm(scores) == pytest.approx(np.mean(np.sort(scores.ravel())[10:30]))

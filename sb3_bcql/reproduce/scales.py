@@ -130,7 +130,6 @@ HOPPER_CPU: dict[str, Any] = dict(
     medium_score=40.0,
     steps=20_000,
     reference_steps=20_000,
-    generator_steps=1000,
     eval_every=5000,
 )
 
@@ -150,7 +149,7 @@ SCALES = {
         "cpu",
         (("InvertedPendulum-v5", "medium"), ("InvertedDoublePendulum-v5", "medium"), ("Hopper-v5", "medium")),
         (0, 1, 2),
-        steps=4000, reference_steps=4000, generator_steps=1000, episodes=5, eval_every=2000,
+        steps=4000, reference_steps=4000, generator_steps=5000, episodes=5, eval_every=2000,
         lambdas=(0.0, 0.5, 1.0, 1.5), betas=(0.2, 0.5, 1.0, 2.0), diagnostic_states=2048,
         epsilons=(0.0, 0.1, 0.2, 0.3), attack_steps=5, obs_noise=(0.0, 0.1, 0.3, 1.0),
         init_noise=(0.0, 0.05, 0.1, 0.2), pushes=(0.0, 0.5, 1.0, 2.0), data_steps=10_000, sac_steps=10_000,
