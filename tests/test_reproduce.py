@@ -43,6 +43,7 @@ def test_the_tiny_report_runs_end_to_end_and_holds_every_section(finished):
     assert "not judged" not in report
     assert "BCQL (sampled) scores above CQL" in report and "per-task best lambda" in report
     assert "Statistical power" in report and "pairs to resolve" in report
+    assert "| InvertedPendulum-v5-random | 12 |" in report  # the generator's fit along its K = 12 steps
     for plot in ("learning.png", "robustness.png", "attacks.png"):
         assert (finished / plot).stat().st_size > 0 and f"]({plot})" in report
     record = json.loads(jobs(TINY)[1].path(finished).read_text())  # main, BCQL

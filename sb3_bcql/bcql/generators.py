@@ -263,6 +263,8 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         nn.init.zeros_(output_layer.weight)  # G starts as the identity on s
         nn.init.zeros_(output_layer.bias)
         self.discriminator = mlp(obs_dim, 1, hidden)
+        #: the diagnostics along the last fit (see :meth:`fit`)
+        self.fit_history: list[dict[str, Any]] = []
         # PyTorch's fused Adam, as CQL's optimisers (the same update up to float rounding, fewer kernels)
         self.generator_optimizer = th.optim.Adam(self.generator.parameters(), lr=learning_rate, fused=True)
         self.discriminator_optimizer = th.optim.Adam(self.discriminator.parameters(), lr=learning_rate, fused=True)
@@ -298,10 +300,14 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
             discriminator's accuracy, the boundary states' mean distance to their origin states and their Gaussian
             KL to the data batch, so that a collapse of the generator shows along the fit
         :param progress: show a progress bar
+
+        The diagnostics of every ``log_interval`` steps stay in :attr:`fit_history` (a list of dicts, not saved with
+        the model), so that how many steps a fit needs can be read off its course.
         """
         rng = self.rng(observations.device)
         n = observations.shape[0]
         stats: dict[str, Any] = {}
+        self.fit_history = []
         for step in tqdm(range(1, n_steps + 1), desc="boundary generator", disable=not progress, mininterval=1.0):
             idx = th.randint(n, (batch_size,), generator=rng, device=observations.device)
             real = observations[idx]
@@ -343,6 +349,7 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
                     "generator/kl": gaussian_kl(fake.detach(), real),
                     "generator/step": step,
                 }
+                self.fit_history.append(stats)
                 if logger is not None:
                     for key, value in stats.items():
                         logger.record(key, value)

@@ -11,7 +11,8 @@ others reuse. Every function returns plain JSON-able data; :mod:`sb3_bcql.reprod
   absolute action at data states, and BCQL's boundary diagnostics;
 - ``lambda`` (Table 3): BCQL's normalised score for a ``boundary_weight`` (0 is CQL exactly, so CQL's score);
 - ``beta`` (Table 2): the generator alone, fitted with that reference for a ``beta_G``: the KL divergence of the
-  boundary states from the data, the reference policy's entropy on them and on data states;
+  boundary states from the data, the reference policy's entropy on them and on data states, and the generator's
+  diagnostics along its fit (how many steps it needs);
 - ``robustness``: CQL and BCQL under random observation noise, initial-state noise and velocity pushes;
 - ``attacks``: CQL and BCQL (and the BCQL of each compared estimator) under RORL's attacks (random, action-diff,
   min-Q) across epsilon, one shared attacker (a CQL of its own seed) judging all; and each model's mean absolute
@@ -187,7 +188,11 @@ def run_lambda(scale: Scale, results: pathlib.Path, env_id: str, level: str, bou
 def run_beta(scale: Scale, results: pathlib.Path, env_id: str, level: str, beta: float, seed: int) -> dict:
     """Table 2: the boundary diagnostics of the generator fitted with ``beta_G = beta``."""
     model, _ = bcql_model(scale, results, env_id, level, seed, beta=beta, fit_only=True)
-    return {"beta": beta, "diagnostics": model.boundary_diagnostics(n_states=scale.diagnostic_states)}
+    return {
+        "beta": beta,
+        "diagnostics": model.boundary_diagnostics(n_states=scale.diagnostic_states),
+        "fit_history": getattr(model.generator, "fit_history", []),
+    }
 
 
 def random_perturbations(scale: Scale, std: Any, seed: int) -> dict[str, Any]:

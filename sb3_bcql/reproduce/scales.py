@@ -137,7 +137,7 @@ SCALES = {
     # the tests' scale: seconds (random data needs no SAC: InvertedPendulum's references are known)
     "tiny": Scale(
         "tiny", (("InvertedPendulum-v5", "random"),), (0, 1), steps=30, reference_steps=30, generator_steps=10,
-        episodes=1, eval_every=15, lambdas=(0.0, 0.5, 1.0), betas=(0.5, 2.0), diagnostic_states=256,
+        episodes=1, eval_every=15, lambdas=(0.0, 0.5, 1.0), betas=(1.0, 2.0), diagnostic_states=256,
         epsilons=(0.0, 0.3), attack_steps=2, obs_noise=(0.0, 0.3), init_noise=(0.0, 0.1), pushes=(0.0, 1.0),
         data_steps=1000, sac_steps=None, net_arch=(16, 16), batch_size=64, namespace="reproduce-tiny",
         estimator="squashed", compared_estimators=("sampled",),

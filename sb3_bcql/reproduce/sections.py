@@ -311,7 +311,44 @@ def beta_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
             f"{len(uncertain)} task and beta_G pairs)."
         ),
     ]
-    return [*lines, ""], claims
+    return [*lines, *_fit_course(scale, records)], claims
+
+
+#: the generator diagnostics the course of a fit shows, with their column names
+FIT_COLUMNS = {
+    "generator/discriminator_accuracy": "discriminator accuracy",
+    "generator/mean_distance": "mean distance",
+    "generator/ref_entropy_generated": "reference entropy on boundary states",
+}
+
+
+def _fit_course(scale: Scale, records: list[dict]) -> list[str]:
+    """The generator's diagnostics along its fit at beta_G 1 (the main BCQL's), mean ± std over seeds: whether a
+    smaller K would have given the same boundary states."""
+    lines = [
+        "",
+        "The generator's fit along its K steps (beta_G 1; diagnostics on the training batch, mean ± std over seeds):",
+        "",
+        "| task | step | " + " | ".join(FIT_COLUMNS.values()) + " |",
+        "|---|---|" + "---|" * len(FIT_COLUMNS),
+    ]
+    rows = 0
+    for task in scale.task_names:
+        histories = [
+            r["fit_history"]
+            for r in records
+            if f"{r['env_id']}-{r['level']}" == task and r["beta"] == 1.0 and r.get("fit_history")
+        ]
+        if not histories:
+            continue
+        steps = sorted(set.intersection(*({int(h["generator/step"]) for h in history} for history in histories)))
+        shown = steps[1::2] if len(steps) > 4 else steps  # every second logged point
+        for step in shown:
+            at = [next(h for h in history if int(h["generator/step"]) == step) for history in histories]
+            cells = [_mean_std([h[key] for h in at], 3) for key in FIT_COLUMNS]
+            lines.append(f"| {task} | {step} | " + " | ".join(cells) + " |")
+            rows += 1
+    return [*lines, ""] if rows else [""]
 
 
 def lambda_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
