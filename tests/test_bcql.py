@@ -300,6 +300,8 @@ def test_the_squashed_estimate_is_the_squashed_entropy():
     for mu, log_std in [(0.0, -2.0), (0.0, 0.0), (1.3, -0.4), (-2.5, 0.7), (3.0, 1.0)]:
         value = squashed_entropy(th.tensor([[mu]], dtype=th.float64), th.tensor([[log_std]], dtype=th.float64))
         assert float(value) == pytest.approx(by_integration(mu, log_std), abs=2e-3)
+    wide = squashed_entropy(th.tensor([[0.0]], dtype=th.float64), th.tensor([[2.0]], dtype=th.float64))
+    assert float(wide) == pytest.approx(by_integration(0.0, 2.0), abs=0.1)  # at SB3's clamp, far past the peak
 
 
 @pytest.mark.parametrize("estimator", ["spread", "squashed"])

@@ -310,15 +310,16 @@ class BCQL(CQL):
                 mean, log_std, _ = self.actor.get_action_dist_params(states)
                 return mean, log_std
 
+            on_generated, on_data = policy_params(generated), policy_params(data)
             result = {
                 "kl": gaussian_kl(generated, data),
                 "ref_entropy_generated": entropy(self._reference_distribution(generated)),
                 "ref_entropy_data": entropy(self._reference_distribution(data)),
-                "policy_entropy_generated": entropy(policy_params(generated)),
-                "policy_entropy_data": entropy(policy_params(data)),
+                "policy_entropy_generated": entropy(on_generated),
+                "policy_entropy_data": entropy(on_data),
                 "mean_distance": float((generated - data).norm(dim=1).mean()),
-                "policy_abs_action_data": float(th.tanh(policy_params(data)[0]).abs().mean()),
-                "policy_abs_action_generated": float(th.tanh(policy_params(generated)[0]).abs().mean()),
+                "policy_abs_action_data": float(th.tanh(on_data[0]).abs().mean()),
+                "policy_abs_action_generated": float(th.tanh(on_generated[0]).abs().mean()),
             }
             if self.reference_ent_coef is not None:
                 result["ref_ent_coef"] = self.reference_ent_coef

@@ -32,9 +32,9 @@ from sb3_bcql.cql.policies import sample_squashed_gaussian, stepped_parameters
 ENTROPY_ESTIMATORS = ("sampled", "spread", "squashed", "gaussian")
 #: the estimators whose gradient reaches the policy (and the state) only through the log std
 SPREAD_ESTIMATORS = ("spread", "squashed")
-#: Gauss-Hermite nodes of the ``"squashed"`` estimator: against numerical integration, its error is below 2e-3 nats
-#: per dimension for log std up to 1 (at any mean in [-4, 4]), 0.02 at 1.5 and 0.08 at SB3's clamp, 2, where the
-#: squashed entropy is already 4-7 nats below its peak and still falling
+#: Gauss-Hermite nodes of the ``"squashed"`` estimator: against numerical integration its error is below 2e-3 nats
+#: per dimension for log std up to 1, and below 0.1 at SB3's clamp, 2, where the squashed entropy is already
+#: several nats below its peak and still falling (``tests/test_bcql.py``)
 QUADRATURE_NODES = 32
 
 #: a frozen reference policy as the generator sees it: states → (pre-tanh mean, log std)
@@ -42,10 +42,12 @@ ReferenceFn = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
 
 
 @functools.cache
-def _hermite_rule(n_nodes: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Nodes ``x_k`` and weights ``w_k`` with ``E[f(eps)] ~ sum_k w_k f(x_k)`` for ``eps ~ N(0, 1)``."""
+def _hermite_rule(n_nodes: int, dtype: th.dtype, device: th.device) -> tuple[th.Tensor, th.Tensor]:
+    """Nodes ``x_k`` and weights ``w_k`` with ``E[f(eps)] ~ sum_k w_k f(x_k)`` for ``eps ~ N(0, 1)``, as tensors
+    (made once per dtype and device: the estimator runs at every actor step)."""
     nodes, weights = np.polynomial.hermite.hermgauss(n_nodes)
-    return tuple(float(x) for x in nodes * math.sqrt(2.0)), tuple(float(w) for w in weights / math.sqrt(math.pi))
+    as_tensor = functools.partial(th.as_tensor, dtype=dtype, device=device)
+    return as_tensor(nodes * math.sqrt(2.0)), as_tensor(weights / math.sqrt(math.pi))
 
 
 def squashed_entropy(mean: th.Tensor, log_std: th.Tensor, n_nodes: int = QUADRATURE_NODES) -> th.Tensor:
@@ -57,9 +59,7 @@ def squashed_entropy(mean: th.Tensor, log_std: th.Tensor, n_nodes: int = QUADRAT
     is used for its stability at large ``|u|``. The value never exceeds ``dim * log 2``, the entropy of the uniform
     distribution on ``[-1, 1]^dim``.
     """
-    nodes, weights = _hermite_rule(n_nodes)
-    x = th.tensor(nodes, dtype=mean.dtype, device=mean.device)
-    w = th.tensor(weights, dtype=mean.dtype, device=mean.device)
+    x, w = _hermite_rule(n_nodes, mean.dtype, mean.device)
     u = mean.unsqueeze(-1) + log_std.exp().unsqueeze(-1) * x  # (batch, dim, nodes)
     log_jacobian = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
     gaussian = log_std + 0.5 * (1.0 + math.log(2.0 * math.pi))

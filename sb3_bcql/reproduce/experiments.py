@@ -128,8 +128,7 @@ def bcql_model(
         reference, _ = cql_model(scale, results, env_id, level, seed, scale.reference_steps)
         return BCQL(
             "MlpPolicy", None, reference_policy=reference, boundary_weight=boundary_weight,
-            boundary_entropy_estimator=estimator,
-            generator_kwargs={"entropy_weight": beta, "entropy_estimator": estimator},
+            boundary_entropy_estimator=estimator, generator_kwargs={"entropy_weight": beta},
             generator_steps=scale.generator_steps, **settings,
         )  # fmt: skip
 
@@ -257,12 +256,14 @@ def run_attacks(scale: Scale, results: pathlib.Path, env_id: str, level: str, se
     states = data_states(scale, env_id, level, seed)
     epsilon = max(scale.epsilons)
     actions: dict[str, dict[str, float]] = {}
+    env = gym.make(env_id)  # gives the attacks their observation space; never stepped
     for name, model in models.items():
         actions[name] = {"data": mean_abs_action(model, states)}
         for attack in ATTACKS if epsilon > 0 else ():
             wrapper = AdversarialObservation(
-                gym.make(env_id), attacker, epsilon, attack, std=std, steps=scale.attack_steps, seed=seed, victim=model
+                env, attacker, epsilon, attack, std=std, steps=scale.attack_steps, seed=seed, victim=model
             )
             attacked = states + wrapper.choose_delta(states)
             actions[name][f"{attack} {epsilon:g}"] = mean_abs_action(model, attacked)
+    env.close()
     return {"scores": _scores_under(models, env_id, sweep, scale, seed), "mean_abs_action": actions}

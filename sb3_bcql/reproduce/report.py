@@ -28,13 +28,10 @@ def load_results(scale: Scale, results: pathlib.Path) -> tuple[dict[str, dict[st
 
 
 def _setting(value: Any) -> str:
-    return (
-        "x".join(map(str, value))
-        if isinstance(value, (list, tuple))
-        else f"{value:g}"
-        if isinstance(value, float)
-        else str(value)
-    )
+    """A task setting as the report's header writes it: ``64x64`` for layers, ``40`` for ``40.0``."""
+    if isinstance(value, (list, tuple)):
+        return "x".join(map(str, value))
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:

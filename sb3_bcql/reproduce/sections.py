@@ -143,10 +143,7 @@ def pairs_to_resolve(differences: Any, effect: float = PAPER_FIXED_LAMBDA_GAIN) 
 
 def _variant_label(variant: str, scale: Scale) -> str:
     """``bcql`` → ``BCQL (<the scale's estimator>)``, ``bcql-<e>`` → ``BCQL (<e>)``, ``cql`` → ``CQL``."""
-    if variant == "cql":
-        return "CQL"
-    estimator = scale.estimator if variant == "bcql" else variant.removeprefix("bcql-")
-    return f"BCQL ({estimator})"
+    return "CQL" if variant == "cql" else f"BCQL ({scale.bcql_variants[variant]})"
 
 
 def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
