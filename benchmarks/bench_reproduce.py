@@ -33,6 +33,32 @@ from common import RESULTS, WORK, write_results  # noqa: E402
 ORDER = ("main", "attacks", "robustness", "lambda", "beta")
 
 
+def warn_of_other_builds(scale, out: pathlib.Path) -> None:
+    """Build the datasets that are missing and say which finished records trained on another build of their
+    task's data than the one here (a dataset rebuilt on another machine may differ): the report flags such tasks."""
+    from collections import Counter
+
+    from sb3_bcql.common.data import dataset_fingerprint
+    from sb3_bcql.reproduce.jobs import jobs, prepare, read_record
+    from sb3_bcql.reproduce.scales import dataset_id
+
+    prepare(scale)
+    for env_id, level in scale.tasks:
+        here = dataset_fingerprint(dataset_id(scale.for_task(env_id, level), env_id, level))
+        others: Counter[str] = Counter()
+        for job in jobs(scale):
+            record = read_record(job, out) if (job.env_id, job.level) == (env_id, level) else None
+            if record is not None and (record.get("dataset") or {}).get("fingerprint") != here:
+                others[(record.get("dataset") or {}).get("fingerprint", "not recorded")] += 1
+        if others:
+            print(
+                f"warning: {sum(others.values())} finished records of {env_id}-{level} trained on another build of "
+                f"its data ({dict(others)}) than this one ({here}); the report flags the task. To redo them on "
+                "this build, delete their files from the kept records.",
+                flush=True,
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scale", default="cpu", choices=["tiny", "cpu", "paper"])
@@ -64,6 +90,8 @@ def main() -> None:
             shutil.copyfile(record, target)
     check_results_folder(scale, out)
     kept.mkdir(parents=True, exist_ok=True)
+    if not args.report_only:
+        warn_of_other_builds(scale, out)
     shutil.copyfile(out / "scale.json", kept / "scale.json")
 
     start = time.perf_counter()

@@ -14,7 +14,7 @@ from conftest import PENDULUM_REF, pendulum_buffers
 
 from sb3_bcql import CQL, DatasetError
 from sb3_bcql.common.buffers import OfflineReplayBuffer
-from sb3_bcql.common.data import load_transitions, resolve_dataset
+from sb3_bcql.common.data import dataset_fingerprint, load_transitions, resolve_dataset
 from sb3_bcql.datasets import d4rl_episodes, import_d4rl
 
 SMALL = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=8, cql_n_actions=2, seed=0)
@@ -90,6 +90,20 @@ def _create(dataset_id, episodes, env="Pendulum-v1"):
     return minari.create_dataset_from_buffers(
         dataset_id, episodes, env=gym.make(env), author="t", author_email="t@t", code_permalink="t"
     )
+
+
+def test_the_fingerprint_names_the_data_not_the_id(minari_root):
+    spec = [(3, True), (4, False)]
+    _create("test/pendulum/print-a-v0", pendulum_buffers(spec))
+    _create("test/pendulum/print-b-v0", pendulum_buffers(spec))  # the same data under another id
+    changed = pendulum_buffers(spec)
+    changed[1].actions[2] += 0.01
+    _create("test/pendulum/print-c-v0", changed)
+    cut = pendulum_buffers([(3, True), (3, False)])  # one step fewer: other episode boundaries
+    _create("test/pendulum/print-d-v0", cut)
+    prints = [dataset_fingerprint(f"test/pendulum/print-{name}-v0") for name in "abcd"]
+    assert prints[0] == prints[1] and len(prints[0]) == 16
+    assert len(set(prints[1:])) == 3
 
 
 def test_a_value_beyond_float32_is_refused_naming_it(minari_root):

@@ -10,9 +10,12 @@ import shutil
 import numpy as np
 import pytest
 
+from sb3_bcql.common.data import dataset_fingerprint
 from sb3_bcql.reproduce import SCALES, jobs, run_jobs
 from sb3_bcql.reproduce.__main__ import main
 from sb3_bcql.reproduce.jobs import Job, ResultsFolderError
+from sb3_bcql.reproduce.report import datasets_paragraph
+from sb3_bcql.reproduce.scales import dataset_id
 from sb3_bcql.reproduce.sections import interval_estimates, iqm, verdict
 
 TINY = SCALES["tiny"]
@@ -52,6 +55,11 @@ def test_the_tiny_report_runs_end_to_end_and_holds_every_section(finished):
     assert 0 <= record["diagnostics"]["policy_abs_action_generated"] <= 1
     assert [step for step, _ in record["curve"]] == [15, 30] and record["curve"][-1][1] == record["score"]
     assert json.loads(jobs(TINY)[2].path(finished).read_text())["estimator"] == "sampled"
+    # every record names the build of the data it trained on; the report lists them, one build, not flagged
+    fingerprint = dataset_fingerprint(dataset_id(TINY, "InvertedPendulum-v5", "random"))
+    assert record["dataset"] == {"id": "reproduce-tiny/invertedpendulum/random-v0", "fingerprint": fingerprint}
+    assert f"InvertedPendulum-v5-random: `{fingerprint}` ({len(jobs(TINY))} records)." in report
+    assert "more than one build" not in report
     attacks = _score(finished, "attacks", "cql-bcql")
     assert set(attacks["scores"]) == set(attacks["mean_abs_action"]) == {"cql", "bcql", "bcql-sampled"}
     assert set(attacks["mean_abs_action"]["cql"]) == {"data", "random 0.3", "action_diff 0.3", "min_q 0.3"}
@@ -140,6 +148,22 @@ def test_list_job_and_report(finished, capsys):
     assert capsys.readouterr().out.count("skip ") == len(jobs(TINY))
     with pytest.raises(SystemExit, match="--job must be in"):
         main(["--scale", "tiny", "--out", str(finished), "--job", "999"])
+
+
+def test_records_from_more_than_one_build_of_a_task_s_data_are_flagged():
+    def record(task, fingerprint=None):
+        env_id, level = task.rsplit("-", 1)
+        kept = {"dataset": {"id": "x", "fingerprint": fingerprint}} if fingerprint else {}
+        return {"env_id": env_id, "level": level, **kept}
+
+    one = {"a": record("Hopper-v5-medium", "aaaa"), "b": record("Hopper-v5-medium", "aaaa")}
+    assert "Hopper-v5-medium: `aaaa` (2 records)." in datasets_paragraph(one)[0]
+    assert "more than one build" not in datasets_paragraph(one)[0]
+    mixed = {**one, "c": record("Hopper-v5-medium", "bbbb"), "d": record("InvertedPendulum-v5-medium")}
+    text = datasets_paragraph(mixed)[0]
+    assert "`aaaa` (2 records), `bbbb` (1 record)" in text and "not recorded (1 record)" in text
+    assert "**Hopper-v5-medium: records from more than one build" in text
+    assert datasets_paragraph({}) == []
 
 
 def test_the_jobs_of_the_paper_scale():

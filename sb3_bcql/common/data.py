@@ -11,6 +11,7 @@ to its own final observation, never to the first observation of the next episode
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import pathlib
 import re
@@ -458,6 +459,27 @@ def load_transitions(dataset: MinariDataset) -> TransitionArrays:
         truncations=truncations,
         episode_starts=episode_starts[:kept],
     )
+
+
+def dataset_fingerprint(dataset: DatasetLike) -> str:
+    """A short hash (16 hex digits) of a dataset's transitions: its observations, actions, rewards, terminations,
+    truncations and episode boundaries, as :func:`load_transitions` reads them. Two builds that give the same data
+    share it, whatever their ids or files; results trained on different data can then be told apart (a dataset
+    rebuilt on another machine may differ: a behaviour learner trained there can take other floating-point paths).
+    """
+    transitions = load_transitions(resolve_dataset(dataset))
+    digest = hashlib.sha256()
+    for array in (
+        transitions.observations,
+        transitions.obs_index.astype(np.int64),
+        transitions.actions,
+        transitions.rewards,
+        transitions.terminations,
+        transitions.truncations,
+        transitions.episode_starts,
+    ):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()[:16]
 
 
 def normalized_score(returns: np.ndarray | float, ref_scores: tuple[float, float]) -> np.ndarray:

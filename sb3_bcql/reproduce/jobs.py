@@ -96,6 +96,15 @@ def measure(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     return experiment.run(scale.for_task(job.env_id, job.level), results, job.env_id, job.level, value, job.seed)
 
 
+def dataset_identity(scale: Scale, job: Job) -> dict[str, str]:
+    """The id of the dataset ``job`` trains on and its :func:`~sb3_bcql.common.data.dataset_fingerprint`, kept in
+    the job's record: a report can then tell records trained on different builds of a task's data apart."""
+    from sb3_bcql.common.data import dataset_fingerprint
+
+    dataset = dataset_id(scale.for_task(job.env_id, job.level), job.env_id, job.level)
+    return {"id": dataset, "fingerprint": dataset_fingerprint(dataset)}
+
+
 def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     """Run ``job`` and write its result file (written whole, under a temporary name first)."""
     import torch as th
@@ -104,6 +113,7 @@ def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     start = time.perf_counter()
     record: dict[str, Any] = {"job": job.name, **dataclasses.asdict(job), "scale": scale.name}
     record.update(measure(scale, job, results))
+    record["dataset"] = dataset_identity(scale, job)
     record["seconds"] = time.perf_counter() - start
     record["finished"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     record["torch_threads"] = th.get_num_threads()

@@ -4,7 +4,7 @@ order (:mod:`sb3_bcql.reproduce.sections`), the verdicts of the claims first."""
 from __future__ import annotations
 
 import pathlib
-from collections import defaultdict
+from collections import Counter, defaultdict
 from typing import Any
 
 from sb3_bcql.common.save_util import write_text
@@ -34,6 +34,34 @@ def _setting(value: Any) -> str:
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
+def datasets_paragraph(records: dict[str, dict[str, Any]]) -> list[str]:
+    """Which build of each task's dataset its records trained on, by the fingerprint of its transitions (a record
+    made before records kept it counts as unrecorded); a task whose records span several builds is flagged, since
+    its figures then pool models trained on different data."""
+    builds: dict[str, Counter[str]] = defaultdict(Counter)
+    for record in records.values():
+        fingerprint = (record.get("dataset") or {}).get("fingerprint", "unrecorded")
+        builds[f"{record['env_id']}-{record['level']}"][fingerprint] += 1
+    if not builds:
+        return []
+    parts, mixed = [], []
+    for task, counts in builds.items():
+        found = ", ".join(
+            f"{'not recorded' if f == 'unrecorded' else f'`{f}`'} ({n} record{'' if n == 1 else 's'})"
+            for f, n in counts.most_common()
+        )
+        parts.append(f"{task}: {found}")
+        if len(counts) > 1:
+            mixed.append(task)
+    line = "Data each task's records trained on, by the fingerprint of its transitions: " + "; ".join(parts) + "."
+    if mixed:
+        line += (
+            f" **{', '.join(mixed)}: records from more than one build of the data** (or some made before records "
+            "kept the fingerprint); their figures pool models trained on data that may differ."
+        )
+    return [line, ""]
+
+
 def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
     """Write ``<results>/report.md`` (and its plots) from the finished jobs; return its path."""
     records, missing = load_results(scale, results)
@@ -57,6 +85,7 @@ def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
         + ". Scores are D4RL-normalised; aggregates are over tasks and seeds, with 95% stratified-bootstrap "
         f"intervals ({BOOTSTRAP_REPS} replications).",
         "",
+        *datasets_paragraph(records),
     ]
     claims: list[str] = []
     by_kind: dict[str, list[dict[str, Any]]] = defaultdict(list)
