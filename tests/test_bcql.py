@@ -161,6 +161,14 @@ def test_every_reference_form(pendulum_random, tmp_path, form):
             ours = model.reference_network.actor(obs, deterministic=True)
         np.testing.assert_allclose(ours.numpy(), theirs.numpy(), rtol=1e-5, atol=1e-6)
     assert all(not p.requires_grad for p in model.reference_network.parameters())
+    # the reference's temperature where it has one: a given model's (or file's) as it is, a CQL's trained here
+    ent_coef = model.boundary_diagnostics(32).get("ref_ent_coef")
+    if form in ("model", "path"):
+        assert ent_coef == pytest.approx(float(trained.log_ent_coef.exp()))
+    elif form == "cql":
+        assert 0.0 < ent_coef < 1.0
+    else:
+        assert ent_coef is None  # a behaviour-cloned actor has no temperature
 
 
 class RecordingWriter(KVWriter):

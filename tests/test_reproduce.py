@@ -53,6 +53,9 @@ def test_the_tiny_report_runs_end_to_end_and_holds_every_section(finished):
     assert record["variant"] == "bcql" and np.isfinite(record["score"]) and record["diagnostics"]["kl"] >= 0
     assert record["estimator"] == "squashed" and 0 <= record["mean_abs_action"] <= 1
     assert 0 <= record["diagnostics"]["policy_abs_action_generated"] <= 1
+    # the reference (the CQL of the seed, 30 steps) reports its temperature, learned down from 1
+    assert 0 < record["diagnostics"]["ref_ent_coef"] < 1
+    assert "InvertedPendulum-v5-random: 30 steps, its score is the CQL column's, entropy coefficient" in report
     assert [step for step, _ in record["curve"]] == [15, 30] and record["curve"][-1][1] == record["score"]
     assert json.loads(jobs(TINY)[2].path(finished).read_text())["estimator"] == "sampled"
     # every record names the build of the data it trained on; the report lists them, one build, not flagged

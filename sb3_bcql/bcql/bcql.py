@@ -244,7 +244,7 @@ class BCQL(CQL):
                 self.dataset, self.reference_steps, settings, self.logger, progress
             )
         else:
-            policy = given_policy(spec, self.device, (CQL, BCQL, SAC))
+            policy, self.reference_ent_coef = given_policy(spec, self.device, (CQL, BCQL, SAC))
         check_reference_spaces(policy, self.observation_space, self.action_space)
         return policy
 
@@ -289,8 +289,9 @@ class BCQL(CQL):
             boundary states to their data states), ``policy_abs_action_data`` / ``policy_abs_action_generated``
             (the new policy's mean absolute deterministic action, scaled to [-1, 1]: an entropy term that pulls the
             mean toward 0 shrinks them), ``discriminator_accuracy`` when the generator has a
-            discriminator, and ``ref_ent_coef``, the final entropy coefficient of a reference CQL trained here
-            (its uncertainty is partly SAC's entropy bonus: the larger, the more)
+            discriminator, and ``ref_ent_coef``, the entropy coefficient of the reference at the end of its
+            training, where the reference is a CQL trained here or a given model (its uncertainty is partly SAC's
+            entropy bonus: the larger, the more)
         """
         buffer = self.replay_buffer
         if not isinstance(buffer, OfflineReplayBuffer):

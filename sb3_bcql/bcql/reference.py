@@ -85,11 +85,13 @@ def check_reference_spaces(policy: BasePolicy, observation_space: spaces.Space, 
 
 def given_policy(
     spec: str | os.PathLike | BaseAlgorithm, device: th.device, classes: Sequence[type[BaseAlgorithm]] = (CQL, SAC)
-) -> BasePolicy:
-    """The policy of a given model, or of a model saved by one of ``classes`` (a copy, on ``device``)."""
+) -> tuple[BasePolicy, float | None]:
+    """The policy of a given model, or of a model saved by one of ``classes`` (a copy, on ``device``), and the
+    model's entropy coefficient (:func:`final_ent_coef`)."""
     if isinstance(spec, BaseAlgorithm):
-        return copy.deepcopy(spec.policy).to(device)
-    return load_model(spec, classes).policy.to(device)
+        return copy.deepcopy(spec.policy).to(device), final_ent_coef(spec)
+    model = load_model(spec, classes)
+    return model.policy.to(device), final_ent_coef(model)
 
 
 def train_bc(
@@ -143,11 +145,19 @@ def train_cql(
     reference = CQL(policy, None, dataset=dataset, **settings)
     reference.set_logger(PrefixedLogger(logger, "reference"))
     reference.learn(n_steps, progress_bar=progress, log_interval=1000, tb_log_name="reference")
-    if reference.log_ent_coef is not None:
-        ent_coef = float(reference.log_ent_coef.detach().exp())
-    else:
-        ent_coef = float(reference.ent_coef_tensor)
+    ent_coef = final_ent_coef(reference)
+    assert ent_coef is not None, "a CQL has a learned or a fixed entropy coefficient"
     return reference.policy, ent_coef
+
+
+def final_ent_coef(model: Any) -> float | None:
+    """The entropy coefficient a SAC-style model (SB3's SAC, CQL, BCQL) has now, learned or fixed; ``None`` for
+    a model without one (a policy alone)."""
+    log_ent_coef = getattr(model, "log_ent_coef", None)
+    if log_ent_coef is not None:
+        return float(log_ent_coef.detach().exp())
+    ent_coef = getattr(model, "ent_coef_tensor", None)
+    return None if ent_coef is None else float(ent_coef)
 
 
 class PrefixedLogger(Logger):

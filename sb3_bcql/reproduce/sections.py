@@ -202,6 +202,7 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
     else:
         claims.append("- **BCQL scores above CQL** (paper Table 1): not judged (jobs missing).")
     lines += _action_table(scale, main, variants)
+    lines += _reference_lines(scale, main)
     if records:
         plt = _pyplot()
         fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.5), squeeze=False)
@@ -219,6 +220,34 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
             ax.legend(fontsize=7)
         lines += _save_figure(fig, folder, plot or "learning.png", "normalised score along training, mean ± std")
     return [*lines, ""], claims
+
+
+def _reference_lines(scale: Scale, main: dict[tuple[str, str, int], dict]) -> list[str]:
+    """What the reference policy ``pi_pre`` is per task: the CQL of the same seed, its score (the CQL column, where
+    it trained as long as the main CQL) and its entropy coefficient at the end of its training, the part of its
+    uncertainty that is SAC's entropy bonus."""
+    parts = []
+    for env_id, level in scale.tasks:
+        task, settings = f"{env_id}-{level}", scale.for_task(env_id, level)
+        by_seed = {  # the BCQLs of a seed share their reference
+            seed: record["diagnostics"]["ref_ent_coef"]
+            for (_, t, seed), record in main.items()
+            if t == task and "ref_ent_coef" in record.get("diagnostics", {})
+        }
+        coefs = list(by_seed.values())
+        if not coefs:
+            continue
+        score = (
+            "its score is the CQL column's" if settings.reference_steps == settings.steps else "its score not measured"
+        )
+        parts.append(f"{task}: {settings.reference_steps} steps, {score}, entropy coefficient {_mean_std(coefs, 3)}")
+    if not parts:
+        return []
+    return [
+        "",
+        "The reference policy pi_pre of each BCQL is the CQL of its seed; its entropy coefficient (SAC's temperature, "
+        "learned from 1) at the end of its training, over seeds: " + "; ".join(parts) + ".",
+    ]
 
 
 def _action_table(scale: Scale, main: dict[tuple[str, str, int], dict], variants: list[str]) -> list[str]:
