@@ -33,17 +33,18 @@ from common import RESULTS, WORK, write_results  # noqa: E402
 ORDER = ("main", "attacks", "robustness", "lambda", "beta")
 
 
-def warn_of_other_builds(scale, out: pathlib.Path) -> None:
-    """Build the datasets that are missing and say which finished records trained on another build of their
-    task's data than the one here (a dataset rebuilt on another machine may differ): the report flags such tasks."""
+def warn_of_other_builds(scale, out: pathlib.Path, tasks: list[tuple[str, str]]) -> None:
+    """Build the missing datasets of ``tasks`` and say which of their finished records trained on another build of
+    their task's data than the one here (a dataset rebuilt on another machine may differ): the report flags such
+    tasks."""
     from collections import Counter
 
     from sb3_bcql.common.data import dataset_fingerprint
     from sb3_bcql.reproduce.jobs import jobs, prepare, read_record
     from sb3_bcql.reproduce.scales import dataset_id
 
-    prepare(scale)
-    for env_id, level in scale.tasks:
+    prepare(scale, tasks)
+    for env_id, level in tasks:
         here = dataset_fingerprint(dataset_id(scale.for_task(env_id, level), env_id, level))
         others: Counter[str] = Counter()
         for job in jobs(scale):
@@ -91,7 +92,8 @@ def main() -> None:
     check_results_folder(scale, out)
     kept.mkdir(parents=True, exist_ok=True)
     if not args.report_only:
-        warn_of_other_builds(scale, out)
+        selected_tasks = [task for task in scale.tasks if args.tasks is None or "-".join(task) in args.tasks]
+        warn_of_other_builds(scale, out, selected_tasks)
     shutil.copyfile(out / "scale.json", kept / "scale.json")
 
     start = time.perf_counter()

@@ -13,7 +13,7 @@ import pytest
 from sb3_bcql.common.data import dataset_fingerprint
 from sb3_bcql.reproduce import SCALES, jobs, run_jobs
 from sb3_bcql.reproduce.__main__ import main
-from sb3_bcql.reproduce.jobs import Job, ResultsFolderError
+from sb3_bcql.reproduce.jobs import Job, ResultsFolderError, prepare
 from sb3_bcql.reproduce.report import datasets_paragraph
 from sb3_bcql.reproduce.scales import dataset_id
 from sb3_bcql.reproduce.sections import interval_estimates, iqm, verdict
@@ -215,6 +215,19 @@ def test_a_damaged_record_is_named_reported_missing_and_rerun(finished, tmp_path
     (folder / "scale.json").write_text("{not json")
     with pytest.raises(SystemExit, match=r"error: .*scale\.json cannot be read"):
         main(["--scale", "tiny", "--out", str(folder), "--list"])
+
+
+def test_a_job_builds_its_own_task_s_data_only(tmp_path):
+    # InvertedDoublePendulum's random data cannot be built without a SAC (no reference returns are known): asked
+    # for, it is refused; a job of the other task, and a prepare of that task alone, never ask for it
+    two = dataclasses.replace(TINY, tasks=(("InvertedPendulum-v5", "random"), ("InvertedDoublePendulum-v5", "random")))
+    two = dataclasses.replace(two, namespace="only-own", task_settings={})
+    with pytest.raises(ValueError, match="needs its random and expert returns"):
+        prepare(two, [("InvertedDoublePendulum-v5", "random")])
+    assert prepare(two, [("InvertedPendulum-v5", "random")]) == ["only-own/invertedpendulum/random-v0"]
+    job = Job("main", "InvertedPendulum-v5", "random", "cql", 0)
+    run_jobs(two, tmp_path, [job])
+    assert json.loads(job.path(tmp_path).read_text())["dataset"]["id"] == "only-own/invertedpendulum/random-v0"
 
 
 def test_concurrent_prepares_build_each_dataset_once(tmp_path):

@@ -56,8 +56,9 @@ def jobs(scale: Scale) -> list[Job]:
     ]
 
 
-def prepare(scale: Scale) -> list[str]:
-    """Build the datasets of ``scale`` that are missing (run once before spreading jobs over machines).
+def prepare(scale: Scale, tasks: list[tuple[str, str]] | None = None) -> list[str]:
+    """Build the datasets of ``scale`` that are missing (run once before spreading jobs over machines); ``tasks``:
+    only those ``(env id, level)`` tasks' (a job builds its own task's data only).
 
     Safe when several jobs call it at once: each dataset is checked and built under its lock
     (:func:`~sb3_bcql.common.data.dataset_lock`), so the first job builds it and the others wait, then find it.
@@ -70,7 +71,7 @@ def prepare(scale: Scale) -> list[str]:
     from sb3_bcql.datasets import build_datasets
 
     built = []
-    for env_id, level in scale.tasks:
+    for env_id, level in scale.tasks if tasks is None else tasks:
         task = scale.for_task(env_id, level)
         dataset = dataset_id(task, env_id, level)
         with dataset_lock(dataset):
@@ -109,7 +110,7 @@ def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     """Run ``job`` and write its result file (written whole, under a temporary name first)."""
     import torch as th
 
-    prepare(scale)
+    prepare(scale, [(job.env_id, job.level)])
     start = time.perf_counter()
     record: dict[str, Any] = {"job": job.name, **dataclasses.asdict(job), "scale": scale.name}
     record.update(measure(scale, job, results))
