@@ -12,7 +12,11 @@ When every job it was asked for has a record, it writes the report as ``results/
 machine, the command and when the jobs finished), its plots as ``results/reproduce_<scale>_<plot>.png`` and every
 job's record in ``results/reproduce_<scale>.json``.
 
-Run: ``python benchmarks/bench_reproduce.py [--scale cpu] [--hours H] [--tasks Hopper-v5-medium]``.
+``--verify`` checks, before resuming on another machine, that it trains the models the kept records describe: it
+retrains each task's first CQL and compares it with its record (minutes per task; a dataset's fingerprint alone
+says the data agree, not that training takes the same floating-point paths).
+
+Run: ``python benchmarks/bench_reproduce.py [--scale cpu] [--hours H] [--tasks Hopper-v5-medium] [--verify]``.
 """
 
 from __future__ import annotations
@@ -37,27 +41,57 @@ def warn_of_other_builds(scale, out: pathlib.Path, tasks: list[tuple[str, str]])
     """Build the missing datasets of ``tasks`` and say which of their finished records trained on another build of
     their task's data than the one here (a dataset rebuilt on another machine may differ): the report flags such
     tasks."""
-    from collections import Counter
+    from collections import Counter, defaultdict
 
-    from sb3_bcql.common.data import dataset_fingerprint
-    from sb3_bcql.reproduce.jobs import jobs, prepare, read_record
-    from sb3_bcql.reproduce.scales import dataset_id
+    from sb3_bcql.reproduce.jobs import dataset_identity, jobs, prepare, read_record, recorded_fingerprint
 
     prepare(scale, tasks)
-    for env_id, level in tasks:
-        here = dataset_fingerprint(dataset_id(scale.for_task(env_id, level), env_id, level))
-        others: Counter[str] = Counter()
-        for job in jobs(scale):
-            record = read_record(job, out) if (job.env_id, job.level) == (env_id, level) else None
-            if record is not None and (record.get("dataset") or {}).get("fingerprint") != here:
-                others[(record.get("dataset") or {}).get("fingerprint", "not recorded")] += 1
-        if others:
-            print(
-                f"warning: {sum(others.values())} finished records of {env_id}-{level} trained on another build of "
-                f"its data ({dict(others)}) than this one ({here}); the report flags the task. To redo them on "
-                "this build, delete their files from the kept records.",
-                flush=True,
-            )
+    here = {task: dataset_identity(scale, *task)["fingerprint"] for task in tasks}
+    others: dict[tuple[str, str], Counter[str | None]] = defaultdict(Counter)
+    for job in jobs(scale):
+        task = (job.env_id, job.level)
+        record = read_record(job, out) if task in here else None
+        if record is not None and recorded_fingerprint(record) != here[task]:
+            others[task][recorded_fingerprint(record)] += 1
+    for (env_id, level), counts in others.items():
+        found = {"not recorded" if f is None else f: n for f, n in counts.items()}
+        print(
+            f"warning: {sum(counts.values())} finished records of {env_id}-{level} trained on another build of "
+            f"its data ({found}) than this one ({here[(env_id, level)]}); the report flags the task. To redo them on "
+            "this build, delete their files from the kept records.",
+            flush=True,
+        )
+
+
+def verify(scale, kept: pathlib.Path, tasks: list[tuple[str, str]]) -> bool:
+    """Retrain each of ``tasks``' ``main/<task>/cql/seed0`` here, into a scratch folder, and compare what it measures
+    with its kept record, value for value: kept records made on another machine describe the models this one trains
+    only where both the data and the training's floating-point paths agree. Says, per task, which values differ;
+    ``True`` when none does."""
+    import tempfile
+
+    from sb3_bcql.reproduce.jobs import jobs, measure, prepare, read_record
+
+    prepare(scale, tasks)
+    agree = True
+    for job in jobs(scale):
+        if (job.experiment, job.variant, job.seed) != ("main", "cql", 0) or (job.env_id, job.level) not in tasks:
+            continue
+        record = read_record(job, kept)
+        if record is None:
+            print(f"{job.name}: no kept record to compare with", flush=True)
+            continue
+        with tempfile.TemporaryDirectory(dir=WORK) as scratch:
+            here = json.loads(json.dumps(measure(scale, job, pathlib.Path(scratch))))
+        differ = sorted(key for key, value in here.items() if record.get(key) != value)
+        agree = agree and not differ
+        if differ:
+            print(f"{job.name}: differs from its kept record in {differ}", flush=True)
+            for key in differ:
+                print(f"  {key}: kept {record.get(key)!r}, here {here[key]!r}", flush=True)
+        else:
+            print(f"{job.name}: reproduces its kept record ({', '.join(sorted(here))})", flush=True)
+    return agree
 
 
 def main() -> None:
@@ -66,6 +100,11 @@ def main() -> None:
     parser.add_argument("--hours", type=float, default=None, help="start no job after this many hours")
     parser.add_argument("--tasks", nargs="+", default=None, help="run only these tasks' jobs (<env id>-<level>)")
     parser.add_argument("--report-only", action="store_true", help="write the report of the records there are")
+    parser.add_argument(
+        "--verify",
+        action="store_true",
+        help="retrain each task's main/<task>/cql/seed0 and check it reproduces its kept record, then stop",
+    )
     args = parser.parse_args()
     os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
     import torch as th
@@ -84,6 +123,9 @@ def main() -> None:
     out = WORK / f"reproduce-{args.scale}"
     kept = RESULTS / f"reproduce_{args.scale}_jobs"
     check_results_folder(scale, kept, record=False)  # the kept records are of these settings, or there are none
+    selected_tasks = [task for task in scale.tasks if args.tasks is None or "-".join(task) in args.tasks]
+    if args.verify:
+        sys.exit(0 if verify(scale, kept, selected_tasks) else 1)
     for record in kept.rglob("*.json"):  # resume from the kept records
         target = out / record.relative_to(kept)
         if not target.exists():
@@ -92,7 +134,6 @@ def main() -> None:
     check_results_folder(scale, out)
     kept.mkdir(parents=True, exist_ok=True)
     if not args.report_only:
-        selected_tasks = [task for task in scale.tasks if args.tasks is None or "-".join(task) in args.tasks]
         warn_of_other_builds(scale, out, selected_tasks)
     shutil.copyfile(out / "scale.json", kept / "scale.json")
 

@@ -97,13 +97,18 @@ def measure(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     return experiment.run(scale.for_task(job.env_id, job.level), results, job.env_id, job.level, value, job.seed)
 
 
-def dataset_identity(scale: Scale, job: Job) -> dict[str, str]:
-    """The id of the dataset ``job`` trains on and its :func:`~sb3_bcql.common.data.dataset_fingerprint`, kept in
-    the job's record: a report can then tell records trained on different builds of a task's data apart."""
+def dataset_identity(scale: Scale, env_id: str, level: str) -> dict[str, str]:
+    """The id of the dataset a task of ``scale`` trains on and its :func:`~sb3_bcql.common.data.dataset_fingerprint`,
+    kept in each job's record: a report can then tell records trained on different builds of a task's data apart."""
     from sb3_bcql.common.data import dataset_fingerprint
 
-    dataset = dataset_id(scale.for_task(job.env_id, job.level), job.env_id, job.level)
+    dataset = dataset_id(scale.for_task(env_id, level), env_id, level)
     return {"id": dataset, "fingerprint": dataset_fingerprint(dataset)}
+
+
+def recorded_fingerprint(record: dict[str, Any]) -> str | None:
+    """The fingerprint of the data a job's record trained on, ``None`` for a record made before records kept it."""
+    return (record.get("dataset") or {}).get("fingerprint")
 
 
 def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
@@ -114,7 +119,7 @@ def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     start = time.perf_counter()
     record: dict[str, Any] = {"job": job.name, **dataclasses.asdict(job), "scale": scale.name}
     record.update(measure(scale, job, results))
-    record["dataset"] = dataset_identity(scale, job)
+    record["dataset"] = dataset_identity(scale, job.env_id, job.level)
     record["seconds"] = time.perf_counter() - start
     record["finished"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     record["torch_threads"] = th.get_num_threads()

@@ -8,7 +8,7 @@ from collections import Counter, defaultdict
 from typing import Any
 
 from sb3_bcql.common.save_util import write_text
-from sb3_bcql.reproduce.jobs import check_results_folder, jobs, read_record
+from sb3_bcql.reproduce.jobs import check_results_folder, jobs, read_record, recorded_fingerprint
 from sb3_bcql.reproduce.registry import REGISTRY
 from sb3_bcql.reproduce.scales import Scale
 from sb3_bcql.reproduce.sections import BOOTSTRAP_REPS
@@ -36,18 +36,17 @@ def _setting(value: Any) -> str:
 
 def datasets_paragraph(records: dict[str, dict[str, Any]]) -> list[str]:
     """Which build of each task's dataset its records trained on, by the fingerprint of its transitions (a record
-    made before records kept it counts as unrecorded); a task whose records span several builds is flagged, since
+    made before records kept it counts as not recorded); a task whose records span several builds is flagged, since
     its figures then pool models trained on different data."""
-    builds: dict[str, Counter[str]] = defaultdict(Counter)
+    builds: dict[str, Counter[str | None]] = defaultdict(Counter)
     for record in records.values():
-        fingerprint = (record.get("dataset") or {}).get("fingerprint", "unrecorded")
-        builds[f"{record['env_id']}-{record['level']}"][fingerprint] += 1
+        builds[f"{record['env_id']}-{record['level']}"][recorded_fingerprint(record)] += 1
     if not builds:
         return []
     parts, mixed = [], []
     for task, counts in builds.items():
         found = ", ".join(
-            f"{'not recorded' if f == 'unrecorded' else f'`{f}`'} ({n} record{'' if n == 1 else 's'})"
+            f"{'not recorded' if f is None else f'`{f}`'} ({n} record{'' if n == 1 else 's'})"
             for f, n in counts.most_common()
         )
         parts.append(f"{task}: {found}")
