@@ -13,7 +13,7 @@ import pytest
 from sb3_bcql.common.data import dataset_fingerprint
 from sb3_bcql.reproduce import SCALES, jobs, run_jobs
 from sb3_bcql.reproduce.__main__ import main
-from sb3_bcql.reproduce.jobs import Job, ResultsFolderError, prepare
+from sb3_bcql.reproduce.jobs import Job, ResultsFolderError, check_results_folder, prepare
 from sb3_bcql.reproduce.report import datasets_paragraph
 from sb3_bcql.reproduce.scales import dataset_id
 from sb3_bcql.reproduce.sections import interval_estimates, iqm, verdict
@@ -122,7 +122,7 @@ def test_a_results_folder_of_other_settings_is_refused(finished, tmp_path, capsy
         run_jobs(other, finished)
     assert sorted(path.name for path in finished.iterdir()) == before  # nothing written
     stale = tmp_path / "stale"
-    stale.mkdir()
+    shutil.copytree(finished / "main", stale / "main")
     settings = json.loads((finished / "scale.json").read_text())
     (stale / "scale.json").write_text(json.dumps({**settings, "episodes": 7}))
     with pytest.raises(SystemExit, match=r"error: The results folder .*\(episodes differ"):
@@ -151,6 +151,39 @@ def test_list_job_and_report(finished, capsys):
     assert capsys.readouterr().out.count("skip ") == len(jobs(TINY))
     with pytest.raises(SystemExit, match="--job must be in"):
         main(["--scale", "tiny", "--out", str(finished), "--job", "999"])
+
+
+def test_a_changed_task_is_refused_only_where_the_folder_holds_its_results(finished, tmp_path):
+    folder = tmp_path / "folder"
+    shutil.copytree(finished, folder)
+    task = TINY.task_names[0]
+    # a task added to the scale: the folder holds nothing of it, so it serves, and records the new settings
+    added = dataclasses.replace(TINY, tasks=(*TINY.tasks, ("InvertedDoublePendulum-v5", "random")))
+    check_results_folder(added, folder)
+    assert json.loads((folder / "scale.json").read_text())["tasks"][-1] == ["InvertedDoublePendulum-v5", "random"]
+    # one task's settings changed while its results are there: refused, naming the task and what to remove
+    changed = dataclasses.replace(added, task_settings={task: {**TINY.task_settings.get(task, {}), "steps": 31}})
+    with pytest.raises(ResultsFolderError, match=rf"other settings for {task} \(steps differ.*remove .*main/{task}"):
+        check_results_folder(changed, folder)
+    # the other task is unchanged and has no results; removing the changed task's results lets the folder serve
+    for path in [p / task for p in folder.iterdir() if (p / task).is_dir()]:
+        shutil.rmtree(path)
+    check_results_folder(changed, folder)
+    assert json.loads((folder / "scale.json").read_text())["task_settings"][task]["steps"] == 31
+    # results of a task that scale.json does not list are refused: their settings are unknown
+    stray = tmp_path / "stray"
+    shutil.copytree(finished, stray)
+    settings = json.loads((stray / "scale.json").read_text())
+    (stray / "scale.json").write_text(json.dumps({**settings, "tasks": []}))
+    with pytest.raises(ResultsFolderError, match=rf"holds results of {task} but not the settings"):
+        check_results_folder(TINY, stray, record=False)
+    # nor does a scale that leaves out a task the folder holds results of (recording it would lose their settings)
+    other = dataclasses.replace(TINY, tasks=(("InvertedDoublePendulum-v5", "random"),), task_settings={})
+    with pytest.raises(ResultsFolderError, match=rf"holds results of {task}, which the tiny scale does not run"):
+        check_results_folder(other, finished, record=False)
+    (stray / "scale.json").write_text(json.dumps({**settings, "tasks": 3}))
+    with pytest.raises(ResultsFolderError, match="holds no settings"):
+        check_results_folder(TINY, stray)
 
 
 def test_records_from_more_than_one_build_of_a_task_s_data_are_flagged():

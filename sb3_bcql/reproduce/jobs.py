@@ -153,9 +153,29 @@ class ResultsFolderError(ValueError):
     """A results folder holds the results of other settings than the scale's."""
 
 
+def _settings_by_task(settings: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Each task's settings, the shared ones with its ``task_settings`` applied, from a scale's settings as
+    ``scale.json`` keeps them. The list of tasks is not among them: adding a task changes no other task's results."""
+    shared = {key: value for key, value in settings.items() if key not in ("tasks", "task_settings", "experiments")}
+    overrides = settings.get("task_settings") or {}
+    tasks = settings.get("tasks") or []
+    return {f"{env_id}-{level}": {**shared, **overrides.get(f"{env_id}-{level}", {})} for env_id, level in tasks}
+
+
+def _task_folders(results: pathlib.Path, task: str) -> list[pathlib.Path]:
+    """The folders of ``results`` that hold something of ``task``: its records per experiment, its models."""
+    if not results.is_dir():
+        return []
+    return sorted(
+        folder / task for folder in results.iterdir() if (folder / task).is_dir() and any((folder / task).iterdir())
+    )
+
+
 def check_results_folder(scale: Scale, results: pathlib.Path, record: bool = True) -> None:
-    """Refuse a results folder made with other settings (a job whose file exists would be skipped, its stale
-    result reported as this scale's); record the settings in ``<results>/scale.json`` where there are none yet.
+    """Refuse a results folder that holds results of a task made with other settings than the scale's (a job
+    whose file exists would be skipped, its stale result reported as this scale's; a saved model would be reused);
+    record the settings in ``<results>/scale.json`` where there are none yet or where they changed only for tasks
+    the folder holds nothing of (a task added to the scale, or one whose results were removed to redo it).
     Which experiments run is not a setting: ``--experiments`` may select a different part on every call.
     ``record=False``: only check."""
     settings = {k: v for k, v in json.loads(json.dumps(dataclasses.asdict(scale))).items() if k != "experiments"}
@@ -169,14 +189,42 @@ def check_results_folder(scale: Scale, results: pathlib.Path, record: bool = Tru
             ) from None
         if not isinstance(saved, dict):
             raise ResultsFolderError(f"{path} holds no settings: give another --out, or remove that folder.")
-        differing = sorted(key for key in settings.keys() | saved.keys() if settings.get(key) != saved.get(key))
-        if differing:
+        if saved == settings:
+            return
+        try:
+            before = _settings_by_task(saved)
+        except (TypeError, ValueError, AttributeError):
+            raise ResultsFolderError(f"{path} holds no settings: give another --out, or remove that folder.") from None
+        now = _settings_by_task(settings)
+        dropped = {task: _task_folders(results, task) for task in before if task not in now}
+        dropped = {task: folders for task, folders in dropped.items() if folders}
+        if dropped:  # recording this scale's settings would lose theirs
+            remove = ", ".join(str(folder) for folders in dropped.values() for folder in folders)
             raise ResultsFolderError(
-                f"The results folder {results} holds results of other settings ({', '.join(differing)} differ, e.g. "
-                f"{differing[0]} {saved.get(differing[0])!r} there, {settings.get(differing[0])!r} here): give "
-                "another --out, or remove that folder to start again."
+                f"The results folder {results} holds results of {', '.join(dropped)}, which the {scale.name} scale "
+                f"does not run (it runs {', '.join(now)}): give another --out, or remove {remove}."
             )
-        return
+        for task, task_settings in now.items():
+            folders = _task_folders(results, task)
+            if task_settings == before.get(task) or not folders:
+                continue
+            remove = ", ".join(str(folder) for folder in folders)
+            if task not in before:
+                raise ResultsFolderError(
+                    f"The results folder {results} holds results of {task} but not the settings they were made with "
+                    f"({path} does not list the task): remove {remove} to run that task with these settings, or "
+                    "give another --out."
+                )
+            old = before[task]
+            differing = sorted(
+                key for key in task_settings.keys() | old.keys() if task_settings.get(key) != old.get(key)
+            )
+            raise ResultsFolderError(
+                f"The results folder {results} holds results of other settings for {task} ({', '.join(differing)} "
+                f"differ, e.g. {differing[0]} {old.get(differing[0])!r} there, {task_settings.get(differing[0])!r} "
+                f"here): remove {remove} (its records and models) to redo that task with these settings, or give "
+                "another --out."
+            )
     if record:
         write_json(path, settings)
 
