@@ -21,10 +21,8 @@ import os
 import pathlib
 import sys
 
-import numpy as np
-
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from common import WORK, write_results  # noqa: E402
+from common import WORK, scale_tasks, write_results  # noqa: E402
 
 #: the settings compared with the defaults, by the name the report gives them
 SETTINGS: dict[str, dict[str, float]] = {
@@ -55,15 +53,11 @@ def main() -> None:
     from sb3_bcql.reproduce.experiments import cql_model, model_settings, train_with_curve
     from sb3_bcql.reproduce.jobs import prepare
     from sb3_bcql.reproduce.scales import SCALES
-    from sb3_bcql.reproduce.sections import paired_difference_interval
+    from sb3_bcql.reproduce.sections import mean_std, paired_difference_interval
 
     th.set_num_threads(2)
     scale = SCALES["cpu"]
-    by_name = dict(zip(scale.task_names, scale.tasks))
-    unknown = sorted(set(args.tasks) - set(by_name))
-    if unknown:
-        sys.exit(f"error: {unknown} are not tasks of the cpu scale ({', '.join(scale.task_names)})")
-    tasks = [by_name[task] for task in args.tasks]
+    tasks = scale_tasks(scale, args.tasks)
     prepare(scale, tasks)
     results = WORK / "reproduce-cpu"
     names = ["defaults", *SETTINGS]
@@ -80,9 +74,6 @@ def main() -> None:
                 row = {"seed": seed, "score": curve[-1][1], "ent_coef": final_ent_coef(model)}
                 runs[task][name].append(row)
                 print(task, name, row, flush=True)
-
-    def mean_std(values: list[float], digits: int = 1) -> str:
-        return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
 
     lines = [
         "CQL at the `cpu` reproduction's budget per task (its data, steps, 2x64 nets, batch 256, 5 evaluation "

@@ -140,10 +140,7 @@ def report(results: dict, args: argparse.Namespace) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sb3_bcql.reproduce.sections import paired_difference_interval
-
-    def mean_std(values: np.ndarray) -> str:
-        return f"{values.mean():.1f} ± {values.std():.1f}"
+    from sb3_bcql.reproduce.sections import mean_std, paired_difference_interval
 
     settings = ", ".join(f"`{key}={value}`" for key, value in REFERENCE_SETTINGS.items())
     lines = [

@@ -55,9 +55,7 @@ def main() -> None:
 
 def write_report(runs: list[dict]) -> pathlib.Path:
     """The results table of the seeds run so far (each seed's dataset has its own random return)."""
-
-    def mean_std(values) -> str:  # type: ignore[no-untyped-def]
-        return f"{np.mean(values):.1f} ± {np.std(values):.1f}"
+    from sb3_bcql.reproduce.sections import mean_std
 
     scores = {
         short: np.asarray([run["policies"][name]["mean_normalized"] for run in runs]) for name, short in NAMES.items()

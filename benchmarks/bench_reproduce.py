@@ -32,7 +32,7 @@ import sys
 import time
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from common import RESULTS, WORK, write_results  # noqa: E402
+from common import RESULTS, WORK, scale_tasks, write_results  # noqa: E402
 
 ORDER = ("main", "attacks", "robustness", "lambda", "beta")
 
@@ -117,13 +117,10 @@ def main() -> None:
 
     th.set_num_threads(2)
     scale = SCALES[args.scale]
-    unknown = sorted(set(args.tasks or ()) - set(scale.task_names))
-    if unknown:
-        sys.exit(f"error: {unknown} are not tasks of the {scale.name} scale ({', '.join(scale.task_names)})")
+    selected_tasks = scale_tasks(scale, args.tasks)
     out = WORK / f"reproduce-{args.scale}"
     kept = RESULTS / f"reproduce_{args.scale}_jobs"
     check_results_folder(scale, kept, record=False)  # the kept records are of these settings, or there are none
-    selected_tasks = [task for task in scale.tasks if args.tasks is None or "-".join(task) in args.tasks]
     if args.verify:
         sys.exit(0 if verify(scale, kept, selected_tasks) else 1)
     for record in kept.rglob("*.json"):  # resume from the kept records

@@ -42,6 +42,15 @@ def machine() -> dict:
     return info
 
 
+def scale_tasks(scale: Any, names: list[str] | None) -> list[tuple[str, str]]:
+    """The ``(env id, level)`` tasks of a reproduce scale named ``<env id>-<level>`` in ``names``, in the scale's
+    order (``None``: all of them); exits with the scale's task names where one is not a task of it."""
+    unknown = sorted(set(names or ()) - set(scale.task_names))
+    if unknown:
+        sys.exit(f"error: {unknown} are not tasks of the {scale.name} scale ({', '.join(scale.task_names)})")
+    return [task for task in scale.tasks if names is None or "-".join(task) in names]
+
+
 def write_results(name: str, markdown: str, data: dict) -> pathlib.Path:
     """Write ``results/<name>.md`` (the table, the machine, the command) and ``results/<name>.json``, each
     whole (a reader never sees half of one)."""

@@ -187,17 +187,14 @@ def check_results_folder(scale: Scale, results: pathlib.Path, record: bool = Tru
             raise ResultsFolderError(
                 f"{path} cannot be read ({error}): give another --out, or remove that folder to start again."
             ) from None
-        if not isinstance(saved, dict):
-            raise ResultsFolderError(f"{path} holds no settings: give another --out, or remove that folder.")
         if saved == settings:
             return
         try:
             before = _settings_by_task(saved)
-        except (TypeError, ValueError, AttributeError):
+        except (TypeError, ValueError, AttributeError):  # not a dict, or not a scale's fields
             raise ResultsFolderError(f"{path} holds no settings: give another --out, or remove that folder.") from None
         now = _settings_by_task(settings)
-        dropped = {task: _task_folders(results, task) for task in before if task not in now}
-        dropped = {task: folders for task, folders in dropped.items() if folders}
+        dropped = {task: found for task in before if task not in now and (found := _task_folders(results, task))}
         if dropped:  # recording this scale's settings would lose theirs
             remove = ", ".join(str(folder) for folders in dropped.values() for folder in folders)
             raise ResultsFolderError(
@@ -205,8 +202,8 @@ def check_results_folder(scale: Scale, results: pathlib.Path, record: bool = Tru
                 f"does not run (it runs {', '.join(now)}): give another --out, or remove {remove}."
             )
         for task, task_settings in now.items():
-            folders = _task_folders(results, task)
-            if task_settings == before.get(task) or not folders:
+            folders = [] if task_settings == before.get(task) else _task_folders(results, task)
+            if not folders:
                 continue
             remove = ", ".join(str(folder) for folder in folders)
             if task not in before:

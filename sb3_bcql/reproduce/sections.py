@@ -72,8 +72,9 @@ def verdict(better: Estimate, worse: Estimate) -> str:
     return "not resolved at this scale (the intervals overlap)"
 
 
-def _mean_std(values: list[float], digits: int = 1) -> str:
-    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}" if values else "n/a"
+def mean_std(values: Any, digits: int = 1) -> str:
+    """``mean ± std`` of ``values`` at ``digits`` decimals, as the report's cells write it; ``n/a`` when empty."""
+    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}" if len(values) else "n/a"
 
 
 def _interval(estimate: Estimate) -> str:
@@ -165,7 +166,7 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
     claims = []
     main = {(r["variant"], f"{r['env_id']}-{r['level']}", r["seed"]): r for r in records}
     for task in tasks:
-        cells = [_mean_std([main[(a, task, s)]["score"] for s in seeds if (a, task, s) in main]) for a in variants]
+        cells = [mean_std([main[(a, task, s)]["score"] for s in seeds if (a, task, s) in main]) for a in variants]
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
     matrices = {
         variant: _matrix({(t, s): r["score"] for (a, t, s), r in main.items() if a == variant}, tasks, seeds)
@@ -240,7 +241,7 @@ def _reference_lines(scale: Scale, main: dict[tuple[str, str, int], dict]) -> li
         score = (
             "its score is the CQL column's" if settings.reference_steps == settings.steps else "its score not measured"
         )
-        parts.append(f"{task}: {settings.reference_steps} steps, {score}, entropy coefficient {_mean_std(coefs, 3)}")
+        parts.append(f"{task}: {settings.reference_steps} steps, {score}, entropy coefficient {mean_std(coefs, 3)}")
     if not parts:
         return []
     return [
@@ -269,11 +270,11 @@ def _action_table(scale: Scale, main: dict[tuple[str, str, int], dict], variants
     ]
     for task in scale.task_names:
         at_data = [
-            _mean_std([r["mean_abs_action"] for (a, t, _), r in main.items() if a == v and t == task], 3)
+            mean_std([r["mean_abs_action"] for (a, t, _), r in main.items() if a == v and t == task], 3)
             for v in variants
         ]
         at_boundary = [
-            _mean_std(
+            mean_std(
                 [
                     r["diagnostics"]["policy_abs_action_generated"]
                     for (a, t, _), r in main.items()
@@ -315,8 +316,8 @@ def beta_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
             distances.append(np.mean(distance))
             uncertain.append(np.mean(generated) > np.mean(data))
             lines.append(
-                f"| {task} | {beta:g} | {_mean_std(distance, 3)} | {np.mean(kl):.3f} ± {np.std(kl):.3f} | "
-                f"{_mean_std(generated, 3)} | {_mean_std(data, 3)} |"
+                f"| {task} | {beta:g} | {mean_std(distance, 3)} | {np.mean(kl):.3f} ± {np.std(kl):.3f} | "
+                f"{mean_std(generated, 3)} | {mean_std(data, 3)} |"
             )
         if len(distances) == len(scale.betas):
             monotone.append(bool(np.all(np.diff(distances) > 0)))
@@ -371,7 +372,7 @@ def _fit_course(scale: Scale, records: list[dict]) -> list[str]:
         shown = steps[1::2] if len(steps) > 4 else steps  # every second logged point
         for step in shown:
             at = [next(h for h in history if int(h["generator/step"]) == step) for history in histories]
-            cells = [_mean_std([h[key] for h in at], 3) for key in FIT_COLUMNS]
+            cells = [mean_std([h[key] for h in at], 3) for key in FIT_COLUMNS]
             lines.append(f"| {task} | {step} | " + " | ".join(cells) + " |")
             rows += 1
     return [*lines, ""] if rows else [""]
@@ -384,7 +385,7 @@ def lambda_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot
     lines.append("|---|" + "---|" * len(scale.lambdas))
     sweep = {(r["lambda"], f"{r['env_id']}-{r['level']}", r["seed"]): r["score"] for r in records}
     for task in tasks:
-        cells = [_mean_std([sweep[(x, task, s)] for s in seeds if (x, task, s) in sweep]) for x in scale.lambdas]
+        cells = [mean_std([sweep[(x, task, s)] for s in seeds if (x, task, s) in sweep]) for x in scale.lambdas]
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
     lambda_matrices = {
         f"lambda {x:g}": _matrix({(t, s): v for (lam, t, s), v in sweep.items() if lam == x}, tasks, seeds)
@@ -429,7 +430,7 @@ def _best_lambda_table(
         "|---|---|---|---|",
     ]
     for i, task in enumerate(tasks):
-        lines.append(f"| {task} | {_mean_std(list(cql[:, i]))} | {best[i]:g} | {_mean_std(list(chosen[:, i]))} |")
+        lines.append(f"| {task} | {mean_std(list(cql[:, i]))} | {best[i]:g} | {mean_std(list(chosen[:, i]))} |")
     estimates = interval_estimates({"CQL": cql, "BCQL": chosen})
     lines += ["", "| aggregate | CQL | BCQL (per-task best lambda) |", "|---|---|---|"]
     for name in ("IQM", "mean"):
@@ -487,7 +488,7 @@ def _sweep_section(
             for strength, label in points:
                 scores = {model: [m[model][label] for m in mine if model in m] for model in models}
                 lines.append(
-                    f"| {task} | {kind} | {strength:g} | " + " | ".join(_mean_std(scores[m]) for m in models) + " |"
+                    f"| {task} | {kind} | {strength:g} | " + " | ".join(mean_std(scores[m]) for m in models) + " |"
                 )
                 if strength > 0:
                     for model in models[1:]:
@@ -548,6 +549,6 @@ def _attacked_action_table(scale: Scale, records: list[dict]) -> list[str]:
     for task in scale.task_names:
         mine = [r["mean_abs_action"] for r in rows if f"{r['env_id']}-{r['level']}" == task]
         for model in mine[0] if mine else ():
-            cells = [_mean_std([m[model][w] for m in mine if model in m], 3) for w in where]
+            cells = [mean_std([m[model][w] for m in mine if model in m], 3) for w in where]
             lines.append(f"| {task} | {_variant_label(model, scale)} | " + " | ".join(cells) + " |")
     return [*lines, ""]
