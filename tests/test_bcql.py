@@ -373,3 +373,101 @@ def test_the_squashed_boundary_term_leaves_the_policys_actions_where_cql_puts_th
     assert np.abs(moved["sampled"]).mean() < 0.8 * np.abs(cql).mean()  # the sampled term shrinks the actions
     distance = {estimator: np.abs(a - cql).mean() for estimator, a in moved.items()}
     assert distance["squashed"] < distance["sampled"] / 4
+
+
+def test_the_matched_gap_is_zero_above_the_reference_and_reaches_mean_and_spread_below():
+    from sb3_bcql.bcql.generators import matched_entropy_gap, squashed_entropy
+
+    mean = th.tensor([[0.8, -1.5], [0.1, 0.2]], requires_grad=True)
+    log_std = th.tensor([[-0.5, 0.3], [-2.0, -1.5]], requires_grad=True)
+    own = squashed_entropy(mean, log_std).detach()
+    reference = th.stack([own[0] - 0.5, own[1] + 0.5])  # the first state above the reference, the second below
+    for margin in (0.0, 0.3):
+        gap, entropy = matched_entropy_gap(mean, log_std, reference, margin)
+        assert th.allclose(entropy, own)
+        assert gap[0].item() == 0.0 and gap[1].item() == pytest.approx(0.5 + margin, abs=1e-5)
+        grad_mean, grad_std = th.autograd.grad(gap.sum(), (mean, log_std))
+        assert th.equal(grad_mean[0], th.zeros(2)) and th.equal(grad_std[0], th.zeros(2))  # nothing above
+        assert (grad_mean[1].abs() > 1e-3).all() and (grad_std[1].abs() > 1e-3).all()  # both, below
+    gap, _ = matched_entropy_gap(mean, log_std, reference, margin=-0.6)  # a margin below: nothing to close
+    assert th.equal(gap, th.zeros(2))
+
+
+def test_the_generators_entropy_term_reaches_the_reference_mean():
+    """The reference is certain where |s_0| is large (its mean there is far from 0) with the same spread everywhere:
+    only the mean tells where it is uncertain. Eq. 4 with the default estimator moves the boundary states toward
+    s_0 = 0; with the mean held fixed (``"squashed"``) the entropy term has nothing to climb."""
+    from sb3_bcql.bcql.generators import policy_entropy
+
+    states = th.randn(1024, 3, generator=th.Generator().manual_seed(0)) * 0.3
+    states[:, 0] += 2.0
+
+    def reference(s):
+        return 3.0 * s[:, :1].expand(-1, 2), th.full((s.shape[0], 2), -1.0)
+
+    probe = states[:8].clone().requires_grad_(True)
+    (grad,) = th.autograd.grad(policy_entropy(*reference(probe)).sum(), probe)
+    assert (grad[:, 0] < 0).all() and th.equal(grad[:, 1:], th.zeros(8, 2))  # toward s_0 = 0, through the mean
+
+    moved = {}
+    for estimator in ("quadrature", "squashed"):
+        th.manual_seed(0)
+        generator = BoundaryStateGenerator(3, entropy_weight=5.0, net_arch=[32, 32], learning_rate=1e-3,
+                                           entropy_estimator=estimator, seed=0)  # fmt: skip
+        generator.fit(states, reference, n_steps=200, batch_size=128)
+        moved[estimator] = float((generator.sample(states)[:, 0] - states[:, 0]).mean())
+    # measured (seed 0): quadrature -0.77, squashed +0.002 (the discriminator's pull alone)
+    assert moved["quadrature"] < -0.3 and abs(moved["squashed"]) < 0.1
+
+
+def test_auto_beta_picks_the_smallest_value_that_makes_the_reference_uncertain():
+    """A reference whose spread grows with |s_0|: beta_G 0 leaves the states at the data (no entropy gain), the next
+    value of the grid moves them to where it is uncertain, and the fit stops there; an unreachable margin keeps the
+    largest value, with a warning."""
+    states = th.randn(1024, 3, generator=th.Generator().manual_seed(0)) * 0.3
+
+    def reference(s):
+        return th.zeros(s.shape[0], 1), s[:, :1].abs() * 4.0 - 2.0
+
+    def auto(margin):
+        th.manual_seed(0)
+        generator = BoundaryStateGenerator(3, entropy_weight="auto", auto_grid=[2.0, 0.0, 20.0], auto_margin=margin,
+                                           net_arch=[32, 32], learning_rate=3e-3, seed=0)  # fmt: skip
+        generator.fit(states, reference, n_steps=300, batch_size=128)
+        return generator
+
+    generator = auto(0.2)  # measured gains over the data (seeds 0-2): beta_G 0 -0.04 to 0.00 nats, 2 +0.37 to +0.46
+    assert generator.auto_grid == (0.0, 2.0, 20.0)  # tried smallest first
+    assert [row["entropy_weight"] for row in generator.auto_history] == [0.0, 2.0]
+    assert [row["met"] for row in generator.auto_history] == [0.0, 1.0]
+    assert generator.chosen_entropy_weight == 2.0
+    restored = BoundaryStateGenerator(3, entropy_weight="auto", net_arch=[32, 32])
+    restored.load_state_dict(generator.state_dict())  # the choice is saved with the weights
+    assert restored.chosen_entropy_weight == 2.0 and bool(restored.fitted)
+    with pytest.warns(UserWarning, match="no beta_G"):
+        generator = auto(50.0)
+    assert generator.chosen_entropy_weight == 20.0 and len(generator.auto_history) == 3
+    with pytest.raises(ValueError, match="'auto'"):
+        BoundaryStateGenerator(3, entropy_weight="automatic")
+
+
+def test_matched_policy_ends_as_uncertain_as_the_reference_and_sampled_past_it(pendulum_random, uncertain_reference):
+    """A policy made certain at the start (log std -3), with almost no SAC entropy bonus: the matched term raises its
+    entropy at the boundary states to the reference's and stops; the literal term raises it to near the most a
+    1-D squashed policy can have (log 2 = 0.69). Measured (seeds 0-4, 400 steps): the matched policy's mean excess
+    over the reference 0.05-0.10 nats, its mean shortfall 0.007-0.014; the sampled one's excess 0.27-0.32."""
+    diagnostics = {}
+    for estimator in ("sampled", "matched"):
+        model = BCQL(
+            "MlpPolicy", None, dataset=pendulum_random, seed=0, reference_policy=uncertain_reference,
+            boundary_entropy_estimator=estimator, ent_coef=1e-4, actor_learning_rate=3e-3, generator_steps=50,
+            generator_kwargs=dict(net_arch=[32, 32]), **NETS,
+        )  # fmt: skip
+        with th.no_grad():
+            model.actor.log_std.bias.fill_(-3.0)
+        diagnostics[estimator] = model.learn(400).boundary_diagnostics(512)
+    matched, sampled = diagnostics["matched"], diagnostics["sampled"]
+    assert abs(matched["policy_entropy_excess_generated"]) < 0.15
+    assert matched["policy_entropy_gap_generated"] < 0.03
+    assert sampled["policy_entropy_excess_generated"] > 0.2
+    assert "train/boundary_entropy_gap" in model._metric_sums and "train/boundary_ref_entropy" in model._metric_sums

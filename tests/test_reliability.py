@@ -85,6 +85,7 @@ MISSING = "nowhere/pendulum/missing-v0"
         (BCQL, "reference_steps", 0),
         (BCQL, "reference_learning_rate", float("inf")),
         (BCQL, "boundary_entropy_estimator", "exact"),
+        (BCQL, "boundary_entropy_margin", float("nan")),
     ],
 )
 def test_bad_hyperparameter_is_refused_at_construction_naming_it(cls, name, value):
@@ -102,6 +103,8 @@ def test_yaml_number_without_a_dot_gets_a_hint():
 def test_beta_g_is_checked_at_construction():
     with pytest.raises(ValueError, match="entropy_weight"):
         BCQL("MlpPolicy", None, MISSING, generator_kwargs={"entropy_weight": float("nan")})
+    with pytest.raises(ValueError, match="a number >= 0 or 'auto'"):
+        BCQL("MlpPolicy", None, MISSING, generator_kwargs={"entropy_weight": "1.0"})
     with pytest.raises(TypeError, match="generator_kwargs"):
         BCQL("MlpPolicy", None, MISSING, generator_kwargs="dict(entropy_weight=1.0)")
 

@@ -15,11 +15,14 @@ from stable_baselines3.common.utils import ConstantSchedule, configure_logger
 from stable_baselines3.sac.policies import SACPolicy
 
 from sb3_bcql.bcql.generators import (
-    ENTROPY_ESTIMATORS,
+    BOUNDARY_TERMS,
     BaseBoundaryGenerator,
     BoundaryStateGenerator,
+    check_entropy_weight,
     gaussian_kl,
+    matched_entropy_gap,
     policy_entropy,
+    squashed_entropy,
 )
 from sb3_bcql.bcql.reference import (
     check_reference_spaces,
@@ -51,7 +54,9 @@ class BCQL(CQL):
        GAN whose generator also raises ``pi_pre``'s entropy, weighted by ``beta_G``); then freeze it;
     3. train CQL (the critic loss of Eq. 7 unchanged) with the actor loss of Eq. 6:
        ``L_pi = E_{s ~ D}[alpha_ent * log pi(a|s) - min_i Q_i(s, a)] - lambda * H[pi(.|s_hat)]``,
-       ``s_hat = G(z, s)`` drawn afresh for each batch.
+       ``s_hat = G(z, s)`` drawn afresh for each batch (the literal term, ``boundary_entropy_estimator="sampled"``),
+       or ``+ lambda * E[relu(H_ref(s_hat) + margin - H_pi(s_hat))]`` (``"matched"``): the policy as uncertain as
+       the reference at the boundary states, "uncertain as the reference policy does" (Sec. 4.3), and no more.
 
     Steps 1 and 2 run at the start of the first ``learn()`` and use their own RNG streams, so that
     ``boundary_weight=0`` reproduces CQL with the same seed exactly. Takes every parameter of
@@ -72,14 +77,21 @@ class BCQL(CQL):
     :param finetune_boundary_weight: ``lambda`` during online fine-tuning (:meth:`finetune`); ``None``
         (default) keeps ``boundary_weight``. The generator stays frozen while fine-tuning. The paper is about
         offline learning only and says nothing about fine-tuning
-    :param boundary_entropy_estimator: how ``H[pi(.|s_hat)]`` is estimated, here and (unless ``generator_kwargs``
-        sets its ``entropy_estimator``) in the generator's Eq. 4: ``"sampled"`` (``-mean_m log pi(a_m|s_hat)``,
-        reparameterised, the paper's term read literally; raising it also pulls the policy's mean toward 0),
-        ``"spread"`` (the same estimate with the mean held fixed: the term widens the policy's spread at the
-        boundary states and leaves its mean alone), ``"squashed"`` (the same quantity by quadrature: no sampling
-        noise, bounded, largest at a finite spread) or ``"gaussian"`` (closed-form pre-tanh entropy, unbounded:
-        for comparison only); see :func:`~sb3_bcql.bcql.generators.policy_entropy`
-    :param boundary_entropy_samples: actions per boundary state of the sampled estimator
+    :param boundary_entropy_estimator: the form of the boundary term of Eq. 6 (the generator's own estimator of
+        Eq. 4 is ``generator_kwargs["entropy_estimator"]``, the squashed entropy by quadrature by default, whatever
+        this is). ``"sampled"`` (default): ``-lambda * H``, ``H = -mean_m log pi(a_m|s_hat)`` over reparameterised
+        actions, the paper's term read literally; maximised without a target, it pulls the policy's mean toward 0
+        and its entropy at the boundary states past the reference's. ``"matched"``: the hinge
+        ``lambda * relu(H_ref(s_hat) + boundary_entropy_margin - H_pi(s_hat))`` on the squashed entropies by
+        quadrature (:func:`~sb3_bcql.bcql.generators.matched_entropy_gap`), its gradient reaching the policy's mean
+        and spread: the policy is made as uncertain as the frozen reference at the same boundary state, and no
+        more. ``"quadrature"``: ``-lambda * H`` with the squashed entropy by quadrature (no sampling noise).
+        ``"spread"``, ``"squashed"``: the sampled and quadrature estimates with the mean tensor held fixed (SB3's
+        actor shares its trunk between the mean and the log std, so the mean still moves). ``"gaussian"``: the
+        pre-tanh entropy, unbounded, for comparison only. See :func:`~sb3_bcql.bcql.generators.policy_entropy`
+    :param boundary_entropy_samples: actions per boundary state of the sampled estimators
+    :param boundary_entropy_margin: ``margin`` of the ``"matched"`` term, in nats (0: exactly the reference's
+        entropy; ignored by the other forms)
     :param generator_class: the boundary-state generator (a
         :class:`~sb3_bcql.bcql.generators.BaseBoundaryGenerator`); ``GaussianNoiseGenerator`` is the
         "is the GAN needed?" ablation
@@ -108,6 +120,7 @@ class BCQL(CQL):
         finetune_boundary_weight: float | None = None,
         boundary_entropy_estimator: str = "sampled",
         boundary_entropy_samples: int = 1,
+        boundary_entropy_margin: float = 0.0,
         generator_class: type[BaseBoundaryGenerator] = BoundaryStateGenerator,
         generator_kwargs: dict[str, Any] | None = None,
         generator_steps: int = 5000,
@@ -120,8 +133,9 @@ class BCQL(CQL):
         check_number("boundary_weight", boundary_weight, low=0.0)
         if finetune_boundary_weight is not None:
             check_number("finetune_boundary_weight", finetune_boundary_weight, low=0.0)
-        check_choice("boundary_entropy_estimator", boundary_entropy_estimator, ENTROPY_ESTIMATORS)
+        check_choice("boundary_entropy_estimator", boundary_entropy_estimator, BOUNDARY_TERMS)
         check_integer("boundary_entropy_samples", boundary_entropy_samples)
+        check_number("boundary_entropy_margin", boundary_entropy_margin)
         check_integer("generator_steps", generator_steps, low=0)
         check_integer("generator_batch_size", generator_batch_size)
         for name, value in (("reference_kwargs", reference_kwargs), ("generator_kwargs", generator_kwargs)):
@@ -130,7 +144,7 @@ class BCQL(CQL):
         if not (isinstance(generator_class, type) and issubclass(generator_class, BaseBoundaryGenerator)):
             raise TypeError(f"`generator_class` must subclass BaseBoundaryGenerator, got {generator_class!r}.")
         if generator_kwargs and "entropy_weight" in generator_kwargs:
-            check_number("generator_kwargs['entropy_weight'] (beta_G)", generator_kwargs["entropy_weight"], low=0.0)
+            check_entropy_weight("generator_kwargs['entropy_weight'] (beta_G)", generator_kwargs["entropy_weight"])
         if _init_setup_model:
             check_reference_spec(reference_policy)
         self.reference_policy_spec = reference_policy
@@ -144,6 +158,7 @@ class BCQL(CQL):
         self.finetune_boundary_weight = finetune_boundary_weight
         self.boundary_entropy_estimator = boundary_entropy_estimator
         self.boundary_entropy_samples = boundary_entropy_samples
+        self.boundary_entropy_margin = boundary_entropy_margin
         self.generator_class = generator_class
         self.generator_kwargs = dict(generator_kwargs or {})
         self.generator_steps = generator_steps
@@ -162,8 +177,6 @@ class BCQL(CQL):
         obs_dim = get_flattened_obs_dim(self.observation_space)
         seed = None if self.seed is None else self.seed + 2
         kwargs = {"seed": seed, **self.generator_kwargs}
-        if issubclass(self.generator_class, BoundaryStateGenerator):  # Eq. 4 estimates the same entropy as Eq. 6
-            kwargs.setdefault("entropy_estimator", self.boundary_entropy_estimator)
         with preserved_rng():
             self.generator = self.generator_class(obs_dim, **kwargs).to(self.device)
             if self._reference_arch is not None:  # loading: rebuild the architecture, the weights follow
@@ -261,11 +274,20 @@ class BCQL(CQL):
 
     # ------------------------------------------------------------------ the boundary term of Eq. 6
     def _actor_regularizer(self, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
-        """``-lambda * H[pi(.|s_hat)]``, ``s_hat = G(z, s)`` for the batch's states (Eq. 5-6)."""
+        """The boundary term of Eq. 6 at ``s_hat = G(z, s)`` for the batch's states: ``-lambda * H[pi(.|s_hat)]``, or
+        ``lambda * relu(H_ref(s_hat) + margin - H_pi(s_hat))`` for ``"matched"``."""
         if self._boundary_weight_now == 0:
             return None
         boundary_states = self.generator.sample(batch.observations)
         mean, log_std = self.forwards.actor_params(boundary_states)
+        if self.boundary_entropy_estimator == "matched":
+            with th.no_grad():
+                reference_entropy = squashed_entropy(*self._reference_distribution(boundary_states))
+            gap, entropy = matched_entropy_gap(mean, log_std, reference_entropy, self.boundary_entropy_margin)
+            metrics["train/boundary_entropy"] = entropy.mean()
+            metrics["train/boundary_ref_entropy"] = reference_entropy.mean()
+            metrics["train/boundary_entropy_gap"] = gap.mean()
+            return self._boundary_weight_now * gap.mean()
         entropy = policy_entropy(mean, log_std, self.boundary_entropy_samples, self.boundary_entropy_estimator).mean()
         metrics["train/boundary_entropy"] = entropy
         return -self._boundary_weight_now * entropy
@@ -280,13 +302,20 @@ class BCQL(CQL):
 
     # ------------------------------------------------------------------ diagnostics (paper Sec. 5.3-5.4)
     @th.no_grad()
-    def boundary_diagnostics(self, n_states: int = 2048, entropy_samples: int = 16, seed: int = 0) -> dict[str, float]:
+    def boundary_diagnostics(self, n_states: int = 2048, seed: int = 0) -> dict[str, float]:
         """What the generator does, on ``n_states`` data states and their boundary states.
+
+        Entropies are those of the squashed (tanh) distributions the policies sample, by quadrature
+        (:func:`~sb3_bcql.bcql.generators.squashed_entropy`: exact, whatever the estimator of the training terms).
 
         :return: ``kl`` (Gaussian KL between generated and data states, paper Table 2),
             ``ref_entropy_generated`` / ``ref_entropy_data`` (``pi_pre``'s entropy, paper Fig. 5),
-            ``policy_entropy_generated`` / ``policy_entropy_data`` (the new policy's), ``mean_distance`` (of the
-            boundary states to their data states), ``policy_abs_action_data`` / ``policy_abs_action_generated``
+            ``policy_entropy_generated`` / ``policy_entropy_data`` (the new policy's),
+            ``policy_entropy_gap_generated`` (the mean of ``relu(H_ref - H_pi)`` at the boundary states: 0 when the
+            policy is at least as uncertain as the reference at every one), ``policy_entropy_excess_generated``
+            (the mean of ``H_pi - H_ref`` there: above 0, the policy is less certain than the reference),
+            ``entropy_weight`` (the beta_G the generator was fitted with, where it records one), ``mean_distance``
+            (of the boundary states to their data states), ``policy_abs_action_data`` / ``policy_abs_action_generated``
             (the new policy's mean absolute deterministic action, scaled to [-1, 1]: an entropy term that pulls the
             mean toward 0 shrinks them), ``discriminator_accuracy`` when the generator has a
             discriminator, and ``ref_ent_coef``, the entropy coefficient of the reference at the end of its
@@ -305,25 +334,32 @@ class BCQL(CQL):
             generated = self.generator.sample(data)
 
             def entropy(params: tuple[th.Tensor, th.Tensor]) -> float:
-                return float(policy_entropy(params[0], params[1], entropy_samples).mean())
+                return float(squashed_entropy(*params).mean())
 
             def policy_params(states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
                 mean, log_std, _ = self.actor.get_action_dist_params(states)
                 return mean, log_std
 
             on_generated, on_data = policy_params(generated), policy_params(data)
+            reference_generated = squashed_entropy(*self._reference_distribution(generated))
+            policy_generated = squashed_entropy(*on_generated)
             result = {
                 "kl": gaussian_kl(generated, data),
                 "ref_entropy_generated": entropy(self._reference_distribution(generated)),
                 "ref_entropy_data": entropy(self._reference_distribution(data)),
                 "policy_entropy_generated": entropy(on_generated),
                 "policy_entropy_data": entropy(on_data),
+                "policy_entropy_gap_generated": float((reference_generated - policy_generated).clamp(min=0).mean()),
+                "policy_entropy_excess_generated": float((policy_generated - reference_generated).mean()),
                 "mean_distance": float((generated - data).norm(dim=1).mean()),
                 "policy_abs_action_data": float(th.tanh(on_data[0]).abs().mean()),
                 "policy_abs_action_generated": float(th.tanh(on_generated[0]).abs().mean()),
             }
             if self.reference_ent_coef is not None:
                 result["ref_ent_coef"] = self.reference_ent_coef
+            chosen = getattr(self.generator, "chosen_entropy_weight", None)
+            if chosen is not None:
+                result["entropy_weight"] = float(chosen)
             discriminator = getattr(self.generator, "discriminator_logits", None)  # a generator with a critic of states
             if discriminator is not None:
                 real = (discriminator(data) > 0).float().mean()

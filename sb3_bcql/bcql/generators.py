@@ -13,8 +13,10 @@ SB3 algorithm. Its interface is small:
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -29,9 +31,12 @@ from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.policies import sample_squashed_gaussian, stepped_parameters
 
 #: the estimators of a tanh-squashed Gaussian's entropy (:func:`policy_entropy`)
-ENTROPY_ESTIMATORS = ("sampled", "spread", "squashed", "gaussian")
+ENTROPY_ESTIMATORS = ("quadrature", "sampled", "spread", "squashed", "gaussian")
 #: the estimators whose gradient reaches the policy (and the state) only through the log std
 SPREAD_ESTIMATORS = ("spread", "squashed")
+#: the forms of BCQL's boundary term (Eq. 6): ``"matched"`` (a hinge on the gap to the reference's entropy at the
+#: same state, :func:`matched_entropy_gap`), or the maximisation of one of :data:`ENTROPY_ESTIMATORS`
+BOUNDARY_TERMS = ("matched", *ENTROPY_ESTIMATORS)
 #: Gauss-Hermite nodes of the ``"squashed"`` estimator: against numerical integration its error is below 2e-3 nats
 #: per dimension for log std up to 1, and below 0.1 at SB3's clamp, 2, where the squashed entropy is already
 #: several nats below its peak and still falling (``tests/test_bcql.py``)
@@ -66,24 +71,24 @@ def squashed_entropy(mean: th.Tensor, log_std: th.Tensor, n_nodes: int = QUADRAT
     return (gaussian + (log_jacobian * w).sum(-1)).sum(-1)
 
 
-def policy_entropy(mean: th.Tensor, log_std: th.Tensor, n_samples: int = 1, estimator: str = "sampled") -> th.Tensor:
+def policy_entropy(mean: th.Tensor, log_std: th.Tensor, n_samples: int = 1, estimator: str = "quadrature") -> th.Tensor:
     """Entropy of a tanh-squashed diagonal Gaussian policy at each state, ``(batch,)``.
 
     :param mean: the pre-tanh means ``(batch, dim)``
     :param log_std: the pre-tanh log standard deviations ``(batch, dim)``
     :param n_samples: actions per state of the sampled estimators (``"sampled"``, ``"spread"``)
-    :param estimator: ``"sampled"`` (the paper's term, read literally for continuous actions):
-        ``-mean_m log pi(a_m|s)`` over ``n_samples`` reparameterised actions, differentiable in the state and the
-        policy parameters. The squashed entropy is largest at mean 0, so raising it moves the mean toward 0 as well
-        as widening the spread. ``"spread"``: the same estimate with the mean held fixed (its gradient reaches the
-        policy and the state only through the log std): it measures the spread around the policy's own mean, and
-        stays bounded (a spread past the tanh's range lowers the squashed entropy). ``"squashed"``: the same
-        quantity as ``"spread"`` computed by quadrature (:func:`squashed_entropy`, mean held fixed): no sampling
-        noise, bounded by ``dim * log 2``, largest at a finite spread, so raising it never drives the log std to its
-        clamp. ``"gaussian"``: the closed-form entropy of the pre-tanh Gaussian,
-        ``sum(log_std) + dim/2 * log(2 pi e)``; it ignores the squashing and is unbounded in the log std (raising it
-        drives the log std to the clamp and the squashed policy to a bimodal one whose entropy falls): kept for
-        comparison with earlier runs only
+    :param estimator: ``"quadrature"``: the entropy of the squashed distribution the agent samples, by quadrature
+        (:func:`squashed_entropy`): exact up to 2e-3 nats a dimension, no sampling noise, bounded by
+        ``dim * log 2``, with a gradient that reaches both the mean and the spread (the squashed entropy is
+        largest at mean 0 and a finite spread). ``"sampled"``: the same quantity estimated as
+        ``-mean_m log pi(a_m|s)`` over ``n_samples`` reparameterised actions (the paper's term, read literally for
+        continuous actions), with the same gradient up to sampling noise. ``"spread"``: the sampled estimate with
+        the mean held fixed (its gradient reaches the policy and the state only through the log std).
+        ``"squashed"``: the quadrature with the mean held fixed. The mean is held fixed as a tensor only: a network
+        whose mean and log std share a trunk (SB3's actor) still moves its mean. ``"gaussian"``: the closed-form
+        entropy of the pre-tanh Gaussian, ``sum(log_std) + dim/2 * log(2 pi e)``; it ignores the squashing and is
+        unbounded in the log std (raising it drives the log std to the clamp and the squashed policy to a bimodal
+        one whose entropy falls): kept for comparison with earlier runs only
     """
     if estimator == "gaussian":
         return log_std.sum(-1) + 0.5 * log_std.shape[-1] * (1.0 + math.log(2.0 * math.pi))
@@ -91,10 +96,25 @@ def policy_entropy(mean: th.Tensor, log_std: th.Tensor, n_samples: int = 1, esti
         raise ValueError(f"Unknown entropy estimator {estimator!r}; use one of {ENTROPY_ESTIMATORS}.")
     if estimator in SPREAD_ESTIMATORS:
         mean = mean.detach()
-    if estimator == "squashed":
+    if estimator in ("quadrature", "squashed"):
         return squashed_entropy(mean, log_std)
     _, log_prob = sample_squashed_gaussian(mean, log_std, n_samples)
     return -log_prob.mean(0)
+
+
+def matched_entropy_gap(
+    mean: th.Tensor, log_std: th.Tensor, reference_entropy: th.Tensor, margin: float = 0.0
+) -> tuple[th.Tensor, th.Tensor]:
+    """The ``"matched"`` boundary term per state: ``relu(H_ref(s) + margin - H_pi(s))`` and ``H_pi(s)``, ``(batch,)``.
+
+    ``H_pi`` is the policy's squashed entropy by quadrature (:func:`squashed_entropy`), its gradient reaching both
+    the mean and the log std; ``reference_entropy`` is the frozen reference's at the same states (no gradient is
+    taken through it). The gap is zero, and so is its gradient, once the policy is as uncertain as the reference
+    plus ``margin``: the term asks the policy to be as uncertain as the reference at boundary states ("it has to be
+    uncertain as the reference policy does", paper Sec. 4.3), and no more.
+    """
+    entropy = squashed_entropy(mean, log_std)
+    return F.relu(reference_entropy.detach() + margin - entropy), entropy
 
 
 def mlp(n_in: int, n_out: int, hidden: list[int], activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
@@ -200,6 +220,10 @@ class GaussianNoiseGenerator(BaseBoundaryGenerator):
         return origin_states + self.scale * self.noise(tuple(origin_states.shape), origin_states)
 
 
+#: paper Table 2's values of beta_G: the grid ``entropy_weight="auto"`` chooses from, smallest first
+AUTO_ENTROPY_WEIGHTS = (0.2, 0.4, 0.5, 1.0, 1.5, 2.0)
+
+
 class BoundaryStateGenerator(BaseBoundaryGenerator):
     """The conditional GAN of the paper's Eq. 4: boundary states near the data where the reference
     policy is uncertain.
@@ -212,42 +236,64 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
 
     ``L_G = -E[log D(s_hat)] - entropy_weight * E[H[pi_pre(.|s_hat)]]``
 
-    The paper prints ``H`` as ``sum pi log pi`` (a negative entropy) in Eq. 4; its text (Sec. 4.1) and
+    The paper prints ``H`` as ``sum pi log pi`` (a negative entropy) in Eq. 4; its text (Sec. 4.2) and
     Eq. 5 mean the true entropy: the generator *raises* the reference policy's entropy. ``pi_pre``
-    is frozen; the gradient of its entropy flows into ``s_hat`` only.
+    is frozen; the gradient of its entropy flows into ``s_hat`` only, through the reference's mean and its spread
+    (with the default estimator): the generator finds states where the reference's action is near 0 (where the
+    squashed distribution is widest) as well as states where its spread is wide.
 
     :param obs_dim: dimension of the states
     :param entropy_weight: ``beta_G`` of Eq. 4 (paper Table 2 sweeps 0.2 to 2.0; larger means further
-        from the data and less confident reference)
+        from the data and less confident reference), or ``"auto"``: the paper's rule (Sec. 5.4.1, "the smallest
+        possible value for beta_G that still satisfies the low confidence requirement"): the generator is fitted
+        with each value of ``auto_grid`` in turn, smallest first, each fit starting from the same initial weights,
+        until the reference's mean entropy at the boundary states of a probe of data states exceeds its mean entropy
+        at those data states by ``auto_margin`` nats per action dimension; that fit is kept (the largest value's,
+        with a warning, where none meets the rule). The value chosen is :attr:`chosen_entropy_weight`, saved with
+        the weights; each candidate's figures are in :attr:`auto_history` and logged as ``generator/auto_*``
     :param noise_dim: dimension of ``z``
     :param net_arch: hidden layers of the generator and of the discriminator
     :param learning_rate: learning rate of both (Adam, PyTorch's fused implementation)
-    :param entropy_estimator: ``"sampled"`` (reparameterised tanh-Gaussian estimate), ``"spread"`` (the same
-        with the reference's mean held fixed: the generator seeks states where the reference's spread is wide,
-        not where its mean is near 0), ``"squashed"`` (that quantity by quadrature, without sampling noise) or
-        ``"gaussian"`` (closed-form pre-tanh entropy, unbounded); see :func:`policy_entropy`. Inside
-        :class:`~sb3_bcql.bcql.bcql.BCQL` it defaults to BCQL's ``boundary_entropy_estimator``
-    :param entropy_samples: actions per state of the sampled estimator
+    :param entropy_estimator: the estimator of the reference's entropy in Eq. 4 (:func:`policy_entropy`):
+        ``"quadrature"`` (default: the squashed distribution's entropy, exact, gradient through the mean and the
+        spread), ``"sampled"`` (the same by reparameterised samples), ``"spread"`` / ``"squashed"`` (the mean held
+        fixed: the generator then ignores where the reference's mean lies, and finds states where the reference is
+        *more* certain than on data where its spread is not what makes it uncertain) or ``"gaussian"`` (pre-tanh,
+        unbounded). It does not follow BCQL's ``boundary_entropy_estimator``: Eq. 4 asks for the reference's true
+        entropy whatever the actor's term
+    :param entropy_samples: actions per state of the sampled estimators
+    :param auto_grid: the candidate values of ``entropy_weight="auto"``, tried in increasing order
+    :param auto_margin: the "low confidence" requirement of ``entropy_weight="auto"``, in nats per action dimension
+    :param auto_probe_states: data states the requirement is checked on (drawn once, with the generator's stream)
     :param seed: seed of the generator's noise stream
     """
 
     def __init__(
         self,
         obs_dim: int,
-        entropy_weight: float = 1.0,
+        entropy_weight: float | str = 1.0,
         noise_dim: int | None = None,
         net_arch: list[int] | None = None,
         learning_rate: float = 1e-4,
-        entropy_estimator: str = "sampled",
+        entropy_estimator: str = "quadrature",
         entropy_samples: int = 4,
+        auto_grid: tuple[float, ...] | list[float] = AUTO_ENTROPY_WEIGHTS,
+        auto_margin: float = 0.1,
+        auto_probe_states: int = 2048,
         seed: int | None = None,
     ):
         super().__init__(obs_dim, seed)
-        check_number("entropy_weight (beta_G)", entropy_weight, low=0.0)
+        check_entropy_weight("entropy_weight (beta_G)", entropy_weight)
         check_integer("noise_dim", noise_dim, allow_none=True)
         check_number("learning_rate", learning_rate, low=0.0, low_open=True)
         check_choice("entropy_estimator", entropy_estimator, ENTROPY_ESTIMATORS)
         check_integer("entropy_samples", entropy_samples)
+        if not isinstance(auto_grid, (tuple, list)) or not auto_grid:
+            raise ValueError(f"`auto_grid` must be a non-empty list of values of beta_G, got {auto_grid!r}.")
+        for value in auto_grid:
+            check_number("auto_grid (each value of beta_G)", value, low=0.0)
+        check_number("auto_margin", auto_margin)
+        check_integer("auto_probe_states", auto_probe_states)
         if net_arch is not None:
             for width in net_arch:
                 check_integer("net_arch (each layer's width)", width)
@@ -256,6 +302,9 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         hidden = net_arch or [256, 256]
         self.entropy_estimator = entropy_estimator
         self.entropy_samples = entropy_samples
+        self.auto_grid = tuple(sorted(float(value) for value in auto_grid))
+        self.auto_margin = float(auto_margin)
+        self.auto_probe_states = auto_probe_states
         self.learning_rate = learning_rate
         self.generator = mlp(self.noise_dim + obs_dim, obs_dim, hidden)
         output_layer = self.generator[-1]
@@ -265,9 +314,20 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         self.discriminator = mlp(obs_dim, 1, hidden)
         #: the diagnostics along the last fit (see :meth:`fit`)
         self.fit_history: list[dict[str, Any]] = []
+        #: per candidate of ``entropy_weight="auto"``: its value and the reference's entropy on the probe
+        self.auto_history: list[dict[str, float]] = []
+        #: the beta_G the generator was fitted with (``None`` before a fit); saved with the weights
+        self.chosen_entropy_weight: float | None = None
         # PyTorch's fused Adam, as CQL's optimisers (the same update up to float rounding, fewer kernels)
         self.generator_optimizer = th.optim.Adam(self.generator.parameters(), lr=learning_rate, fused=True)
         self.discriminator_optimizer = th.optim.Adam(self.discriminator.parameters(), lr=learning_rate, fused=True)
+
+    def get_extra_state(self) -> dict[str, Any]:
+        return {**super().get_extra_state(), "chosen_entropy_weight": self.chosen_entropy_weight}
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        super().set_extra_state(state)
+        self.chosen_entropy_weight = state.get("chosen_entropy_weight")
 
     def _generate(self, origin_states: th.Tensor) -> th.Tensor:
         z = self.noise((origin_states.shape[0], self.noise_dim), origin_states)
@@ -290,7 +350,8 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         progress: bool = False,
         log_interval: int = 500,
     ) -> dict[str, Any]:
-        """Algorithm 1, line 1: ``n_steps`` alternating steps of ``D`` and ``G`` on data states.
+        """Algorithm 1, line 1: ``n_steps`` alternating steps of ``D`` and ``G`` on data states (per candidate
+        value of beta_G where ``entropy_weight="auto"``).
 
         :param observations: data states ``(n, obs_dim)``, as the policy sees them
         :param reference: the frozen reference policy, states → (pre-tanh mean, log std)
@@ -304,6 +365,69 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         The diagnostics of every ``log_interval`` steps stay in :attr:`fit_history` (a list of dicts, not saved with
         the model), so that how many steps a fit needs can be read off its course.
         """
+        if self.entropy_weight != "auto":
+            self.auto_history = []
+            stats = self._fit_with(float(self.entropy_weight), observations, reference, n_steps, batch_size, logger,
+                                   progress, log_interval)  # fmt: skip
+            self.chosen_entropy_weight = float(self.entropy_weight)
+            self.fitted.fill_(True)
+            return stats
+        rng = self.rng(observations.device)
+        probe = observations[th.randint(observations.shape[0], (self.auto_probe_states,), generator=rng,
+                                        device=observations.device)]  # fmt: skip
+        with th.no_grad():
+            mean, log_std = reference(probe)
+            data_entropy = float(squashed_entropy(mean, log_std).mean())
+        required = data_entropy + self.auto_margin * mean.shape[-1]
+        initial = copy.deepcopy(
+            [module.state_dict() for module in (self.generator, self.discriminator, self.generator_optimizer,
+                                                 self.discriminator_optimizer)]
+        )  # fmt: skip
+        self.auto_history = []
+        stats: dict[str, Any] = {}
+        for index, beta in enumerate(self.auto_grid):
+            if index:  # every candidate starts from the same weights
+                for module, state in zip((self.generator, self.discriminator, self.generator_optimizer,
+                                          self.discriminator_optimizer), copy.deepcopy(initial)):  # fmt: skip
+                    module.load_state_dict(state)
+            stats = self._fit_with(beta, observations, reference, n_steps, batch_size, logger, progress, log_interval)
+            with th.no_grad():
+                generated_entropy = float(squashed_entropy(*reference(self._generate(probe))).mean())
+            met = generated_entropy >= required
+            self.auto_history.append(
+                {"entropy_weight": beta, "ref_entropy_generated": generated_entropy, "ref_entropy_data": data_entropy,
+                 "required": required, "met": float(met)}
+            )  # fmt: skip
+            if logger is not None:
+                for key, value in self.auto_history[-1].items():
+                    logger.record(f"generator/auto_{key}", value)
+                logger.dump(step=index)
+            if met:
+                break
+        else:
+            warnings.warn(
+                f"entropy_weight='auto': no beta_G of {list(self.auto_grid)} raised the reference's entropy at the "
+                f"boundary states to {required:.3f} nats (its {data_entropy:.3f} at data states plus "
+                f"{self.auto_margin:g} per action dimension); the generator keeps the fit of the largest, "
+                f"{self.auto_grid[-1]:g}. Widen auto_grid, lower auto_margin or give entropy_weight a value.",
+                stacklevel=2,
+            )
+        self.chosen_entropy_weight = float(self.auto_history[-1]["entropy_weight"])
+        self.fitted.fill_(True)
+        return {**stats, "generator/entropy_weight": self.chosen_entropy_weight}
+
+    def _fit_with(
+        self,
+        entropy_weight: float,
+        observations: th.Tensor,
+        reference: ReferenceFn,
+        n_steps: int,
+        batch_size: int,
+        logger: Logger | None,
+        progress: bool,
+        log_interval: int,
+    ) -> dict[str, Any]:
+        """``n_steps`` steps of ``D`` and ``G`` with ``beta_G = entropy_weight``; the last logged diagnostics."""
         rng = self.rng(observations.device)
         n = observations.shape[0]
         stats: dict[str, Any] = {}
@@ -329,7 +453,7 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
             entropy = policy_entropy(mean, log_std, self.entropy_samples, self.entropy_estimator)
             gen_logits = self.discriminator_logits(fake)
             adversarial = F.binary_cross_entropy_with_logits(gen_logits, th.ones_like(gen_logits))
-            g_loss = adversarial - self.entropy_weight * entropy.mean()
+            g_loss = adversarial - entropy_weight * entropy.mean()
             self.generator_optimizer.zero_grad()
             g_loss.backward(inputs=stepped_parameters(self.generator_optimizer))  # not into D: unused there
             self.generator_optimizer.step()
@@ -347,6 +471,7 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
                     # how far the boundary states are, and how Gaussian-like: a collapse shows as a KL blowing up
                     "generator/mean_distance": distance.item(),
                     "generator/kl": gaussian_kl(fake.detach(), real),
+                    "generator/entropy_weight": entropy_weight,
                     "generator/step": step,
                 }
                 self.fit_history.append(stats)
@@ -354,5 +479,13 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
                     for key, value in stats.items():
                         logger.record(key, value)
                     logger.dump(step=step)
-        self.fitted.fill_(True)
         return stats
+
+
+def check_entropy_weight(name: str, value: Any) -> None:
+    """Refuse a beta_G that is neither a number >= 0 nor ``"auto"``."""
+    if value == "auto" and isinstance(value, str):
+        return
+    if isinstance(value, str):
+        raise ValueError(f"`{name}` must be a number >= 0 or 'auto', got the string {value!r}.")
+    check_number(name, value, low=0.0)

@@ -34,21 +34,20 @@ def boundary_states(
     return data.cpu().numpy(), generated.cpu().numpy()
 
 
-def boundary_entropies(
-    model: Any, n_states: int = 1000, seed: int = 0, entropy_samples: int = 16
-) -> tuple[np.ndarray, np.ndarray]:
+def boundary_entropies(model: Any, n_states: int = 1000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The reference policy's entropy at each of ``n_states`` data states and at their boundary states (Fig. 5).
 
-    :return: ``(entropy_on_data, entropy_on_generated)``, one value per state (sampled estimate)
+    :return: ``(entropy_on_data, entropy_on_generated)``, one value per state (the squashed distribution's entropy,
+        by quadrature)
     """
-    from sb3_bcql.bcql.generators import policy_entropy
+    from sb3_bcql.bcql.generators import squashed_entropy
 
     data, generated = _sample_states(model, n_states, seed)
     with th.no_grad():
         entropies = []
         for states in (data, generated):
             mean, log_std = model._reference_distribution(states)
-            entropies.append(policy_entropy(mean, log_std, n_samples=entropy_samples).cpu().numpy())
+            entropies.append(squashed_entropy(mean, log_std).cpu().numpy())
     return entropies[0], entropies[1]
 
 
