@@ -1,7 +1,8 @@
 """The paper's claims at a scale, as benchmark results: every job of ``python -m sb3_bcql.reproduce``, its report.
 
-Runs the scale's jobs one at a time, experiment by experiment in the order main, attacks, robustness, lambda, beta
-(the attack sweep, the costliest evaluation, right after the models it needs, so that an interrupted run has it).
+Runs the scale's jobs one at a time, experiment by experiment in the order main, estimators, ood, coverage, attacks,
+robustness, lambda, beta (the checks of what the boundary term does and of the states off the data first, right after
+the models they need, so that an interrupted run has them).
 Datasets and trained models live under ``benchmarks/_work/``; each finished job's record (a small JSON file) is
 also copied to ``results/reproduce_<scale>_jobs/``, which is kept in the repository: a later run, on this machine
 or another, starts from those records and runs only the jobs that have none (the models the remaining jobs need
@@ -34,7 +35,7 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from common import RESULTS, WORK, scale_tasks, write_results  # noqa: E402
 
-ORDER = ("main", "attacks", "robustness", "lambda", "beta")
+ORDER = ("main", "estimators", "ood", "coverage", "attacks", "robustness", "lambda", "beta")
 
 
 def warn_of_other_builds(scale, out: pathlib.Path, tasks: list[tuple[str, str]]) -> None:

@@ -238,3 +238,31 @@ def test_main_job_end_to_end(tmp_path):
     (kept,) = (tmp_path / "data" / BEHAVIOR_CACHE).glob("InvertedPendulum-v5-sac300-*")
     expert_return = json.loads((kept / "returns.json").read_text())["expert_return"]
     assert summary["ref_scores"][1] == 1000.0 >= expert_return
+
+
+def test_a_coverage_hole_removes_the_states_above_the_cut_and_splits_episodes(handmade):
+    """The handmade episodes' observation coordinate 1 is the step: cutting it above its 50th percentile keeps each
+    episode's first steps, truncated before the first removed one, with the true next observation kept."""
+    from sb3_bcql.common.data import DatasetError
+    from sb3_bcql.datasets import coverage_threshold, cut_coverage_hole
+
+    threshold = coverage_threshold(handmade, 1, 50.0)  # steps 0-3, 0-2, 0-4: the median step is 1.5
+    assert threshold == 1.5
+    hole = cut_coverage_hole(handmade, "test/pendulum/handmade-hole-v0", 1, 50.0)
+    episodes = list(hole.iterate_episodes())
+    assert [len(e.actions) for e in episodes] == [2, 2, 2]
+    for episode in episodes:
+        assert episode.observations[:-1, 1].max() <= threshold
+        assert episode.observations[-1, 1] == 2.0  # the next observation of the last kept step, in the hole
+        assert episode.truncations[-1] and not episode.terminations.any()
+    assert (
+        hole.storage.metadata["ref_min_score"] == PENDULUM_REF[0]
+        and "coordinate 1" in hole.storage.metadata["description"]
+    )
+    kept = cut_coverage_hole(handmade, "test/pendulum/handmade-all-v0", 1, 100.0)  # nothing cut: as the source
+    assert [bool(e.terminations[-1]) for e in kept.iterate_episodes()] == [True, False, True]
+    below = cut_coverage_hole(handmade, "test/pendulum/handmade-low-v0", 1, 50.0, side="below")  # steps >= 1.5
+    assert [len(e.actions) for e in below.iterate_episodes()] == [2, 1, 3]
+    assert [e.observations[0, 1] for e in below.iterate_episodes()] == [2.0, 2.0, 2.0]
+    with pytest.raises(DatasetError, match="no coordinate 7"):
+        cut_coverage_hole(handmade, "test/pendulum/handmade-bad-v0", 7, 50.0)

@@ -16,7 +16,7 @@ from sb3_bcql.reproduce.__main__ import main
 from sb3_bcql.reproduce.jobs import Job, ResultsFolderError, check_results_folder, prepare
 from sb3_bcql.reproduce.report import datasets_paragraph
 from sb3_bcql.reproduce.scales import dataset_id
-from sb3_bcql.reproduce.sections import interval_estimates, iqm, verdict
+from sb3_bcql.reproduce.sections import interval_estimates, iqm, paired_verdict
 
 TINY = SCALES["tiny"]
 
@@ -37,34 +37,39 @@ def test_the_tiny_report_runs_end_to_end_and_holds_every_section(finished):
         "## Table 3",
         "## Robustness under random perturbations",
         "## Robustness under observation attacks",
+        "## The estimator check",
+        "## Entropy as a flag of states off the data",
+        "## A hole in the data",
     ):
         assert section in report
     assert f"{len(jobs(TINY))} of {len(jobs(TINY))} jobs finished" in report
-    # a verdict per claim: Table 1 per estimator, Table 3 and Table 1 the paper's way, Table 2's two, robustness,
-    # and the attacks per estimator
-    assert report.count("- **") == 9
+    # a verdict per claim: Table 1 per estimator, Table 3 and Table 1 the paper's way, Table 2's two, robustness and
+    # the attacks per estimator, the estimator check's two, entropy as a flag and the coverage hole per estimator
+    assert report.count("- **") == 16
     assert "not judged" not in report
-    assert "BCQL (sampled) scores above CQL" in report and "per-task best lambda" in report
+    assert "BCQL (matched) scores above CQL" in report and "per-task best lambda" in report
     assert "Statistical power" in report and "pairs to resolve" in report
+    assert "over 2 (task, seed) pairs" in report and "ddof=1" in report  # paired verdicts, the sample std
     assert "| InvertedPendulum-v5-random | 12 |" in report  # the generator's fit along its K = 12 steps
     for plot in ("learning.png", "robustness.png", "attacks.png"):
         assert (finished / plot).stat().st_size > 0 and f"]({plot})" in report
     record = json.loads(jobs(TINY)[1].path(finished).read_text())  # main, BCQL
     assert record["variant"] == "bcql" and np.isfinite(record["score"]) and record["diagnostics"]["kl"] >= 0
-    assert record["estimator"] == "squashed" and 0 <= record["mean_abs_action"] <= 1
+    assert record["estimator"] == "sampled" and 0 <= record["mean_abs_action"] <= 1
     assert 0 <= record["diagnostics"]["policy_abs_action_generated"] <= 1
     # the reference (the CQL of the seed, 30 steps) reports its temperature, learned down from 1
     assert 0 < record["diagnostics"]["ref_ent_coef"] < 1
     assert "InvertedPendulum-v5-random: 30 steps, its score is the CQL column's, entropy coefficient" in report
     assert [step for step, _ in record["curve"]] == [15, 30] and record["curve"][-1][1] == record["score"]
-    assert json.loads(jobs(TINY)[2].path(finished).read_text())["estimator"] == "sampled"
+    assert json.loads(jobs(TINY)[2].path(finished).read_text())["estimator"] == "matched"
     # every record names the build of the data it trained on; the report lists them, one build, not flagged
     fingerprint = dataset_fingerprint(dataset_id(TINY, "InvertedPendulum-v5", "random"))
     assert record["dataset"] == {"id": "reproduce-tiny/invertedpendulum/random-v0", "fingerprint": fingerprint}
     assert f"InvertedPendulum-v5-random: `{fingerprint}` ({len(jobs(TINY))} records)." in report
     assert "more than one build" not in report
     attacks = _score(finished, "attacks", "cql-bcql")
-    assert set(attacks["scores"]) == set(attacks["mean_abs_action"]) == {"cql", "bcql", "bcql-sampled"}
+    assert set(attacks["scores"]) == set(attacks["mean_abs_action"]) == {"cql", "bcql", "bcql-matched"}
+    assert set(_score(finished, "robustness", "cql-bcql")["scores"]) == {"cql", "bcql", "bcql-matched"}
     assert set(attacks["mean_abs_action"]["cql"]) == {"data", "random 0.3", "action_diff 0.3", "min_q 0.3"}
 
 
@@ -72,18 +77,20 @@ def test_a_task_runs_at_its_own_settings(finished):
     from sb3_bcql.bcql import BCQL
 
     # the tiny scale sets K = 12 for its one task (10 is the scale's): the saved BCQLs were built with it
-    for estimator in ("squashed", "sampled"):
+    for estimator in ("sampled", "matched"):
         path = finished / "models" / "InvertedPendulum-v5-random" / f"bcql-{estimator}-lambda1-beta1-seed0.zip"
         model = BCQL.load(path)
         assert model.generator_steps == 12 and model.boundary_entropy_estimator == estimator
-        assert model.generator.entropy_estimator == estimator  # Eq. 4 estimates what Eq. 6 does
+        assert model.generator.entropy_estimator == "quadrature"  # Eq. 4 climbs the true entropy, whatever Eq. 6's
     assert TINY.for_task("InvertedPendulum-v5", "random").generator_steps == 12 and TINY.generator_steps == 10
     with pytest.raises(ValueError, match="not a task of the tiny scale"):
         dataclasses.replace(TINY, task_settings={"Hopper-v5-medium": {"steps": 5}})
     with pytest.raises(ValueError, match="cannot set \\['seeds'\\]"):
         dataclasses.replace(TINY, task_settings={"InvertedPendulum-v5-random": {"seeds": (3,)}})
-    with pytest.raises(ValueError, match="Unknown entropy estimator 'entropy'"):
+    with pytest.raises(ValueError, match="Unknown boundary term 'entropy'"):
         dataclasses.replace(TINY, compared_estimators=("entropy",))
+    with pytest.raises(ValueError, match="coverage_cut names"):
+        dataclasses.replace(TINY, coverage_cut={"Hopper-v5-medium": (0, 1, "above")})
 
 
 def _score(results, experiment, variant, seed=0):
@@ -166,8 +173,8 @@ def test_a_changed_task_is_refused_only_where_the_folder_holds_its_results(finis
     with pytest.raises(ResultsFolderError, match=rf"other settings for {task} \(steps differ.*remove .*main/{task}"):
         check_results_folder(changed, folder)
     # the other task is unchanged and has no results; removing the changed task's results lets the folder serve
-    for path in [p / task for p in folder.iterdir() if (p / task).is_dir()]:
-        shutil.rmtree(path)
+    for path in [p / name for p in folder.iterdir() for name in (task, f"{task}-hole") if (p / name).is_dir()]:
+        shutil.rmtree(path)  # its records, its models, and the models trained on its data's hole
     check_results_folder(changed, folder)
     assert json.loads((folder / "scale.json").read_text())["task_settings"][task]["steps"] == 31
     # results of a task that scale.json does not list are refused: their settings are unknown
@@ -178,7 +185,9 @@ def test_a_changed_task_is_refused_only_where_the_folder_holds_its_results(finis
     with pytest.raises(ResultsFolderError, match=rf"holds results of {task} but not the settings"):
         check_results_folder(TINY, stray, record=False)
     # nor does a scale that leaves out a task the folder holds results of (recording it would lose their settings)
-    other = dataclasses.replace(TINY, tasks=(("InvertedDoublePendulum-v5", "random"),), task_settings={})
+    other = dataclasses.replace(
+        TINY, tasks=(("InvertedDoublePendulum-v5", "random"),), task_settings={}, coverage_cut={}
+    )
     with pytest.raises(ResultsFolderError, match=rf"holds results of {task}, which the tiny scale does not run"):
         check_results_folder(other, finished, record=False)
     (stray / "scale.json").write_text(json.dumps({**settings, "tasks": 3}))
@@ -223,9 +232,10 @@ def test_intervals_and_verdicts():
     estimates = interval_estimates({"a": scores, "b": scores + 100.0})
     point, low, high = estimates["a"]["IQM"]
     assert low <= point <= high and estimates["b"]["mean"][0] == pytest.approx(scores.mean() + 100)
-    assert verdict(estimates["b"]["IQM"], estimates["a"]["IQM"]) == "holds"
-    assert verdict(estimates["a"]["IQM"], estimates["b"]["IQM"]) == "does not hold"
-    assert verdict(estimates["a"]["IQM"], estimates["a"]["IQM"]).startswith("not resolved")
+    rng = np.random.default_rng(0)
+    assert paired_verdict(1.0 + rng.normal(0, 0.5, 9)) == "holds"
+    assert paired_verdict(-1.0 + rng.normal(0, 0.5, 9)) == "does not hold"
+    assert paired_verdict(np.array([-1.0, 1.0] * 5)).startswith("not resolved")
 
 
 def test_a_damaged_record_is_named_reported_missing_and_rerun(finished, tmp_path, capsys):
@@ -257,7 +267,8 @@ def test_a_job_builds_its_own_task_s_data_only(tmp_path):
     two = dataclasses.replace(two, namespace="only-own", task_settings={})
     with pytest.raises(ValueError, match="needs its random and expert returns"):
         prepare(two, [("InvertedDoublePendulum-v5", "random")])
-    assert prepare(two, [("InvertedPendulum-v5", "random")]) == ["only-own/invertedpendulum/random-v0"]
+    built = prepare(two, [("InvertedPendulum-v5", "random")])  # its data, and the data with a hole of `coverage`
+    assert built == ["only-own/invertedpendulum/random-v0", "only-own/invertedpendulum/random-hole-v0"]
     job = Job("main", "InvertedPendulum-v5", "random", "cql", 0)
     run_jobs(two, tmp_path, [job])
     assert json.loads(job.path(tmp_path).read_text())["dataset"]["id"] == "only-own/invertedpendulum/random-v0"
@@ -273,7 +284,8 @@ def test_concurrent_prepares_build_each_dataset_once(tmp_path):
         "import dataclasses, json, sys\n"
         "from sb3_bcql.reproduce import SCALES\n"
         "from sb3_bcql.reproduce.jobs import prepare\n"
-        "scale = dataclasses.replace(SCALES['tiny'], tasks=SCALES['tiny'].tasks[:1], namespace='race')\n"
+        "scale = dataclasses.replace(SCALES['tiny'], tasks=SCALES['tiny'].tasks[:1], namespace='race', "
+        "experiments=('main',))\n"
         "print(json.dumps(prepare(scale)))\n"
     )
     env = {**os.environ, "MINARI_DATASETS_PATH": str(tmp_path), "OMP_NUM_THREADS": "1"}
@@ -324,3 +336,51 @@ def test_table_2_is_judged_on_a_distance_that_survives_a_collapse(tmp_path):
     assert "holds (the mean distance to the data state grows with beta_G on 1 of 1 tasks" in claims[0]
     records[-1]["diagnostics"]["mean_distance"] = records[-2]["diagnostics"]["mean_distance"] = 0.1
     assert "does not hold" in beta_section(scale, records, tmp_path)[1][0]  # the distance shrank at beta_G 2
+
+
+def test_robustness_is_judged_on_each_models_drop_paired_by_task_and_seed(tmp_path):
+    """BCQL scores 10 below CQL everywhere, unperturbed included, and falls exactly as far: comparing scores under
+    perturbation says it is less robust; comparing drops says it is not (0 difference), and the verdict is the
+    drops'. A BCQL that falls 5 further on every pair is less robust, whatever it starts from."""
+    from sb3_bcql.reproduce.sections import attacks_section, robustness_drops
+
+    scale = dataclasses.replace(TINY, compared_estimators=())
+    env_id, level = scale.tasks[0]
+
+    def record(seed, extra_drop):
+        cql = {"none": 50.0 + seed, "random 0.3": 40.0 + seed, "min_q 0.3": 30.0 + seed}
+        bcql = {name: value - 10.0 - (extra_drop if name != "none" else 0.0) for name, value in cql.items()}
+        return {"env_id": env_id, "level": level, "seed": seed, "scores": {"cql": cql, "bcql": bcql}}
+
+    drops = robustness_drops(record(0, 0.0)["scores"])
+    assert drops == {"cql": -15.0, "bcql": -15.0}
+    same = [record(seed, 0.0) for seed in range(4)]
+    _, (claim,) = attacks_section(scale, same, tmp_path)
+    assert "not resolved" in claim and "+0.0 [+0.0, +0.0] over 4 (task, seed) pairs" in claim
+    further = [record(seed, 5.0 + 0.1 * seed) for seed in range(4)]
+    _, (claim,) = attacks_section(scale, further, tmp_path)
+    assert "does not hold" in claim and "drop - CQL drop: -5.2" in claim
+
+
+def test_the_new_experiments_records(finished):
+    """The estimator check starts from the CQL of its seed; ood's AUROCs are probabilities; the coverage jobs train on
+    the data's hole and start inside it."""
+    import minari
+
+    from sb3_bcql.reproduce.experiments import auroc
+
+    check = _score(finished, "estimators", "matched")
+    assert check["estimator"] == "matched" and check["action_change"] >= 0
+    assert check["reference_score"] == _score(finished, "main", "cql")["score"]  # the main CQL, 30 steps
+    assert {"policy_entropy_excess_generated", "policy_entropy_gap_generated"} <= set(check["diagnostics"])
+    ood = _score(finished, "ood", "cql-bcql")["models"]
+    assert set(ood) == {"cql", "bcql", "bcql-matched"}
+    assert all(0 <= row[f"auroc {kind}"] <= 1 for row in ood.values() for kind in ("other policy", "noised"))
+    cut = _score(finished, "coverage", "bcql-matched", 1)
+    assert cut["threshold"] < cut["start"] and np.isfinite(cut["nominal"]) and np.isfinite(cut["shifted"])
+    assert (finished / "models" / "InvertedPendulum-v5-random-hole" / "bcql-matched-lambda1-beta1-seed1.zip").is_file()
+    hole = minari.load_dataset(dataset_id(TINY, "InvertedPendulum-v5", "random-hole"))
+    states = np.concatenate([episode.observations[:-1, 0] for episode in hole.iterate_episodes()])
+    assert states.max() <= cut["threshold"] and 0.7 < len(states) / TINY.data_steps < 0.9  # 80% of the steps kept
+    assert auroc(np.array([2.0, 3.0]), np.array([1.0, 0.0])) == 1.0
+    assert auroc(np.array([1.0, 0.0]), np.array([1.0, 0.0])) == 0.5

@@ -185,3 +185,14 @@ def test_perturbation_scales_must_be_finite_and_non_negative(bad):
         RandomPush(gym.make("InvertedPendulum-v5"), scale=bad)
     with pytest.raises(ValueError, match="`std` must be finite"):
         ObservationNoise(gym.make("Pendulum-v1"), scale=0.1, std=np.array([1.0, bad, 1.0]))
+
+
+def test_initial_state_shift_starts_every_episode_at_the_chosen_joint_position():
+    from sb3_bcql.evaluation import InitialStateShift
+
+    env = InitialStateShift(gym.make("InvertedPendulum-v5"), index=0, value=0.5)
+    for seed in (0, 1):
+        obs, _ = env.reset(seed=seed)
+        assert obs[0] == pytest.approx(0.5) and abs(obs[1]) < 0.02  # the cart moved; the pole as the env drew it
+    with pytest.raises(ValueError, match="joint positions"):
+        InitialStateShift(gym.make("InvertedPendulum-v5"), index=5, value=0.0)

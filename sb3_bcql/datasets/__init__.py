@@ -10,6 +10,7 @@ from sb3_bcql.datasets.builder import (
     env_short_name,
 )
 from sb3_bcql.datasets.combine import combine_datasets
+from sb3_bcql.datasets.coverage import coverage_threshold, cut_coverage_hole
 from sb3_bcql.datasets.d4rl_import import d4rl_episodes, import_d4rl
 
 __all__ = [
@@ -19,6 +20,8 @@ __all__ = [
     "build_datasets",
     "collect_episodes",
     "combine_datasets",
+    "coverage_threshold",
+    "cut_coverage_hole",
     "d4rl_episodes",
     "default_dataset_id",
     "env_short_name",

@@ -5,7 +5,7 @@
 - :mod:`~sb3_bcql.evaluation.dataset_env`: a dataset's env with D4RL's habits (``OfflineEnv``,
   ``NormalizedScoreInfo``);
 - :mod:`~sb3_bcql.evaluation.perturbations`: random perturbations of an env (``ObservationNoise``,
-  ``InitialStateNoise``, ``RandomPush``, ``ActuatorNoise``);
+  ``InitialStateNoise``, ``InitialStateShift``, ``RandomPush``, ``ActuatorNoise``);
 - :mod:`~sb3_bcql.evaluation.attacks`: adversarial observations (RORL's random, action-diff and min-Q attacks);
 - :mod:`~sb3_bcql.evaluation.robustness`: a model scored under those, as a table and plots.
 """
@@ -15,6 +15,7 @@ from sb3_bcql.evaluation.dataset_env import NormalizedScoreInfo, OfflineEnv
 from sb3_bcql.evaluation.perturbations import (
     ActuatorNoise,
     InitialStateNoise,
+    InitialStateShift,
     ObservationNoise,
     RandomPush,
     dataset_observation_std,
@@ -27,6 +28,7 @@ __all__ = [
     "AdversarialObservation",
     "EvaluationResult",
     "InitialStateNoise",
+    "InitialStateShift",
     "NormalizedEvalCallback",
     "NormalizedScoreInfo",
     "ObservationAttack",

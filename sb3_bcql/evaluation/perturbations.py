@@ -128,6 +128,34 @@ class InitialStateNoise(_SeededWrapper):
         return mujoco_env._get_obs(), info
 
 
+class InitialStateShift(gym.Wrapper):
+    """Starts every episode with joint position ``qpos[index]`` set to ``value`` (the env's own reset noise on the
+    rest): episodes that begin at a chosen place, e.g. inside a region a dataset does not cover.
+
+    Wrap the env made by ``gym.make`` directly (the observation is recomputed by the MuJoCo env).
+
+    :param env: a Gymnasium MuJoCo env
+    :param index: the joint position coordinate set
+    :param value: its value at every reset
+    """
+
+    def __init__(self, env: gym.Env, index: int, value: float):
+        mujoco_env = _mujoco(env, "InitialStateShift")
+        if not (isinstance(index, (int, np.integer)) and 0 <= index < mujoco_env.model.nq):
+            raise ValueError(f"`index` must index the {mujoco_env.model.nq} joint positions, got {index!r}.")
+        check_number("value", value)
+        super().__init__(env)
+        self.index, self.value = int(index), float(value)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        _, info = self.env.reset(seed=seed, options=options)
+        mujoco_env = _mujoco(self.env, "InitialStateShift")
+        qpos = mujoco_env.data.qpos.copy()
+        qpos[self.index] = self.value
+        mujoco_env.set_state(qpos, mujoco_env.data.qvel.copy())
+        return mujoco_env._get_obs(), info
+
+
 class RandomPush(_SeededWrapper):
     """Random pushes during the episode: with probability ``probability`` before a step, ``qvel += scale * N(0, 1)``.
 

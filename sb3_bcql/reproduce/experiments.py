@@ -13,10 +13,19 @@ others reuse. Every function returns plain JSON-able data; :mod:`sb3_bcql.reprod
 - ``beta`` (Table 2): the generator alone, fitted with that reference for a ``beta_G``: the KL divergence of the
   boundary states from the data, the reference policy's entropy on them and on data states, and the generator's
   diagnostics along its fit (how many steps it needs);
-- ``robustness``: CQL and BCQL under random observation noise, initial-state noise and velocity pushes;
+- ``robustness``: CQL and BCQL (and the BCQL of each compared estimator) under random observation noise,
+  initial-state noise and velocity pushes;
 - ``attacks``: CQL and BCQL (and the BCQL of each compared estimator) under RORL's attacks (random, action-diff,
   min-Q) across epsilon, one shared attacker (a CQL of its own seed) judging all; and each model's mean absolute
-  action at data states and at the states each attack makes of them at the largest epsilon.
+  action at data states and at the states each attack makes of them at the largest epsilon;
+- ``estimators``: what each form of the boundary term does to a trained policy: a BCQL started from the saved CQL
+  of its seed (its reference too) and trained ``check_steps`` steps, its entropy against the reference's at the
+  boundary states and at data states, and how far its actions at data states moved from the CQL's;
+- ``ood``: the policy's entropy as a flag of states outside the data: its AUROC for telling data states from
+  another policy's states (the ``ood_level`` data of the env) and from noised data states, per main model;
+- ``coverage``: a dataset with a hole (:func:`~sb3_bcql.datasets.cut_coverage_hole`), a CQL and a BCQL per seed
+  trained on it, each evaluated from the env's own starts and from starts inside the hole
+  (:class:`~sb3_bcql.evaluation.InitialStateShift`).
 
 A job's scale is the scale as its task runs it (:meth:`~sb3_bcql.reproduce.scales.Scale.for_task`).
 """
@@ -147,7 +156,8 @@ def bcql_model(
 
 
 def data_states(scale: Scale, env_id: str, level: str, seed: int) -> np.ndarray:
-    """``scale.diagnostic_states`` observations of the task's dataset, drawn with ``seed``, raw units."""
+    """``scale.diagnostic_states`` observations of the task's dataset (of ``level``), drawn with ``seed``, raw
+    units."""
     import minari
 
     dataset = minari.load_dataset(dataset_id(scale, env_id, level))
@@ -236,7 +246,7 @@ def run_robustness(scale: Scale, results: pathlib.Path, env_id: str, level: str,
     """The main CQL and BCQL under observation noise, initial-state noise and pushes."""
     from sb3_bcql.evaluation import dataset_observation_std
 
-    models = _main_models(scale, results, env_id, level, seed)
+    models = _main_models(scale, results, env_id, level, seed, compared=True)
     std = dataset_observation_std(dataset_id(scale, env_id, level))
     return {"scores": _scores_under(models, env_id, random_perturbations(scale, std, seed), scale, seed)}
 
@@ -267,3 +277,117 @@ def run_attacks(scale: Scale, results: pathlib.Path, env_id: str, level: str, se
             actions[name][f"{attack} {epsilon:g}"] = mean_abs_action(model, attacked)
     env.close()
     return {"scores": _scores_under(models, env_id, sweep, scale, seed), "mean_abs_action": actions}
+
+
+# ---------------------------------------------------------------------- the estimator check
+def run_estimators(scale: Scale, results: pathlib.Path, env_id: str, level: str, estimator: str, seed: int) -> dict:
+    """A BCQL with the boundary term ``estimator``, started from the weights of the saved CQL of ``seed`` (its
+    reference too) and trained ``scale.check_steps`` steps: its boundary diagnostics, its score, and the mean
+    absolute change of its deterministic actions at data states from the CQL's (scaled to [-1, 1])."""
+    import torch as th
+
+    reference, _ = cql_model(scale, results, env_id, level, seed, scale.reference_steps)
+    model = BCQL(
+        "MlpPolicy", None, reference_policy=reference, boundary_entropy_estimator=estimator,
+        generator_steps=scale.generator_steps, **model_settings(scale, env_id, level, seed),
+    )  # fmt: skip
+    model.policy.load_state_dict(reference.policy.state_dict())
+    with th.no_grad():
+        model.log_ent_coef.copy_(reference.log_ent_coef)
+    model.learn(scale.check_steps)
+    states = data_states(scale, env_id, level, seed)
+    before = reference.policy.scale_action(reference.predict(states, deterministic=True)[0])
+    after = model.policy.scale_action(model.predict(states, deterministic=True)[0])
+    return {
+        "estimator": estimator,
+        "score": model_score(model, scale, seed),
+        "reference_score": model_score(reference, scale, seed),
+        "action_change": float(np.abs(after - before).mean()),
+        "diagnostics": model.boundary_diagnostics(n_states=scale.diagnostic_states),
+    }
+
+
+# ---------------------------------------------------------------------- entropy as a flag of states off the data
+def policy_entropies(model: Any, observations: np.ndarray) -> np.ndarray:
+    """The entropy of ``model``'s squashed action distribution at each of ``observations`` (raw units), by
+    quadrature."""
+    import torch as th
+
+    from sb3_bcql.bcql.generators import squashed_entropy
+    from sb3_bcql.common.policies import NormalizedObservationMixin
+
+    policy = model.policy
+    with th.no_grad():
+        states = th.as_tensor(observations, dtype=th.float32, device=model.device)
+        if isinstance(policy, NormalizedObservationMixin):
+            states = policy.obs_normalizer(states)
+        mean, log_std, _ = policy.actor.get_action_dist_params(states)
+        return squashed_entropy(mean, log_std).cpu().numpy().astype(np.float64)
+
+
+def auroc(positives: np.ndarray, negatives: np.ndarray) -> float:
+    """The area under the ROC curve of a score that should be higher on ``positives``: the probability that a random
+    positive scores above a random negative, ties counting half (the Mann-Whitney statistic)."""
+    positives, negatives = np.asarray(positives, dtype=np.float64), np.asarray(negatives, dtype=np.float64)
+    above = (positives[:, None] > negatives[None, :]).mean()
+    tied = (positives[:, None] == negatives[None, :]).mean()
+    return float(above + 0.5 * tied)
+
+
+def run_ood(scale: Scale, results: pathlib.Path, env_id: str, level: str, seed: int) -> dict:
+    """Per main model, the AUROC of its entropy for telling data states from ``scale.ood_level``-level states of the
+    env (``"other policy"``) and from the data states noised by ``scale.ood_noise`` dataset std (``"noised"``), and
+    its mean entropy on each set."""
+    from sb3_bcql.evaluation import dataset_observation_std
+
+    models = _main_models(scale, results, env_id, level, seed, compared=True)
+    data = data_states(scale, env_id, level, seed)
+    std = dataset_observation_std(dataset_id(scale, env_id, level))
+    noise = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x00D,))).standard_normal(data.shape)
+    sets = {
+        "other policy": data_states(scale, env_id, scale.ood_level, seed),
+        "noised": data + scale.ood_noise * std * noise,
+    }
+    out: dict[str, dict[str, Any]] = {}
+    for name, model in models.items():
+        on_data = policy_entropies(model, data)
+        out[name] = {"entropy data": float(on_data.mean())}
+        for kind, states in sets.items():
+            entropies = policy_entropies(model, states)
+            out[name][f"entropy {kind}"] = float(entropies.mean())
+            out[name][f"auroc {kind}"] = auroc(entropies, on_data)
+    return {"ood_level": scale.ood_level, "ood_noise": scale.ood_noise, "models": out}
+
+
+# ---------------------------------------------------------------------- a hole in the data
+def run_coverage(
+    scale: Scale, results: pathlib.Path, env_id: str, level: str, estimator: str | None, seed: int
+) -> dict:
+    """``estimator`` ``None`` (CQL) or a BCQL's boundary term, trained on the task's data with a hole (its reference:
+    the CQL of the seed on the same data), scored from the env's own starts (``nominal``) and from starts inside the
+    hole (``shifted``)."""
+    import functools
+
+    from sb3_bcql.datasets import coverage_threshold
+    from sb3_bcql.evaluation import InitialStateShift
+
+    hole = f"{level}{HOLE_SUFFIX}"
+    if estimator is None:
+        model, _ = cql_model(scale, results, env_id, hole, seed)
+    else:
+        model, _ = bcql_model(scale, results, env_id, hole, seed, estimator=estimator)
+    dimension, index, side = scale.coverage_cut[f"{env_id}-{level}"]
+    data, percentile = dataset_id(scale, env_id, level), scale.coverage_percentile
+    threshold = coverage_threshold(data, dimension, percentile if side == "above" else 100.0 - percentile)
+    extreme = coverage_threshold(data, dimension, 100.0 if side == "above" else 0.0)
+    start = threshold + scale.coverage_start / 100.0 * (extreme - threshold)
+    shifted = functools.partial(InitialStateShift, index=index, value=start)
+    result = evaluate_robustness(
+        model, env_id, {"nominal": None, "shifted": shifted}, n_eval_episodes=scale.episodes, seed=seed
+    )
+    scores = {name: _known(row.mean_normalized) for name, row in result.rows.items()}
+    return {"estimator": estimator, "threshold": threshold, "start": start, **scores}
+
+
+#: the level suffix of a task's dataset with a coverage hole (``<level>-hole``)
+HOLE_SUFFIX = "-hole"

@@ -46,12 +46,13 @@ class Job:
 
 def jobs(scale: Scale) -> list[Job]:
     """Every job of ``scale``, in a fixed order (``--job K`` is the K-th): experiment by experiment, ``main``
-    first, then task by task, seed by seed."""
+    first, then task by task (the tasks the experiment runs on), seed by seed (the experiment's seeds)."""
     return [
         Job(experiment, env_id, level, variant, seed)
         for experiment in scale.experiments
         for env_id, level in scale.tasks
-        for seed in scale.seeds
+        if REGISTRY[experiment].runs_on(scale, f"{env_id}-{level}")
+        for seed in REGISTRY[experiment].seeds(scale)
         for variant in REGISTRY[experiment].variants(scale)
     ]
 
@@ -68,25 +69,38 @@ def prepare(scale: Scale, tasks: list[tuple[str, str]] | None = None) -> list[st
     import minari
 
     from sb3_bcql.common.data import dataset_lock
-    from sb3_bcql.datasets import build_datasets
+    from sb3_bcql.datasets import build_datasets, cut_coverage_hole
+    from sb3_bcql.reproduce.experiments import HOLE_SUFFIX
 
     built = []
     for env_id, level in scale.tasks if tasks is None else tasks:
         task = scale.for_task(env_id, level)
-        dataset = dataset_id(task, env_id, level)
-        with dataset_lock(dataset):
-            if dataset in minari.list_local_datasets():
-                continue
-            build_datasets(
-                env_id,
-                [level],
-                n_steps=task.data_steps,
-                sac_timesteps=task.sac_steps,
-                namespace=task.namespace,
-                progress=False,
-                medium_score=task.medium_score,
-            )
-        built.append(dataset)
+        levels = [level]
+        if "ood" in scale.experiments and task.ood_level != level:  # another policy's states
+            levels.append(task.ood_level)
+        for data_level in levels:
+            dataset = dataset_id(task, env_id, data_level)
+            with dataset_lock(dataset):
+                if dataset in minari.list_local_datasets():
+                    continue
+                build_datasets(
+                    env_id,
+                    [data_level],
+                    n_steps=task.data_steps,
+                    sac_timesteps=task.sac_steps,
+                    namespace=task.namespace,
+                    progress=False,
+                    medium_score=task.medium_score,
+                )
+            built.append(dataset)
+        if "coverage" in scale.experiments and f"{env_id}-{level}" in task.coverage_cut:
+            hole = dataset_id(task, env_id, f"{level}{HOLE_SUFFIX}")
+            with dataset_lock(hole):
+                if hole not in minari.list_local_datasets():
+                    dimension, _, side = task.coverage_cut[f"{env_id}-{level}"]
+                    source = dataset_id(task, env_id, level)
+                    cut_coverage_hole(source, hole, dimension, task.coverage_percentile, side)
+                    built.append(hole)
     return built
 
 
@@ -166,8 +180,13 @@ def _task_folders(results: pathlib.Path, task: str) -> list[pathlib.Path]:
     """The folders of ``results`` that hold something of ``task``: its records per experiment, its models."""
     if not results.is_dir():
         return []
+    from sb3_bcql.reproduce.experiments import HOLE_SUFFIX
+
     return sorted(
-        folder / task for folder in results.iterdir() if (folder / task).is_dir() and any((folder / task).iterdir())
+        folder / name
+        for folder in results.iterdir()
+        for name in (task, f"{task}{HOLE_SUFFIX}")  # its records, its models and those trained on its data's hole
+        if (folder / name).is_dir() and any((folder / name).iterdir())
     )
 
 

@@ -29,12 +29,16 @@ class Experiment:
         value goes to ``run``)
     :param run: what one job measures, given the variant's value
     :param section: its section of the report (:mod:`sb3_bcql.reproduce.sections`)
+    :param seeds: its seeds at a scale (default: the scale's)
+    :param runs_on: whether it runs on a task (by name) at a scale (default: on every task)
     """
 
     name: str
     variants: Callable[[Scale], dict[str, Any]]
     run: Run
     section: Callable[..., sections.Section]
+    seeds: Callable[[Scale], tuple[int, ...]] = lambda scale: scale.seeds
+    runs_on: Callable[[Scale, str], bool] = lambda scale, task: True
 
 
 def _no_variant(run: Callable[[Scale, pathlib.Path, str, str, int], dict]) -> Run:
@@ -74,6 +78,21 @@ REGISTRY: dict[str, Experiment] = {
             lambda scale: {"cql-bcql": None},
             _no_variant(experiments.run_attacks),
             sections.attacks_section,
+        ),
+        Experiment(
+            "estimators",
+            lambda scale: {estimator: estimator for estimator in scale.checked_estimators},
+            experiments.run_estimators,
+            sections.estimators_section,
+        ),
+        Experiment("ood", lambda scale: {"cql-bcql": None}, _no_variant(experiments.run_ood), sections.ood_section),
+        Experiment(
+            "coverage",
+            main_variants,
+            experiments.run_coverage,
+            sections.coverage_section,
+            seeds=lambda scale: scale.coverage_seeds,
+            runs_on=lambda scale, task: task in scale.coverage_cut,
         ),
     )
 }

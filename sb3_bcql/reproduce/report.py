@@ -75,14 +75,15 @@ def write_report(scale: Scale, results: pathlib.Path) -> pathlib.Path:
             f"; {task}: " + ", ".join(f"{key.replace('_', ' ')} {_setting(value)}" for key, value in settings.items())
             for task, settings in scale.task_settings.items()
         )
-        + f". BCQL's entropy estimator: `{scale.estimator}`"
+        + f". BCQL's boundary term: `{scale.estimator}`"
         + (
             f" (compared: {', '.join(f'`{e}`' for e in scale.compared_estimators)})"
             if scale.compared_estimators
             else ""
         )
-        + ". Scores are D4RL-normalised; aggregates are over tasks and seeds, with 95% stratified-bootstrap "
-        f"intervals ({BOOTSTRAP_REPS} replications).",
+        + ". Scores are D4RL-normalised; ± is the sample standard deviation over seeds (ddof=1); aggregates are "
+        f"over tasks and seeds, with 95% stratified-bootstrap intervals ({BOOTSTRAP_REPS} replications); each claim "
+        "is judged on the paired differences, one per (task, seed), their mean's 95% bootstrap interval against 0.",
         "",
         *datasets_paragraph(records),
     ]

@@ -16,7 +16,7 @@ PAPER_TASKS = tuple(
     for level in ("medium", "medium-replay", "medium-expert", "expert")
 )
 #: the experiments, in the order their jobs are listed (``main`` first: the others reuse its saved models)
-EXPERIMENTS = ("main", "lambda", "beta", "robustness", "attacks")
+EXPERIMENTS = ("main", "lambda", "beta", "robustness", "attacks", "estimators", "ood", "coverage")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,10 +50,24 @@ class Scale:
     :param namespace: the datasets' Minari namespace
     :param medium_score: the normalised score the ``medium`` datasets' behaviour checkpoint is chosen nearest
         (``None``: a third of the way to the SAC expert, see :func:`~sb3_bcql.datasets.build_datasets`)
-    :param estimator: BCQL's entropy estimator, of its boundary term (Eq. 6) and of its generator (Eq. 4), in
-        every experiment (:func:`~sb3_bcql.bcql.generators.policy_entropy`)
-    :param compared_estimators: further estimators of a BCQL trained in ``main`` and attacked in ``attacks``
-        (variants ``bcql-<estimator>``), to compare with ``estimator``
+    :param estimator: the form of BCQL's boundary term (Eq. 6, ``boundary_entropy_estimator``) in every experiment;
+        the generator (Eq. 4) climbs the reference's squashed entropy by quadrature whatever it is
+    :param compared_estimators: further forms of a BCQL trained in ``main``, perturbed in ``robustness``, attacked in
+        ``attacks`` and judged in ``ood`` and ``coverage`` (variants ``bcql-<estimator>``), beside ``estimator``
+    :param checked_estimators: the forms the ``estimators`` experiment compares, each a BCQL started from the weights
+        of the saved CQL of its seed (its reference) and trained ``check_steps`` steps
+    :param check_steps: gradient steps of each BCQL of the ``estimators`` experiment
+    :param ood_level: the level of the task's env whose states are "another policy's data" in ``ood``
+    :param ood_noise: the noise of the noised data states in ``ood``, in dataset standard deviations
+    :param coverage_seeds: the seeds of the ``coverage`` experiment (paired: a CQL and a BCQL each)
+    :param coverage_cut: per task name, ``(observation coordinate, its joint position index, side)`` of the
+        ``coverage`` experiment: the data's states at the ``side`` end (``"above"`` or ``"below"``) of that
+        coordinate are removed, ``coverage_percentile`` percent kept (:func:`~sb3_bcql.datasets.cut_coverage_hole`),
+        and the shifted evaluation starts with that joint at ``coverage_start`` percent of the way from the threshold
+        to the data's extreme value of the coordinate on that side (inside the hole); a task without an entry has no
+        ``coverage`` jobs. Cut where the env's own starts are well inside the data
+    :param coverage_percentile: the share of the states the cut keeps, in percent
+    :param coverage_start: where the shifted starts lie in the hole (0: at the threshold, 100: at the data's extreme)
     :param task_settings: per task name (``<env id>-<level>``), the fields that differ from the scale's for that
         task (``steps``, ``net_arch``, ``data_steps``, ...): a locomotion task needs larger nets and budgets than a
         pendulum (see :meth:`for_task`)
@@ -84,21 +98,32 @@ class Scale:
     medium_score: float | None = None
     estimator: str = "sampled"
     compared_estimators: tuple[str, ...] = ()
+    checked_estimators: tuple[str, ...] = ("sampled", "matched", "quadrature", "squashed")
+    check_steps: int = 1000
+    ood_level: str = "random"
+    ood_noise: float = 1.0
+    coverage_seeds: tuple[int, ...] = tuple(range(8))
+    coverage_cut: dict[str, tuple[int, int, str]] = dataclasses.field(default_factory=dict)
+    coverage_percentile: float = 80.0
+    coverage_start: float = 50.0
     task_settings: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     experiments: tuple[str, ...] = EXPERIMENTS
 
     def __post_init__(self) -> None:
-        from sb3_bcql.bcql.generators import ENTROPY_ESTIMATORS
+        from sb3_bcql.bcql.generators import BOUNDARY_TERMS
 
         unknown = set(self.experiments) - set(EXPERIMENTS)
         if unknown:
             raise ValueError(f"Unknown experiments {sorted(unknown)}: choose from {', '.join(EXPERIMENTS)}.")
-        for estimator in (self.estimator, *self.compared_estimators):
-            if estimator not in ENTROPY_ESTIMATORS:
-                raise ValueError(f"Unknown entropy estimator {estimator!r}: choose from {ENTROPY_ESTIMATORS}.")
+        for estimator in (self.estimator, *self.compared_estimators, *self.checked_estimators):
+            if estimator not in BOUNDARY_TERMS:
+                raise ValueError(f"Unknown boundary term {estimator!r}: choose from {BOUNDARY_TERMS}.")
+        wrong = sorted(set(self.coverage_cut) - set(self.task_names))
+        if wrong:
+            raise ValueError(f"coverage_cut names {wrong}, which are not tasks of the {self.name} scale.")
         if self.estimator in self.compared_estimators:
             raise ValueError(f"compared_estimators repeats the scale's estimator {self.estimator!r}.")
-        fixed = {"name", "tasks", "seeds", "namespace", "task_settings", "experiments", "estimator"}
+        fixed = {"name", "tasks", "seeds", "namespace", "task_settings", "experiments", "estimator", "coverage_cut"}
         changeable = {f.name for f in dataclasses.fields(self)} - fixed
         for task, settings in self.task_settings.items():
             if task not in self.task_names:
@@ -140,7 +165,8 @@ SCALES = {
         episodes=1, eval_every=15, lambdas=(0.0, 0.5, 1.0), betas=(1.0, 2.0), diagnostic_states=256,
         epsilons=(0.0, 0.3), attack_steps=2, obs_noise=(0.0, 0.3), init_noise=(0.0, 0.1), pushes=(0.0, 1.0),
         data_steps=1000, sac_steps=None, net_arch=(16, 16), batch_size=64, namespace="reproduce-tiny",
-        estimator="squashed", compared_estimators=("sampled",),
+        estimator="sampled", compared_estimators=("matched",), checked_estimators=("sampled", "matched"),
+        check_steps=10, coverage_seeds=(0, 1), coverage_cut={"InvertedPendulum-v5-random": (0, 0, "above")},
         task_settings={"InvertedPendulum-v5-random": {"generator_steps": 12}},
     ),
     # two pendulum tasks and Hopper on 2 CPU cores; Hopper's medium data at D4RL's medium level (a SAC checkpoint
@@ -153,8 +179,8 @@ SCALES = {
         lambdas=(0.0, 0.5, 1.0, 1.5), betas=(0.2, 0.5, 1.0, 2.0), diagnostic_states=2048,
         epsilons=(0.0, 0.1, 0.2, 0.3), attack_steps=5, obs_noise=(0.0, 0.1, 0.3, 1.0),
         init_noise=(0.0, 0.05, 0.1, 0.2), pushes=(0.0, 0.5, 1.0, 2.0), data_steps=10_000, sac_steps=10_000,
-        net_arch=(64, 64), batch_size=256, namespace="reproduce-cpu", estimator="squashed",
-        compared_estimators=("sampled",),
+        net_arch=(64, 64), batch_size=256, namespace="reproduce-cpu", estimator="sampled",
+        compared_estimators=("matched",), coverage_cut={"InvertedPendulum-v5-medium": (0, 0, "below")},
         task_settings={"Hopper-v5-medium": HOPPER_CPU},
     ),
     # the paper's protocol: 12 D4RL-style tasks, 1M steps, 4 seeds (GPU-sized: 48+ GPU-hours)

@@ -1,11 +1,16 @@
 """The sections of the report of the paper's claims: tables, intervals, plots, a verdict per claim.
 
-Scores are D4RL-normalised. Each table gives the mean ± std over seeds per task; the aggregates over tasks and
-seeds are the interquartile mean (IQM) and the mean with 95% stratified-bootstrap confidence intervals, as Agarwal et
-al. ("Deep RL at the Edge of the Statistical Precipice", NeurIPS 2021) recommend and their ``rliable`` library
-computes (computed here with NumPy: rliable's release imports ``arch``, which fails with pandas 3). A claim
-"holds" when the intervals of the two sides do not overlap in its favour, "does not hold" when they do not overlap
-against it, and is "not resolved at this scale" when they overlap.
+Scores are D4RL-normalised. Each table gives the mean ± std over seeds per task, the std the sample standard
+deviation (``ddof=1``); the aggregates over tasks and seeds are the interquartile mean (IQM) and the mean with 95%
+stratified-bootstrap confidence intervals, as Agarwal et al. ("Deep RL at the Edge of the Statistical Precipice",
+NeurIPS 2021) recommend and their ``rliable`` library computes (computed here with NumPy: rliable's release imports
+``arch``, which fails with pandas 3). The aggregates describe; the verdicts are paired. A model of BCQL and the CQL
+of the same task and seed share their data, seed and reference, so each claim is judged on the paired differences,
+one per (task, seed) pair: it "holds" when the 95% bootstrap interval of their mean (the pairs resampled) lies above
+0, "does not hold" when it lies below, and is "not resolved at this scale" when it holds 0. Robustness is each
+model's *drop* from its own unperturbed score, averaged over a sweep's perturbations within a pair before the pairs
+are resampled: a model that scores lower everywhere but falls as far is not less robust, and the cells of a sweep
+(one pair of models under many perturbations) are not independent samples.
 
 Each experiment has a section function, ``(scale, its records, the folder of its plot, the plot's file name)`` →
 ``(markdown lines, a verdict line per claim)``, named by the experiment's entry of
@@ -63,18 +68,13 @@ def interval_estimates(scores: dict[str, np.ndarray], seed: int = 0) -> dict[str
     return estimates
 
 
-def verdict(better: Estimate, worse: Estimate) -> str:
-    """``better`` and ``worse`` are ``(point, low, high)``: does the first beat the second?"""
-    if better[1] > worse[2]:
-        return "holds"
-    if better[2] < worse[1]:
-        return "does not hold"
-    return "not resolved at this scale (the intervals overlap)"
-
-
 def mean_std(values: Any, digits: int = 1) -> str:
-    """``mean ± std`` of ``values`` at ``digits`` decimals, as the report's cells write it; ``n/a`` when empty."""
-    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}" if len(values) else "n/a"
+    """``mean ± std`` of ``values`` at ``digits`` decimals, the sample standard deviation (``ddof=1``; 0 for a single
+    value), as the report's cells write it; ``n/a`` when empty."""
+    if not len(values):
+        return "n/a"
+    std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+    return f"{np.mean(values):.{digits}f} ± {std:.{digits}f}"
 
 
 def _interval(estimate: Estimate) -> str:
@@ -119,15 +119,33 @@ def paired_difference_interval(
     return float(diffs.mean()), float(low), float(high)
 
 
-def _difference_claim(claim: str, differences: list[float], name: str = "BCQL") -> str:
-    """``claim`` judged by the 95% bootstrap interval of the mean of the paired ``differences`` (``name`` - CQL)."""
-    if not differences:
-        return f"- **{claim}**: not judged (jobs missing)."
+def paired_verdict(differences: Any) -> str:
+    """``holds`` / ``does not hold`` / ``not resolved at this scale``: where the 95% bootstrap interval of the mean of
+    the paired ``differences`` lies against 0."""
+    _, low, high = paired_difference_interval(differences)
+    return "holds" if low > 0 else "does not hold" if high < 0 else "not resolved at this scale (0 is in the interval)"
+
+
+def detectable_effect(differences: Any) -> float:
+    """The smallest mean difference a two-sided 5% test with 80% power resolves at the spread and the number of the
+    paired ``differences``: ``(1.96 + 0.84) sd / sqrt(n)`` (the normal approximation)."""
+    diffs = np.asarray(differences, dtype=np.float64)
+    return (1.959964 + 0.841621) * float(np.std(diffs, ddof=1)) / np.sqrt(len(diffs)) if len(diffs) > 1 else np.inf
+
+
+def _difference_claim(claim: str, differences: Any, name: str = "BCQL", what: str = "CQL", note: str = "") -> str:
+    """``claim`` (and ``note`` in brackets after it) judged by the 95% bootstrap interval of the mean of the paired
+    ``differences`` (``name`` - ``what``, one per task and seed), with the number of pairs and the smallest effect
+    they resolve."""
+    claim = f"**{claim}**" + (f" ({note})" if note else "")
+    if not len(differences):
+        return f"- {claim}: not judged (jobs missing)."
     mean, low, high = paired_difference_interval(differences)
-    result = (
-        "holds" if low > 0 else "does not hold" if high < 0 else "not resolved at this scale (0 is in the interval)"
+    return (
+        f"- {claim}: {paired_verdict(differences)} ({name} - {what}: {mean:+.1f} [{low:+.1f}, {high:+.1f}] over "
+        f"{len(differences)} (task, seed) pairs; at their spread 80% power needs an effect of "
+        f"{detectable_effect(differences):.1f})."
     )
-    return f"- **{claim}**: {result} ({name} - CQL: {mean:+.1f} [{low:+.1f}, {high:+.1f}])."
 
 
 #: the paper's mean gain of BCQL over CQL at its fixed lambda of 1 (its Table 3 average 86.3 against 84.6)
@@ -182,10 +200,15 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
         for variant in present:
             if variant == "cql":
                 continue
+            label = _variant_label(variant, scale)
             claims.append(
-                f"- **{_variant_label(variant, scale)} scores above CQL** (paper Table 1, lambda 1): "
-                f"{verdict(estimates[variant]['IQM'], estimates['cql']['IQM'])} (IQM {estimates[variant]['IQM'][0]:.1f}"
-                f" against {estimates['cql']['IQM'][0]:.1f})."
+                _difference_claim(
+                    f"{label} scores above CQL",
+                    (present[variant] - present["cql"]).ravel(),
+                    label,
+                    note=f"paper Table 1, lambda 1; IQM {estimates[variant]['IQM'][0]:.1f} against "
+                    f"{estimates['cql']['IQM'][0]:.1f}",
+                )
             )
         if "bcql" in present:
             differences = (present["bcql"] - present["cql"]).ravel()
@@ -399,11 +422,14 @@ def lambda_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot
         for name in ("IQM", "mean"):
             lines.append(f"| {name} | " + " | ".join(_interval(e[name]) for e in estimates.values()) + " |")
         best = max(positive, key=lambda x: estimates[f"lambda {x:g}"]["IQM"][0])
-        claim += (
-            f"the best lambda, {best:g}, against 0: "
-            f"{verdict(estimates[f'lambda {best:g}']['IQM'], estimates['lambda 0']['IQM'])}."
-        )
         matrices = {x: m for x in scale.lambdas if (m := lambda_matrices[f"lambda {x:g}"]) is not None}
+        claim = _difference_claim(
+            "The boundary term helps (lambda > 0 beats lambda = 0)",
+            (matrices[best] - matrices[0.0]).ravel(),
+            f"lambda {best:g}",
+            "lambda 0",
+            note=f"paper Table 3; the lambda of the best IQM, {best:g}, against 0",
+        )
         best_lines, best_claim = _best_lambda_table(tasks, positive, matrices)
         lines += best_lines
         return [*lines, ""], [claim, best_claim]
@@ -435,10 +461,11 @@ def _best_lambda_table(
     lines += ["", "| aggregate | CQL | BCQL (per-task best lambda) |", "|---|---|---|"]
     for name in ("IQM", "mean"):
         lines.append(f"| {name} | {_interval(estimates['CQL'][name])} | {_interval(estimates['BCQL'][name])} |")
-    claim = (
-        "- **BCQL at the per-task best lambda scores above CQL** (paper Table 1 as printed): "
-        f"{verdict(estimates['BCQL']['IQM'], estimates['CQL']['IQM'])} (IQM {estimates['BCQL']['IQM'][0]:.1f} "
-        f"against {estimates['CQL']['IQM'][0]:.1f})."
+    claim = _difference_claim(
+        "BCQL at the per-task best lambda scores above CQL",
+        (chosen - cql).ravel(),
+        note=f"paper Table 1 as printed; IQM {estimates['BCQL']['IQM'][0]:.1f} against "
+        f"{estimates['CQL']['IQM'][0]:.1f}",
     )
     return lines, claim
 
@@ -453,7 +480,8 @@ def _sweep_section(
     columns: tuple[str, str],
 ) -> Section:
     """A perturbation sweep's section: ``heading``, a row (task, kind, strength, CQL, each BCQL) per point, the
-    plot, and ``claim`` judged for each BCQL on its paired differences from CQL at strengths above 0; ``columns``:
+    plot, a table of each model's unperturbed score and mean drop, and ``claim`` judged for each BCQL on the paired
+    differences of the drops (:func:`robustness_drops`), one per task and seed; ``columns``:
     the names of the kind and strength columns. The records' perturbation names are those of
     :func:`~sb3_bcql.evaluation.attacks.sweep_curves` (``"none"`` and ``"<kind> <strength>"``); their models are
     ``cql`` and the variants of :attr:`~sb3_bcql.reproduce.scales.Scale.bcql_variants` they hold."""
@@ -467,7 +495,6 @@ def _sweep_section(
     labels = [_variant_label(m, scale) for m in models]
     lines = [*heading, "", f"| task | {kind_column} | {xlabel} | " + " | ".join(labels) + " |"]
     lines.append("|---|---|---|" + "---|" * len(models))
-    differences: dict[str, list[float]] = {m: [] for m in models[1:]}
     if not records:
         return [*lines, ""], [_difference_claim(claim, [])]
     plt = _pyplot()
@@ -490,19 +517,49 @@ def _sweep_section(
                 lines.append(
                     f"| {task} | {kind} | {strength:g} | " + " | ".join(mean_std(scores[m]) for m in models) + " |"
                 )
-                if strength > 0:
-                    for model in models[1:]:
-                        paired = [m for m in mine if model in m]
-                        differences[model] += [m[model][label] - m["cql"][label] for m in paired]
         ax.set(title=task, xlabel=xlabel, ylabel="normalised score")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
     lines += _save_figure(fig, folder, plot, f"normalised score against {xlabel}")
-    claims = [_difference_claim(claim, differences["bcql"])]
-    for model in models[2:]:
+    drops = [(f"{r['env_id']}-{r['level']}", robustness_drops(r["scores"])) for r in records]
+    lines += [
+        "",
+        "Each model's unperturbed score and its mean drop from it over the sweep's perturbations (mean ± std over "
+        "seeds); the claims compare the drops, pair by pair:",
+        "",
+        "| task | " + " | ".join(f"{label} unperturbed | {label} drop" for label in labels) + " |",
+        "|---|" + "---|---|" * len(models),
+    ]
+    for task in tasks:
+        mine = [(r["scores"], d) for r, (t, d) in zip(records, drops) if t == task]
+        cells = []
+        for model in models:
+            cells.append(mean_std([scores[model]["none"] for scores, _ in mine if model in scores]))
+            cells.append(mean_std([d[model] for _, d in mine if model in d]))
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    claims = []
+    for model in models[1:]:
         label = _variant_label(model, scale)
-        claims.append(_difference_claim(claim.replace("BCQL", label, 1), differences[model], label))
+        differences = [d[model] - d["cql"] for _, d in drops if model in d]
+        claims.append(
+            _difference_claim(
+                claim.replace("BCQL", label, 1),
+                differences,
+                f"{label} drop",
+                "CQL drop",
+                note="each model's drop from its own unperturbed score, averaged over the perturbations of a pair",
+            )  # fmt: skip
+        )
     return [*lines, ""], claims
+
+
+def robustness_drops(scores: dict[str, dict[str, float]]) -> dict[str, float]:
+    """Per model, the mean over a sweep's perturbations (every entry but ``"none"``) of its score there minus its
+    unperturbed score (``"none"``): how far it falls, whatever it starts from (0: not at all; below 0: it falls)."""
+    return {
+        model: float(np.mean([value - row["none"] for name, value in row.items() if name != "none"]))
+        for model, row in scores.items()
+    }
 
 
 def robustness_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
@@ -552,3 +609,176 @@ def _attacked_action_table(scale: Scale, records: list[dict]) -> list[str]:
             cells = [mean_std([m[model][w] for m in mine if model in m], 3) for w in where]
             lines.append(f"| {task} | {_variant_label(model, scale)} | " + " | ".join(cells) + " |")
     return [*lines, ""]
+
+
+#: the diagnostics of the estimator check, with their column names
+ESTIMATOR_COLUMNS = {
+    "policy_entropy_generated": "H_pi at boundary",
+    "ref_entropy_generated": "H_ref at boundary",
+    "policy_entropy_excess_generated": "H_pi - H_ref at boundary",
+    "policy_entropy_data": "H_pi at data",
+    "ref_entropy_data": "H_ref at data",
+}
+#: how close to the reference's entropy at the boundary states the matched term is to bring the policy, in nats per
+#: action dimension, for its claim to hold
+MATCHED_TOLERANCE = 0.1
+
+
+def estimators_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
+    """The estimator check: per task and form of the boundary term, the warm-started BCQL's entropies (squashed, by
+    quadrature) at the boundary states and at data states against the reference's, the change of its actions at
+    data states from the CQL it started from, and its score."""
+    lines = [
+        "## The estimator check: what each boundary term does to a trained CQL",
+        "",
+        f"Each BCQL starts from the weights of the CQL of its seed (its reference too) and trains {scale.check_steps} "
+        "steps with the term named; entropies in nats (the squashed distribution's, by quadrature), action change = "
+        "mean |a - a_CQL| of the deterministic actions at data states (scaled to [-1, 1]); mean ± std over seeds.",
+        "",
+        "| task | term | " + " | ".join(ESTIMATOR_COLUMNS.values()) + " | action change | score | CQL's score |",
+        "|---|---|" + "---|" * (len(ESTIMATOR_COLUMNS) + 3),
+    ]
+    excess: dict[str, list[float]] = {}
+    for env_id, level in scale.tasks:
+        task = f"{env_id}-{level}"
+        dims = _action_dims(env_id)
+        for estimator in scale.checked_estimators:
+            rows = [r for r in records if f"{r['env_id']}-{r['level']}" == task and r["estimator"] == estimator]
+            if not rows:
+                continue
+            cells = [mean_std([r["diagnostics"][key] for r in rows], 3) for key in ESTIMATOR_COLUMNS]
+            cells += [mean_std([r["action_change"] for r in rows], 3), mean_std([r["score"] for r in rows])]
+            cells.append(mean_std([r["reference_score"] for r in rows]))
+            lines.append(f"| {task} | `{estimator}` | " + " | ".join(cells) + " |")
+            excess.setdefault(estimator, []).extend(
+                r["diagnostics"]["policy_entropy_excess_generated"] / dims for r in rows
+            )
+    claims = []
+    if "matched" in excess:
+        within = [abs(x) <= MATCHED_TOLERANCE for x in excess["matched"]]
+        claims.append(
+            "- **The matched term makes the policy as uncertain as the reference at the boundary states, and no "
+            f"more** (|H_pi - H_ref| at most {MATCHED_TOLERANCE:g} nats per action dimension): "
+            f"{'holds' if all(within) else 'does not hold'} ({sum(within)} of {len(within)} runs within; mean "
+            f"{np.mean(excess['matched']):+.3f} per dimension)."
+        )
+    if "sampled" in excess:
+        above = [x > MATCHED_TOLERANCE for x in excess["sampled"]]
+        claims.append(
+            "- **The literal term (`sampled`), maximised without a target, makes the policy less certain than the "
+            f"reference at the boundary states** (H_pi - H_ref above {MATCHED_TOLERANCE:g} nats per action "
+            f"dimension): {'holds' if all(above) else 'does not hold'} ({sum(above)} of {len(above)} runs; mean "
+            f"{np.mean(excess['sampled']):+.3f} per dimension)."
+        )
+    return [*lines, ""], claims
+
+
+def _action_dims(env_id: str) -> int:
+    """The number of action dimensions of ``env_id``."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    try:
+        return int(np.prod(env.action_space.shape))
+    finally:
+        env.close()
+
+
+#: the smallest AUROC gain over CQL, on every seed, of the claim that BCQL's entropy flags states off the data
+AUROC_GAIN = 0.1
+
+
+def ood_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
+    """The policy's entropy as a flag of states off the data: AUROC per task, kind of state and model; the claim per
+    BCQL: its AUROC above CQL's by :data:`AUROC_GAIN` on every (task, seed) pair and kind."""
+    lines = [
+        "## Entropy as a flag of states off the data",
+        "",
+        "The AUROC of each policy's entropy for telling data states (positives: the other set) from "
+        f"`{scale.ood_level}`-level states of the env (`other policy`) and from the data states noised by "
+        f"{scale.ood_noise:g} dataset std (`noised`); 0.5 is chance, 1 a perfect flag. The data states are those the "
+        "models trained on (there is no held-out part of the data). Mean ± std over seeds.",
+        "",
+    ]
+    models = ["cql", *scale.bcql_variants]
+    labels = [_variant_label(m, scale) for m in models]
+    kinds = ("other policy", "noised")
+    lines += ["| task | states | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(models)]
+    for task in scale.task_names:
+        mine = [r["models"] for r in records if f"{r['env_id']}-{r['level']}" == task]
+        for kind in kinds if mine else ():
+            cells = [mean_std([m[model][f"auroc {kind}"] for m in mine if model in m], 3) for model in models]
+            lines.append(f"| {task} | {kind} | " + " | ".join(cells) + " |")
+    claims = []
+    for model in models[1:]:
+        label = _variant_label(model, scale)
+        gains = [r["models"][model][f"auroc {k}"] - r["models"]["cql"][f"auroc {k}"] for r in records for k in kinds
+                 if model in r["models"]]  # fmt: skip
+        claim = f"**{label}'s entropy flags states off the data better than CQL's** (AUROC above by {AUROC_GAIN:g})"
+        if not gains:
+            claims.append(f"- {claim}: not judged (jobs missing).")
+            continue
+        hits = sum(gain >= AUROC_GAIN for gain in gains)
+        mean, low, high = paired_difference_interval(gains)
+        claims.append(
+            f"- {claim}: {'holds' if hits == len(gains) else 'does not hold'} ({hits} of {len(gains)} (task, seed, "
+            f"states) cases; the gain {mean:+.3f} [{low:+.3f}, {high:+.3f}])."
+        )
+    return [*lines, ""], claims
+
+
+def coverage_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
+    """A hole in the data: per task, each model's score from the env's own starts and from starts inside the hole;
+    the claim per BCQL: its paired difference from CQL above 0 under the shift, about 0 nominally."""
+    lines = [
+        "## A hole in the data: starts where the data never went",
+        "",
+        f"Each task's data without the states at one end of one coordinate ({scale.coverage_percentile:g}% kept); "
+        f"a CQL and a BCQL per seed ({len(scale.coverage_seeds)} seeds, paired), scored from the env's own starts "
+        f"(nominal) and from starts with that coordinate {scale.coverage_start:g}% of the way from the threshold to "
+        "the data's extreme value on the cut side (shifted, inside the hole). Mean ± std over seeds.",
+        "",
+    ]
+    models = ["cql", *scale.bcql_variants]
+    labels = [_variant_label(m, scale) for m in models]
+    lines += [
+        "| task | cut (coordinate, side, threshold, start) | "
+        + " | ".join(f"{label} nominal | {label} shifted" for label in labels)
+        + " |",
+        "|---|---|" + "---|---|" * len(models),
+    ]
+    by = {(r["variant"], f"{r['env_id']}-{r['level']}", r["seed"]): r for r in records}
+    for task, (dimension, _, side) in scale.coverage_cut.items():
+        mine = [r for (_, t, _), r in by.items() if t == task]
+        if not mine:
+            continue
+        cells = []
+        for model in models:
+            rows = [r for (m, t, _), r in by.items() if m == model and t == task]
+            cells += [mean_std([r["nominal"] for r in rows]), mean_std([r["shifted"] for r in rows])]
+        cut = f"{dimension} {side} {mine[0]['threshold']:.3g}, start {mine[0]['start']:.3g}"
+        lines.append(f"| {task} | {cut} | " + " | ".join(cells) + " |")
+    claims = []
+    for model in models[1:]:
+        label = _variant_label(model, scale)
+        pairs = [(r, by[("cql", t, s)]) for (m, t, s), r in by.items() if m == model and ("cql", t, s) in by]
+        claim = (
+            f"**{label} scores above CQL from starts inside the data's hole, and level with it from the env's own** "
+            "(the paper's motivation: states outside the data)"
+        )
+        if not pairs:
+            claims.append(f"- {claim}: not judged (jobs missing).")
+            continue
+        shifted = [b["shifted"] - c["shifted"] for b, c in pairs]
+        nominal = [b["nominal"] - c["nominal"] for b, c in pairs]
+        (s_mean, s_low, s_high), (n_mean, n_low, n_high) = map(paired_difference_interval, (shifted, nominal))
+        result = (
+            "holds" if s_low > 0 and n_low <= 0 <= n_high
+            else "does not hold" if s_high < 0
+            else "not resolved at this scale"
+        )  # fmt: skip
+        claims.append(
+            f"- {claim}: {result} ({label} - CQL over {len(pairs)} pairs: shifted {s_mean:+.1f} [{s_low:+.1f}, "
+            f"{s_high:+.1f}], nominal {n_mean:+.1f} [{n_low:+.1f}, {n_high:+.1f}])."
+        )
+    return [*lines, ""], claims
