@@ -78,7 +78,7 @@ def test_a_task_runs_at_its_own_settings(finished):
 
     # the tiny scale sets K = 12 for its one task (10 is the scale's): the saved BCQLs were built with it
     for estimator in ("sampled", "matched"):
-        path = finished / "models" / "InvertedPendulum-v5-random" / f"bcql-{estimator}-lambda1-beta1-seed0.zip"
+        path = finished / "models" / "InvertedPendulum-v5-random" / f"bcql-{estimator}-lambda1-betaauto-seed0.zip"
         model = BCQL.load(path)
         assert model.generator_steps == 12 and model.boundary_entropy_estimator == estimator
         assert model.generator.entropy_estimator == "quadrature"  # Eq. 4 climbs the true entropy, whatever Eq. 6's
@@ -378,7 +378,9 @@ def test_the_new_experiments_records(finished):
     assert all(0 <= row[f"auroc {kind}"] <= 1 for row in ood.values() for kind in ("other policy", "noised"))
     cut = _score(finished, "coverage", "bcql-matched", 1)
     assert cut["threshold"] < cut["start"] and np.isfinite(cut["nominal"]) and np.isfinite(cut["shifted"])
-    assert (finished / "models" / "InvertedPendulum-v5-random-hole" / "bcql-matched-lambda1-beta1-seed1.zip").is_file()
+    assert (
+        finished / "models" / "InvertedPendulum-v5-random-hole" / "bcql-matched-lambda1-betaauto-seed1.zip"
+    ).is_file()
     hole = minari.load_dataset(dataset_id(TINY, "InvertedPendulum-v5", "random-hole"))
     states = np.concatenate([episode.observations[:-1, 0] for episode in hole.iterate_episodes()])
     assert states.max() <= cut["threshold"] and 0.7 < len(states) / TINY.data_steps < 0.9  # 80% of the steps kept

@@ -6,8 +6,8 @@ there and trains (and saves) it otherwise: the same function with the same seed 
 so a result does not depend on which job ran first, and the ``main`` jobs, listed first, save the models that the
 others reuse. Every function returns plain JSON-able data; :mod:`sb3_bcql.reproduce.jobs` writes it.
 
-- ``main`` (paper Table 1): CQL and BCQL (lambda 1, beta_G 1, the CQL of the same seed as the reference; with the
-  scale's entropy estimator, and a BCQL per compared estimator): the normalised score along training, the mean
+- ``main`` (paper Table 1): CQL and BCQL (lambda 1, the scale's beta_G, the CQL of the same seed as the reference;
+  with the scale's boundary term, and a BCQL per compared term): the normalised score along training, the mean
   absolute action at data states, and BCQL's boundary diagnostics;
 - ``lambda`` (Table 3): BCQL's normalised score for a ``boundary_weight`` (0 is CQL exactly, so CQL's score);
 - ``beta`` (Table 2): the generator alone, fitted with that reference for a ``beta_G``: the KL divergence of the
@@ -120,17 +120,19 @@ def bcql_model(
     level: str,
     seed: int,
     boundary_weight: float = 1.0,
-    beta: float = 1.0,
+    beta: float | str | None = None,
     fit_only: bool = False,
     estimator: str | None = None,
 ) -> tuple[Any, Curve]:
     """The BCQL of ``seed`` (its reference: the CQL of ``seed`` trained ``scale.reference_steps`` steps), and its
-    curve. ``boundary_weight=0`` is CQL exactly (the same seed gives the same weights), so it is that CQL;
+    curve. ``beta``: beta_G (default: the scale's, a value or ``"auto"``). ``boundary_weight=0`` is CQL exactly (the
+    same seed gives the same weights), so it is that CQL;
     ``fit_only``: the generator fitted, no RL step taken, not saved (Table 2's runs); ``estimator``: the entropy
     estimator of its boundary term and of its generator (default: the scale's)."""
     if boundary_weight == 0 and not fit_only:
         return cql_model(scale, results, env_id, level, seed)
     estimator = scale.estimator if estimator is None else estimator
+    beta = scale.beta if beta is None else beta
     settings = model_settings(scale, env_id, level, seed)
 
     def build() -> Any:  # the reference is obtained only for a model to train (a saved BCQL holds its own)
@@ -150,7 +152,7 @@ def bcql_model(
         model = build()
         return model, train_with_curve(model, scale, scale.steps, seed)
 
-    name = f"bcql-{estimator}-lambda{boundary_weight:g}-beta{beta:g}-seed{seed}"
+    name = f"bcql-{estimator}-lambda{boundary_weight:g}-beta{beta if isinstance(beta, str) else f'{beta:g}'}-seed{seed}"
     path = _model_path(results, env_id, level, name)
     return _saved_model(BCQL, path, settings["dataset"], train)
 
@@ -189,7 +191,7 @@ def run_main(scale: Scale, results: pathlib.Path, env_id: str, level: str, estim
 
 
 def run_lambda(scale: Scale, results: pathlib.Path, env_id: str, level: str, boundary_weight: float, seed: int) -> dict:
-    """Table 3: BCQL's final score with ``boundary_weight`` (beta_G 1)."""
+    """Table 3: BCQL's final score with ``boundary_weight`` (the scale's beta_G)."""
     _, curve = bcql_model(scale, results, env_id, level, seed, boundary_weight=boundary_weight)
     return {"lambda": boundary_weight, "score": curve[-1][1]}
 
@@ -289,7 +291,8 @@ def run_estimators(scale: Scale, results: pathlib.Path, env_id: str, level: str,
     reference, _ = cql_model(scale, results, env_id, level, seed, scale.reference_steps)
     model = BCQL(
         "MlpPolicy", None, reference_policy=reference, boundary_entropy_estimator=estimator,
-        generator_steps=scale.generator_steps, **model_settings(scale, env_id, level, seed),
+        generator_kwargs={"entropy_weight": scale.beta}, generator_steps=scale.generator_steps,
+        **model_settings(scale, env_id, level, seed),
     )  # fmt: skip
     model.policy.load_state_dict(reference.policy.state_dict())
     with th.no_grad():

@@ -50,6 +50,9 @@ class Scale:
     :param namespace: the datasets' Minari namespace
     :param medium_score: the normalised score the ``medium`` datasets' behaviour checkpoint is chosen nearest
         (``None``: a third of the way to the SAC expert, see :func:`~sb3_bcql.datasets.build_datasets`)
+    :param beta: beta_G of every BCQL but those of Table 2's sweep: a value, or ``"auto"``, the paper's rule (the
+        smallest value of its Table 2 grid that makes the reference less certain at the boundary states than at data
+        states, :class:`~sb3_bcql.bcql.generators.BoundaryStateGenerator`)
     :param estimator: the form of BCQL's boundary term (Eq. 6, ``boundary_entropy_estimator``) in every experiment;
         the generator (Eq. 4) climbs the reference's squashed entropy by quadrature whatever it is
     :param compared_estimators: further forms of a BCQL trained in ``main``, perturbed in ``robustness``, attacked in
@@ -96,6 +99,7 @@ class Scale:
     batch_size: int
     namespace: str
     medium_score: float | None = None
+    beta: float | str = "auto"
     estimator: str = "sampled"
     compared_estimators: tuple[str, ...] = ()
     checked_estimators: tuple[str, ...] = ("sampled", "matched", "quadrature", "squashed")

@@ -175,7 +175,7 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
     lines = [
         "## Table 1: BCQL against CQL, lambda = 1 fixed",
         "",
-        "BCQL with lambda 1 and beta_G 1 on every task; the estimator of its entropy terms in brackets "
+        f"BCQL with lambda 1 and beta_G {scale.beta} on every task; the form of its boundary term in brackets "
         f"(`{scale.estimator}` is the scale's). The paper's own Table 1 is the per-task best lambda: see Table 3.",
         "",
         table,
@@ -247,10 +247,17 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
 
 
 def _reference_lines(scale: Scale, main: dict[tuple[str, str, int], dict]) -> list[str]:
-    """What the reference policy ``pi_pre`` is per task: the CQL of the same seed, its score (the CQL column, where
-    it trained as long as the main CQL) and its entropy coefficient at the end of its training, the part of its
+    """The beta_G each task's generators were fitted with (the rule's choice where the scale's is ``"auto"``), and
+    what the reference policy ``pi_pre`` is per task: the CQL of the same seed, its score (the CQL column, where it
+    trained as long as the main CQL) and its entropy coefficient at the end of its training, the part of its
     uncertainty that is SAC's entropy bonus."""
-    parts = []
+    parts, chosen = [], []
+    for env_id, level in scale.tasks:
+        task = f"{env_id}-{level}"
+        betas = sorted({r["diagnostics"]["entropy_weight"] for (_, t, _), r in main.items()
+                        if t == task and "entropy_weight" in r.get("diagnostics", {})})  # fmt: skip
+        if betas:
+            chosen.append(f"{task} {', '.join(f'{b:g}' for b in betas)}")
     for env_id, level in scale.tasks:
         task, settings = f"{env_id}-{level}", scale.for_task(env_id, level)
         by_seed = {  # the BCQLs of a seed share their reference
@@ -265,13 +272,16 @@ def _reference_lines(scale: Scale, main: dict[tuple[str, str, int], dict]) -> li
             "its score is the CQL column's" if settings.reference_steps == settings.steps else "its score not measured"
         )
         parts.append(f"{task}: {settings.reference_steps} steps, {score}, entropy coefficient {mean_std(coefs, 3)}")
-    if not parts:
-        return []
-    return [
-        "",
-        "The reference policy pi_pre of each BCQL is the CQL of its seed; its entropy coefficient (SAC's temperature, "
-        "learned from 1) at the end of its training, over seeds: " + "; ".join(parts) + ".",
-    ]
+    lines = []
+    if chosen:
+        lines += ["", "The beta_G the generator was fitted with, per task (over seeds): " + "; ".join(chosen) + "."]
+    if parts:
+        lines += [
+            "",
+            "The reference policy pi_pre of each BCQL is the CQL of its seed; its entropy coefficient (SAC's "
+            "temperature, learned from 1) at the end of its training, over seeds: " + "; ".join(parts) + ".",
+        ]
+    return lines
 
 
 def _action_table(scale: Scale, main: dict[tuple[str, str, int], dict], variants: list[str]) -> list[str]:
@@ -373,7 +383,7 @@ FIT_COLUMNS = {
 
 
 def _fit_course(scale: Scale, records: list[dict]) -> list[str]:
-    """The generator's diagnostics along its fit at beta_G 1 (the main BCQL's), mean ± std over seeds: whether a
+    """The generator's diagnostics along its fit at beta_G 1 (Table 2's sweep), mean ± std over seeds: whether a
     smaller K would have given the same boundary states."""
     lines = [
         "",
