@@ -386,3 +386,25 @@ def test_the_new_experiments_records(finished):
     assert states.max() <= cut["threshold"] and 0.7 < len(states) / TINY.data_steps < 0.9  # 80% of the steps kept
     assert auroc(np.array([2.0, 3.0]), np.array([1.0, 0.0])) == 1.0
     assert auroc(np.array([1.0, 0.0]), np.array([1.0, 0.0])) == 0.5
+
+
+def test_a_saved_generator_fit_gives_what_fitting_again_gives(finished, tmp_path):
+    """The BCQLs of a task and seed share one generator fit: a model whose fit was loaded trains to the same weights
+    as one that fitted its own."""
+    import torch as th
+
+    from sb3_bcql.reproduce.experiments import bcql_model
+
+    saved = finished / "models" / "InvertedPendulum-v5-random" / "generator-betaauto-seed0.pt"
+    assert saved.is_file()
+    shutil.copytree(finished / "models", tmp_path / "models")
+    for path in (tmp_path / "models").rglob("bcql-*"):
+        path.unlink()
+    loaded, _ = bcql_model(TINY.for_task("InvertedPendulum-v5", "random"), tmp_path, "InvertedPendulum-v5", "random", 0)
+    (tmp_path / "models" / "InvertedPendulum-v5-random" / "generator-betaauto-seed0.pt").unlink()
+    for path in (tmp_path / "models").rglob("bcql-*"):
+        path.unlink()
+    fresh, _ = bcql_model(TINY.for_task("InvertedPendulum-v5", "random"), tmp_path, "InvertedPendulum-v5", "random", 0)
+    for a, b in zip(loaded.policy.parameters(), fresh.policy.parameters()):
+        assert th.equal(a, b)
+    assert th.equal(next(loaded.generator.parameters()), next(fresh.generator.parameters()))

@@ -150,11 +150,38 @@ def bcql_model(
 
     def train() -> tuple[Any, Curve]:
         model = build()
+        fit_generator(model, results, env_id, level, seed, beta)
         return model, train_with_curve(model, scale, scale.steps, seed)
 
-    name = f"bcql-{estimator}-lambda{boundary_weight:g}-beta{beta if isinstance(beta, str) else f'{beta:g}'}-seed{seed}"
+    name = f"bcql-{estimator}-lambda{boundary_weight:g}-beta{_beta_label(beta)}-seed{seed}"
     path = _model_path(results, env_id, level, name)
     return _saved_model(BCQL, path, settings["dataset"], train)
+
+
+def _beta_label(beta: float | str) -> str:
+    return beta if isinstance(beta, str) else f"{beta:g}"
+
+
+def fit_generator(model: BCQL, results: pathlib.Path, env_id: str, level: str, seed: int, beta: float | str) -> None:
+    """Fit ``model``'s boundary generator, or load the fit an earlier job saved for the same task, seed and beta_G
+    (under ``<results>/models/<task>/``). Every BCQL of a task and seed has the same reference (the CQL of the seed),
+    data and generator settings, and a fit is deterministic on a CPU and leaves the model's RNG streams untouched,
+    so the loaded weights (and the generator's noise stream, saved with them) are what fitting again would give,
+    for a fraction of the time: ``"auto"`` fits up to six generators."""
+    import os
+
+    import torch as th
+
+    path = _model_path(results, env_id, level, f"generator-beta{_beta_label(beta)}-seed{seed}").with_suffix(".pt")
+    if path.is_file():
+        model.generator.load_state_dict(th.load(path, map_location=model.device, weights_only=True))
+        model.generator.requires_grad_(False)
+        return
+    model.fit_boundary_generator()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.{os.getpid()}")
+    th.save(model.generator.state_dict(), partial)
+    os.replace(partial, path)  # whole or not at all
 
 
 def data_states(scale: Scale, env_id: str, level: str, seed: int) -> np.ndarray:
@@ -294,6 +321,7 @@ def run_estimators(scale: Scale, results: pathlib.Path, env_id: str, level: str,
         generator_kwargs={"entropy_weight": scale.beta}, generator_steps=scale.generator_steps,
         **model_settings(scale, env_id, level, seed),
     )  # fmt: skip
+    fit_generator(model, results, env_id, level, seed, scale.beta)
     model.policy.load_state_dict(reference.policy.state_dict())
     with th.no_grad():
         model.log_ent_coef.copy_(reference.log_ent_coef)
