@@ -372,6 +372,20 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
             self.chosen_entropy_weight = float(self.entropy_weight)
             self.fitted.fill_(True)
             return stats
+        return self._fit_auto(observations, reference, n_steps, batch_size, logger, progress, log_interval)
+
+    def _fit_auto(
+        self,
+        observations: th.Tensor,
+        reference: ReferenceFn,
+        n_steps: int,
+        batch_size: int,
+        logger: Logger | None,
+        progress: bool,
+        log_interval: int,
+    ) -> dict[str, Any]:
+        """``entropy_weight="auto"``: a fit per value of :attr:`auto_grid`, smallest first, each from the same
+        weights, until one meets the low-confidence requirement (see the class docstring)."""
         rng = self.rng(observations.device)
         probe = observations[th.randint(observations.shape[0], (self.auto_probe_states,), generator=rng,
                                         device=observations.device)]  # fmt: skip
@@ -379,17 +393,15 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
             mean, log_std = reference(probe)
             data_entropy = float(squashed_entropy(mean, log_std).mean())
         required = data_entropy + self.auto_margin * mean.shape[-1]
-        initial = copy.deepcopy(
-            [module.state_dict() for module in (self.generator, self.discriminator, self.generator_optimizer,
-                                                 self.discriminator_optimizer)]
-        )  # fmt: skip
+        trained: list[Any] = [self.generator, self.discriminator, self.generator_optimizer,
+                              self.discriminator_optimizer]  # fmt: skip
+        initial = copy.deepcopy([part.state_dict() for part in trained])
         self.auto_history = []
         stats: dict[str, Any] = {}
         for index, beta in enumerate(self.auto_grid):
             if index:  # every candidate starts from the same weights
-                for module, state in zip((self.generator, self.discriminator, self.generator_optimizer,
-                                          self.discriminator_optimizer), copy.deepcopy(initial)):  # fmt: skip
-                    module.load_state_dict(state)
+                for part, state in zip(trained, copy.deepcopy(initial)):
+                    part.load_state_dict(state)
             stats = self._fit_with(beta, observations, reference, n_steps, batch_size, logger, progress, log_interval)
             with th.no_grad():
                 generated_entropy = float(squashed_entropy(*reference(self._generate(probe))).mean())

@@ -323,8 +323,9 @@ def run_estimators(scale: Scale, results: pathlib.Path, env_id: str, level: str,
     )  # fmt: skip
     fit_generator(model, results, env_id, level, seed, scale.beta)
     model.policy.load_state_dict(reference.policy.state_dict())
-    with th.no_grad():
-        model.log_ent_coef.copy_(reference.log_ent_coef)
+    if model.log_ent_coef is not None and reference.log_ent_coef is not None:  # a learned temperature: the CQL's
+        with th.no_grad():
+            model.log_ent_coef.copy_(reference.log_ent_coef)
     model.learn(scale.check_steps)
     states = data_states(scale, env_id, level, seed)
     before = reference.policy.scale_action(reference.predict(states, deterministic=True)[0])

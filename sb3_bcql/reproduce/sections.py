@@ -689,7 +689,7 @@ def _action_dims(env_id: str) -> int:
 
     env = gym.make(env_id)
     try:
-        return int(np.prod(env.action_space.shape))
+        return int(np.prod(env.action_space.shape or (1,)))
     finally:
         env.close()
 
