@@ -377,7 +377,10 @@ def test_the_new_experiments_records(finished):
     assert set(ood) == {"cql", "bcql", "bcql-matched"}
     assert all(0 <= row[f"auroc {kind}"] <= 1 for row in ood.values() for kind in ("other policy", "noised"))
     cut = _score(finished, "coverage", "bcql-matched", 1)
-    assert cut["threshold"] < cut["start"] and np.isfinite(cut["nominal"]) and np.isfinite(cut["shifted"])
+    starts = [start["value"] for start in cut["starts"].values()]
+    assert list(cut["starts"]) == ["0", "10", "25", "50"] and starts[0] == cut["threshold"] and starts == sorted(starts)
+    assert cut["shifted"] == pytest.approx(np.mean([start["score"] for start in cut["starts"].values()]))
+    assert np.isfinite(cut["nominal"])
     assert (
         finished / "models" / "InvertedPendulum-v5-random-hole" / "bcql-matched-lambda1-betaauto-seed1.zip"
     ).is_file()

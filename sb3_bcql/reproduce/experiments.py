@@ -397,7 +397,7 @@ def run_coverage(
 ) -> dict:
     """``estimator`` ``None`` (CQL) or a BCQL's boundary term, trained on the task's data with a hole (its reference:
     the CQL of the seed on the same data), scored from the env's own starts (``nominal``) and from starts inside the
-    hole (``shifted``)."""
+    hole at each depth of ``scale.coverage_starts`` (``starts``, and their mean as ``shifted``)."""
     import functools
 
     from sb3_bcql.datasets import coverage_threshold
@@ -412,13 +412,15 @@ def run_coverage(
     data, percentile = dataset_id(scale, env_id, level), scale.coverage_percentile
     threshold = coverage_threshold(data, dimension, percentile if side == "above" else 100.0 - percentile)
     extreme = coverage_threshold(data, dimension, 100.0 if side == "above" else 0.0)
-    start = threshold + scale.coverage_start / 100.0 * (extreme - threshold)
-    shifted = functools.partial(InitialStateShift, index=index, value=start)
-    result = evaluate_robustness(
-        model, env_id, {"nominal": None, "shifted": shifted}, n_eval_episodes=scale.episodes, seed=seed
-    )
+    values = {f"{depth:g}": threshold + depth / 100.0 * (extreme - threshold) for depth in scale.coverage_starts}
+    starts = {depth: functools.partial(InitialStateShift, index=index, value=value) for depth, value in values.items()}
+    result = evaluate_robustness(model, env_id, {"nominal": None, **starts}, n_eval_episodes=scale.episodes, seed=seed)
     scores = {name: _known(row.mean_normalized) for name, row in result.rows.items()}
-    return {"estimator": estimator, "threshold": threshold, "start": start, **scores}
+    return {
+        "estimator": estimator, "threshold": threshold, "nominal": scores["nominal"],
+        "shifted": float(np.mean([scores[depth] for depth in values])),
+        "starts": {depth: {"value": values[depth], "score": scores[depth]} for depth in values},
+    }  # fmt: skip
 
 
 #: the level suffix of a task's dataset with a coverage hole (``<level>-hole``)

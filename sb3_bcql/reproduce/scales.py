@@ -66,11 +66,13 @@ class Scale:
     :param coverage_cut: per task name, ``(observation coordinate, its joint position index, side)`` of the
         ``coverage`` experiment: the data's states at the ``side`` end (``"above"`` or ``"below"``) of that
         coordinate are removed, ``coverage_percentile`` percent kept (:func:`~sb3_bcql.datasets.cut_coverage_hole`),
-        and the shifted evaluation starts with that joint at ``coverage_start`` percent of the way from the threshold
-        to the data's extreme value of the coordinate on that side (inside the hole); a task without an entry has no
-        ``coverage`` jobs. Cut where the env's own starts are well inside the data
+        and the shifted evaluations start with that joint at each of ``coverage_starts`` percent of the way from the
+        threshold to the data's extreme value of the coordinate on that side (inside the hole); a task without an
+        entry has no ``coverage`` jobs. Cut where the env's own starts are well inside the data
     :param coverage_percentile: the share of the states the cut keeps, in percent
-    :param coverage_start: where the shifted starts lie in the hole (0: at the threshold, 100: at the data's extreme)
+    :param coverage_starts: where the shifted starts lie in the hole (0: at the threshold, 100: at the data's
+        extreme); the claim reads the mean score over them, so that no single depth decides (a start too deep
+        fails every model alike)
     :param task_settings: per task name (``<env id>-<level>``), the fields that differ from the scale's for that
         task (``steps``, ``net_arch``, ``data_steps``, ...): a locomotion task needs larger nets and budgets than a
         pendulum (see :meth:`for_task`)
@@ -109,7 +111,7 @@ class Scale:
     coverage_seeds: tuple[int, ...] = tuple(range(8))
     coverage_cut: dict[str, tuple[int, int, str]] = dataclasses.field(default_factory=dict)
     coverage_percentile: float = 80.0
-    coverage_start: float = 50.0
+    coverage_starts: tuple[float, ...] = (0.0, 10.0, 25.0, 50.0)
     task_settings: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     experiments: tuple[str, ...] = EXPERIMENTS
 

@@ -738,36 +738,35 @@ def ood_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: s
 
 
 def coverage_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
-    """A hole in the data: per task, each model's score from the env's own starts and from starts inside the hole;
-    the claim per BCQL: its paired difference from CQL above 0 under the shift, about 0 nominally."""
+    """A hole in the data: per task, each model's score from the env's own starts and from starts at each depth
+    inside the hole; the claim per BCQL: its paired difference from CQL, the mean over the depths, above 0 under the
+    shift while about 0 from the env's own starts."""
     lines = [
         "## A hole in the data: starts where the data never went",
         "",
         f"Each task's data without the states at one end of one coordinate ({scale.coverage_percentile:g}% kept); "
-        f"a CQL and a BCQL per seed ({len(scale.coverage_seeds)} seeds, paired), scored from the env's own starts "
-        f"(nominal) and from starts with that coordinate {scale.coverage_start:g}% of the way from the threshold to "
-        "the data's extreme value on the cut side (shifted, inside the hole). Mean ± std over seeds.",
+        f"a CQL and a BCQL per seed ({len(scale.coverage_seeds)} seeds, paired) trained on it, scored from the env's "
+        "own starts and from starts with that coordinate at a depth inside the hole (0%: at the cut, 100%: at the "
+        "data's extreme on the cut side); the claim reads the mean over the depths. Mean ± std over seeds.",
         "",
     ]
     models = ["cql", *scale.bcql_variants]
     labels = [_variant_label(m, scale) for m in models]
-    lines += [
-        "| task | cut (coordinate, side, threshold, start) | "
-        + " | ".join(f"{label} nominal | {label} shifted" for label in labels)
-        + " |",
-        "|---|---|" + "---|---|" * len(models),
-    ]
+    lines += ["| task | start | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(models)]
     by = {(r["variant"], f"{r['env_id']}-{r['level']}", r["seed"]): r for r in records}
     for task, (dimension, _, side) in scale.coverage_cut.items():
         mine = [r for (_, t, _), r in by.items() if t == task]
         if not mine:
             continue
-        cells = []
-        for model in models:
-            rows = [r for (m, t, _), r in by.items() if m == model and t == task]
-            cells += [mean_std([r["nominal"] for r in rows]), mean_std([r["shifted"] for r in rows])]
-        cut = f"{dimension} {side} {mine[0]['threshold']:.3g}, start {mine[0]['start']:.3g}"
-        lines.append(f"| {task} | {cut} | " + " | ".join(cells) + " |")
+
+        rows = {model: [r for (m, t, _), r in by.items() if m == model and t == task] for model in models}
+        cells = " | ".join(mean_std([r["nominal"] for r in rows[model]]) for model in models)
+        lines.append(f"| {task} | the env's own | {cells} |")
+        for depth, start in mine[0]["starts"].items():
+            where = f"coordinate {dimension} at {start['value']:.3g} ({depth}% into the hole {side} "
+            where += f"{mine[0]['threshold']:.3g})"
+            cells = " | ".join(mean_std([r["starts"][depth]["score"] for r in rows[model]]) for model in models)
+            lines.append(f"| {task} | {where} | {cells} |")
     claims = []
     for model in models[1:]:
         label = _variant_label(model, scale)
