@@ -7,7 +7,7 @@ Datasets and trained models live under ``benchmarks/_work/``; each finished job'
 also copied to ``results/reproduce_<scale>_jobs/``, which is kept in the repository: a later run, on this machine
 or another, starts from those records and runs only the jobs that have none (the models the remaining jobs need
 are trained again, with the same seeds). ``--hours`` stops starting jobs after that long, so that a run can be
-spread over several sittings; ``--tasks`` runs some tasks' jobs only.
+spread over several sittings; ``--tasks`` runs some tasks' jobs only, and reports on those tasks alone.
 
 When every job it was asked for has a record, it writes the report as ``results/reproduce_<scale>.md`` (with the
 machine, the command and when the jobs finished), its plots as ``results/reproduce_<scale>_<plot>.png`` and every
@@ -23,6 +23,7 @@ Run: ``python benchmarks/bench_reproduce.py [--scale cpu] [--hours H] [--tasks H
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import os
@@ -111,9 +112,8 @@ def main() -> None:
     import torch as th
 
     from sb3_bcql.reproduce import jobs, run_jobs
-    from sb3_bcql.reproduce.__main__ import main as reproduce
     from sb3_bcql.reproduce.jobs import check_results_folder, read_record
-    from sb3_bcql.reproduce.report import load_results
+    from sb3_bcql.reproduce.report import load_results, write_report
     from sb3_bcql.reproduce.scales import SCALES
 
     th.set_num_threads(2)
@@ -155,9 +155,16 @@ def main() -> None:
         print(f"{len(missing)} jobs still to run; no report written", flush=True)
         return
 
-    reproduce(["--scale", args.scale, "--out", str(out), "--report"])
-    report = pathlib.Path(out / "report.md")
-    records, _ = load_results(scale, out)
+    # the report of the selected tasks (all of them by default): a task not run yet leaves the others' judged
+    reported = (
+        scale if args.tasks is None else dataclasses.replace(
+            scale, tasks=tuple(selected_tasks),
+            task_settings={t: v for t, v in scale.task_settings.items() if t in args.tasks},
+            coverage_cut={t: v for t, v in scale.coverage_cut.items() if t in args.tasks},
+        )
+    )  # fmt: skip
+    report = write_report(reported, out)
+    records, _ = load_results(reported, out)
     finished = sorted(record["finished"] for record in records.values() if "finished" in record)
     when = " to ".join(
         datetime.datetime.fromisoformat(t).strftime("%Y-%m-%d %H:%M UTC") for t in (finished[0], finished[-1])

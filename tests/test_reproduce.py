@@ -411,3 +411,18 @@ def test_a_saved_generator_fit_gives_what_fitting_again_gives(finished, tmp_path
     for a, b in zip(loaded.policy.parameters(), fresh.policy.parameters()):
         assert th.equal(a, b)
     assert th.equal(next(loaded.generator.parameters()), next(fresh.generator.parameters()))
+
+
+def test_a_few_pairs_need_the_t_interval_to_agree():
+    """Six pairs whose bootstrap interval clears 0 while the paired t-test's does not (the percentile bootstrap is too
+    narrow with few pairs): not resolved. The t interval is the textbook one (t_5 = 2.571)."""
+    from sb3_bcql.reproduce.sections import paired_difference_interval, paired_t_interval, t_quantile
+
+    differences = np.array([4.5, 0.2, 3.9, -0.8, 1.8, 3.0])
+    assert paired_difference_interval(differences)[1] > 0
+    mean, low, high = paired_t_interval(differences)
+    half = 2.571 * differences.std(ddof=1) / np.sqrt(6)
+    assert (low, high) == pytest.approx((mean - half, mean + half)) and low < 0
+    assert paired_verdict(differences).startswith("not resolved")
+    assert paired_verdict(differences + 3.0) == "holds"
+    assert t_quantile(40) == pytest.approx(2.0211, abs=1e-3) and t_quantile(200) == pytest.approx(1.9719, abs=1e-3)

@@ -186,7 +186,7 @@ SCALES = {
         epsilons=(0.0, 0.1, 0.2, 0.3), attack_steps=5, obs_noise=(0.0, 0.1, 0.3, 1.0),
         init_noise=(0.0, 0.05, 0.1, 0.2), pushes=(0.0, 0.5, 1.0, 2.0), data_steps=10_000, sac_steps=10_000,
         net_arch=(64, 64), batch_size=256, namespace="reproduce-cpu", estimator="sampled",
-        compared_estimators=("matched",), coverage_cut={"InvertedPendulum-v5-medium": (0, 0, "below")},
+        compared_estimators=("matched",), coverage_cut={"InvertedPendulum-v5-medium": (1, 1, "below")},
         task_settings={"Hopper-v5-medium": HOPPER_CPU},
     ),
     # the paper's protocol: 12 D4RL-style tasks, 1M steps, 4 seeds (GPU-sized: 48+ GPU-hours)

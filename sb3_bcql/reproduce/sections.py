@@ -7,7 +7,8 @@ NeurIPS 2021) recommend and their ``rliable`` library computes (computed here wi
 ``arch``, which fails with pandas 3). The aggregates describe; the verdicts are paired. A model of BCQL and the CQL
 of the same task and seed share their data, seed and reference, so each claim is judged on the paired differences,
 one per (task, seed) pair: it "holds" when the 95% bootstrap interval of their mean (the pairs resampled) lies above
-0, "does not hold" when it lies below, and is "not resolved at this scale" when it holds 0. Robustness is each
+0, "does not hold" when it lies below, and is "not resolved at this scale" when it holds 0; the paired t-test's
+interval must agree (with few pairs the percentile bootstrap's interval is too narrow). Robustness is each
 model's *drop* from its own unperturbed score, averaged over a sweep's perturbations within a pair before the pairs
 are resampled: a model that scores lower everywhere but falls as far is not less robust, and the cells of a sweep
 (one pair of models under many perturbations) are not independent samples.
@@ -119,11 +120,44 @@ def paired_difference_interval(
     return float(diffs.mean()), float(low), float(high)
 
 
+#: the 97.5% quantiles of Student's t for 1 to 30 degrees of freedom
+T_QUANTILES = (
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+    2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
+)  # fmt: skip
+
+
+def t_quantile(df: int) -> float:
+    """Student's t 97.5% quantile for ``df`` degrees of freedom: the table up to 30, the Cornish-Fisher expansion
+    beyond (within 1e-3 there)."""
+    if df <= len(T_QUANTILES):
+        return T_QUANTILES[df - 1]
+    z = 1.959964
+    return z + (z**3 + z) / (4 * df) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * df**2)
+
+
+def paired_t_interval(differences: Any) -> tuple[float, float, float]:
+    """The mean of paired ``differences`` and its 95% Student-t interval, ``(mean, low, high)``: the paired t-test's.
+    With few pairs the percentile bootstrap's interval is too narrow (it covers less than 95%: the sample's own
+    spread stands in for the population's); the t interval is not."""
+    diffs = np.asarray(differences, dtype=np.float64)
+    mean = float(diffs.mean())
+    if len(diffs) < 2:
+        return mean, -np.inf, np.inf
+    half = t_quantile(len(diffs) - 1) * float(np.std(diffs, ddof=1)) / np.sqrt(len(diffs))
+    return mean, mean - half, mean + half
+
+
 def paired_verdict(differences: Any) -> str:
-    """``holds`` / ``does not hold`` / ``not resolved at this scale``: where the 95% bootstrap interval of the mean of
-    the paired ``differences`` lies against 0."""
+    """``holds`` / ``does not hold`` / ``not resolved at this scale``: where the 95% intervals of the mean of the
+    paired ``differences`` lie against 0, the bootstrap's over the pairs and the paired t-test's; both must agree."""
     _, low, high = paired_difference_interval(differences)
-    return "holds" if low > 0 else "does not hold" if high < 0 else "not resolved at this scale (0 is in the interval)"
+    _, t_low, t_high = paired_t_interval(differences)
+    if low > 0 and t_low > 0:
+        return "holds"
+    if high < 0 and t_high < 0:
+        return "does not hold"
+    return "not resolved at this scale (0 is in an interval)"
 
 
 def detectable_effect(differences: Any) -> float:
@@ -141,10 +175,11 @@ def _difference_claim(claim: str, differences: Any, name: str = "BCQL", what: st
     if not len(differences):
         return f"- {claim}: not judged (jobs missing)."
     mean, low, high = paired_difference_interval(differences)
+    _, t_low, t_high = paired_t_interval(differences)
     return (
         f"- {claim}: {paired_verdict(differences)} ({name} - {what}: {mean:+.1f} [{low:+.1f}, {high:+.1f}] over "
-        f"{len(differences)} (task, seed) pairs; at their spread 80% power needs an effect of "
-        f"{detectable_effect(differences):.1f})."
+        f"{len(differences)} (task, seed) pairs, t interval [{t_low:+.1f}, {t_high:+.1f}]; at their spread 80% "
+        f"power needs an effect of {detectable_effect(differences):.1f})."
     )
 
 
@@ -781,13 +816,15 @@ def coverage_section(scale: Scale, records: list[dict], folder: pathlib.Path, pl
         shifted = [b["shifted"] - c["shifted"] for b, c in pairs]
         nominal = [b["nominal"] - c["nominal"] for b, c in pairs]
         (s_mean, s_low, s_high), (n_mean, n_low, n_high) = map(paired_difference_interval, (shifted, nominal))
+        under_shift, nominally = paired_verdict(shifted), paired_verdict(nominal)
         result = (
-            "holds" if s_low > 0 and n_low <= 0 <= n_high
-            else "does not hold" if s_high < 0
+            "holds" if under_shift == "holds" and nominally.startswith("not resolved")
+            else "does not hold" if under_shift == "does not hold"
             else "not resolved at this scale"
         )  # fmt: skip
         claims.append(
             f"- {claim}: {result} ({label} - CQL over {len(pairs)} pairs: shifted {s_mean:+.1f} [{s_low:+.1f}, "
-            f"{s_high:+.1f}], nominal {n_mean:+.1f} [{n_low:+.1f}, {n_high:+.1f}])."
+            f"{s_high:+.1f}], t interval [{paired_t_interval(shifted)[1]:+.1f}, {paired_t_interval(shifted)[2]:+.1f}]; "
+            f"nominal {n_mean:+.1f} [{n_low:+.1f}, {n_high:+.1f}])."
         )
     return [*lines, ""], claims
