@@ -426,3 +426,30 @@ def test_a_few_pairs_need_the_t_interval_to_agree():
     assert paired_verdict(differences).startswith("not resolved")
     assert paired_verdict(differences + 3.0) == "holds"
     assert t_quantile(40) == pytest.approx(2.0211, abs=1e-3) and t_quantile(200) == pytest.approx(1.9719, abs=1e-3)
+
+
+def test_the_coverage_claim_needs_an_edge_the_hole_explains(tmp_path):
+    """A BCQL 2 points above CQL from every start has no edge from the hole (not resolved); one above CQL only from
+    the shifted starts has (holds)."""
+    from sb3_bcql.reproduce.sections import coverage_section
+
+    scale = dataclasses.replace(TINY, compared_estimators=())
+    env_id, level = scale.tasks[0]
+
+    def record(variant, seed, nominal, shifted):
+        starts = {"0": {"value": 0.1, "score": shifted}}
+        return {"variant": variant, "env_id": env_id, "level": level, "seed": seed, "threshold": 0.05,
+                "nominal": nominal, "shifted": shifted, "starts": starts}  # fmt: skip
+
+    def claim(extra_nominal, extra_shifted):
+        records = []
+        for seed in range(6):
+            base = 10.0 + seed
+            records.append(record("cql", seed, base, base - 3.0))
+            noise = 0.1 * (seed % 3)
+            records.append(record("bcql", seed, base + extra_nominal + noise, base - 3.0 + extra_shifted + noise))
+        return coverage_section(scale, records, tmp_path)[1][0]
+
+    assert ": not resolved" in claim(2.0, 2.0)  # the same edge from every start
+    assert ": holds" in claim(0.0, 2.0)
+    assert ": does not hold" in claim(0.0, -2.0)

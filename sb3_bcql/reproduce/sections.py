@@ -248,11 +248,13 @@ def main_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: 
         if "bcql" in present:
             differences = (present["bcql"] - present["cql"]).ravel()
             mean, low, high = paired_difference_interval(differences)
+            _, t_low, t_high = paired_t_interval(differences)
             needed = pairs_to_resolve(differences)
             lines += [
                 "",
                 "Statistical power: the paired differences BCQL - CQL (per task and seed) are "
-                f"{mean:+.1f} [{low:+.1f}, {high:+.1f}] with a standard deviation of "
+                f"{mean:+.1f} [{low:+.1f}, {high:+.1f}] (t interval [{t_low:+.1f}, {t_high:+.1f}]) with a standard "
+                "deviation of "
                 f"{np.std(differences, ddof=1):.1f}. At that spread a "
                 f"two-sided 5% test with 80% power needs about {needed:.0f} pairs to resolve the paper's "
                 f"{PAPER_FIXED_LAMBDA_GAIN:g}-point gain at a fixed lambda: {needed / len(tasks):.0f} seeds on each of "
@@ -739,9 +741,10 @@ def ood_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: s
     lines = [
         "## Entropy as a flag of states off the data",
         "",
-        "The AUROC of each policy's entropy for telling data states (positives: the other set) from "
-        f"`{scale.ood_level}`-level states of the env (`other policy`) and from the data states noised by "
-        f"{scale.ood_noise:g} dataset std (`noised`); 0.5 is chance, 1 a perfect flag. The data states are those the "
+        "The AUROC of each policy's entropy as a score for telling states off the data (the positives, a higher "
+        f"entropy expected there) from data states: `{scale.ood_level}`-level states of the env (`other policy`) and "
+        f"the data states noised by {scale.ood_noise:g} dataset std (`noised`); 0.5 is chance, 1 a perfect flag, "
+        "below 0.5 a policy more certain off the data than on it. The data states are those the "
         "models trained on (there is no held-out part of the data). Mean ± std over seeds.",
         "",
     ]
@@ -774,8 +777,9 @@ def ood_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: s
 
 def coverage_section(scale: Scale, records: list[dict], folder: pathlib.Path, plot: str | None = None) -> Section:
     """A hole in the data: per task, each model's score from the env's own starts and from starts at each depth
-    inside the hole; the claim per BCQL: its paired difference from CQL, the mean over the depths, above 0 under the
-    shift while about 0 from the env's own starts."""
+    inside the hole; the claim per BCQL: its paired difference from CQL (the mean over the depths) above 0 under the
+    shift, and above its difference from the env's own starts (an edge that is there from every start is not the
+    hole's)."""
     lines = [
         "## A hole in the data: starts where the data never went",
         "",
@@ -813,18 +817,22 @@ def coverage_section(scale: Scale, records: list[dict], folder: pathlib.Path, pl
         if not pairs:
             claims.append(f"- {claim}: not judged (jobs missing).")
             continue
-        shifted = [b["shifted"] - c["shifted"] for b, c in pairs]
-        nominal = [b["nominal"] - c["nominal"] for b, c in pairs]
-        (s_mean, s_low, s_high), (n_mean, n_low, n_high) = map(paired_difference_interval, (shifted, nominal))
-        under_shift, nominally = paired_verdict(shifted), paired_verdict(nominal)
+        shifted = np.array([b["shifted"] - c["shifted"] for b, c in pairs])
+        nominal = np.array([b["nominal"] - c["nominal"] for b, c in pairs])
+        # the gain the hole explains: BCQL's edge from the shifted starts beyond its edge from the env's own
         result = (
-            "holds" if under_shift == "holds" and nominally.startswith("not resolved")
-            else "does not hold" if under_shift == "does not hold"
+            "holds" if paired_verdict(shifted) == "holds" and paired_verdict(shifted - nominal) == "holds"
+            else "does not hold" if paired_verdict(shifted) == "does not hold"
             else "not resolved at this scale"
         )  # fmt: skip
+
+        def interval(differences: np.ndarray) -> str:
+            mean, low, high = paired_difference_interval(differences)
+            _, t_low, t_high = paired_t_interval(differences)
+            return f"{mean:+.1f} [{low:+.1f}, {high:+.1f}], t [{t_low:+.1f}, {t_high:+.1f}]"
+
         claims.append(
-            f"- {claim}: {result} ({label} - CQL over {len(pairs)} pairs: shifted {s_mean:+.1f} [{s_low:+.1f}, "
-            f"{s_high:+.1f}], t interval [{paired_t_interval(shifted)[1]:+.1f}, {paired_t_interval(shifted)[2]:+.1f}]; "
-            f"nominal {n_mean:+.1f} [{n_low:+.1f}, {n_high:+.1f}])."
+            f"- {claim}: {result} ({label} - CQL over {len(pairs)} pairs: shifted {interval(shifted)}; nominal "
+            f"{interval(nominal)}; shifted - nominal {interval(shifted - nominal)}: the edge the hole explains)."
         )
     return [*lines, ""], claims
