@@ -416,7 +416,7 @@ def test_the_generators_entropy_term_reaches_the_reference_mean():
                                            entropy_estimator=estimator, seed=0)  # fmt: skip
         generator.fit(states, reference, n_steps=200, batch_size=128)
         moved[estimator] = float((generator.sample(states)[:, 0] - states[:, 0]).mean())
-    # measured (seed 0): quadrature -0.77, squashed +0.002 (the discriminator's pull alone)
+    # measured (generator seeds 0-2): quadrature -1.99 to -2.00, squashed -0.01 to +0.06 (the discriminator's pull)
     assert moved["quadrature"] < -0.3 and abs(moved["squashed"]) < 0.1
 
 
@@ -436,7 +436,9 @@ def test_auto_beta_picks_the_smallest_value_that_makes_the_reference_uncertain()
         generator.fit(states, reference, n_steps=300, batch_size=128)
         return generator
 
-    generator = auto(0.2)  # measured gains over the data (seeds 0-2): beta_G 0 -0.04 to 0.00 nats, 2 +0.37 to +0.46
+    # measured gains over the data at this seed: beta_G 0 -0.008 nats, 2 +0.425 (the fit varies with the seed: at
+    # generator seed 2, beta_G 2 gains -0.34 and 20 is chosen; the seed is fixed)
+    generator = auto(0.2)
     assert generator.auto_grid == (0.0, 2.0, 20.0)  # tried smallest first
     assert [row["entropy_weight"] for row in generator.auto_history] == [0.0, 2.0]
     assert [row["met"] for row in generator.auto_history] == [0.0, 1.0]

@@ -365,27 +365,29 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
         The diagnostics of every ``log_interval`` steps stay in :attr:`fit_history` (a list of dicts, not saved with
         the model), so that how many steps a fit needs can be read off its course.
         """
+
+        def fit_with(entropy_weight: float) -> dict[str, Any]:
+            return self._fit_with(entropy_weight, observations, reference, n_steps, batch_size, logger, progress,
+                                  log_interval)  # fmt: skip
+
         if self.entropy_weight != "auto":
             self.auto_history = []
-            stats = self._fit_with(float(self.entropy_weight), observations, reference, n_steps, batch_size, logger,
-                                   progress, log_interval)  # fmt: skip
+            stats = fit_with(float(self.entropy_weight))
             self.chosen_entropy_weight = float(self.entropy_weight)
-            self.fitted.fill_(True)
-            return stats
-        return self._fit_auto(observations, reference, n_steps, batch_size, logger, progress, log_interval)
+        else:
+            stats = self._fit_auto(observations, reference, fit_with, logger)
+        self.fitted.fill_(True)
+        return stats
 
     def _fit_auto(
         self,
         observations: th.Tensor,
         reference: ReferenceFn,
-        n_steps: int,
-        batch_size: int,
+        fit_with: Callable[[float], dict[str, Any]],
         logger: Logger | None,
-        progress: bool,
-        log_interval: int,
     ) -> dict[str, Any]:
-        """``entropy_weight="auto"``: a fit per value of :attr:`auto_grid`, smallest first, each from the same
-        weights, until one meets the low-confidence requirement (see the class docstring)."""
+        """``entropy_weight="auto"``: a fit (``fit_with(beta_G)``) per value of :attr:`auto_grid`, smallest first,
+        each from the same weights, until one meets the low-confidence requirement (see the class docstring)."""
         rng = self.rng(observations.device)
         probe = observations[th.randint(observations.shape[0], (self.auto_probe_states,), generator=rng,
                                         device=observations.device)]  # fmt: skip
@@ -402,7 +404,7 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
             if index:  # every candidate starts from the same weights
                 for part, state in zip(trained, copy.deepcopy(initial)):
                     part.load_state_dict(state)
-            stats = self._fit_with(beta, observations, reference, n_steps, batch_size, logger, progress, log_interval)
+            stats = fit_with(beta)
             with th.no_grad():
                 generated_entropy = float(squashed_entropy(*reference(self._generate(probe))).mean())
             met = generated_entropy >= required
@@ -425,7 +427,6 @@ class BoundaryStateGenerator(BaseBoundaryGenerator):
                 stacklevel=2,
             )
         self.chosen_entropy_weight = float(self.auto_history[-1]["entropy_weight"])
-        self.fitted.fill_(True)
         return {**stats, "generator/entropy_weight": self.chosen_entropy_weight}
 
     def _fit_with(

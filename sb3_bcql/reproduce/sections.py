@@ -167,6 +167,16 @@ def detectable_effect(differences: Any) -> float:
     return (1.959964 + 0.841621) * float(np.std(diffs, ddof=1)) / np.sqrt(len(diffs)) if len(diffs) > 1 else np.inf
 
 
+def _paired_intervals(differences: Any) -> str:
+    """The mean of paired ``differences`` with its bootstrap and t intervals, as the claims write it."""
+    mean, low, high = paired_difference_interval(differences)
+    _, t_low, t_high = paired_t_interval(differences)
+    return (
+        f"{mean:+.1f} [{low:+.1f}, {high:+.1f}] over {len(differences)} (task, seed) pairs, t interval "
+        f"[{t_low:+.1f}, {t_high:+.1f}]"
+    )
+
+
 def _difference_claim(claim: str, differences: Any, name: str = "BCQL", what: str = "CQL", note: str = "") -> str:
     """``claim`` (and ``note`` in brackets after it) judged by the 95% bootstrap interval of the mean of the paired
     ``differences`` (``name`` - ``what``, one per task and seed), with the number of pairs and the smallest effect
@@ -174,12 +184,9 @@ def _difference_claim(claim: str, differences: Any, name: str = "BCQL", what: st
     claim = f"**{claim}**" + (f" ({note})" if note else "")
     if not len(differences):
         return f"- {claim}: not judged (jobs missing)."
-    mean, low, high = paired_difference_interval(differences)
-    _, t_low, t_high = paired_t_interval(differences)
     return (
-        f"- {claim}: {paired_verdict(differences)} ({name} - {what}: {mean:+.1f} [{low:+.1f}, {high:+.1f}] over "
-        f"{len(differences)} (task, seed) pairs, t interval [{t_low:+.1f}, {t_high:+.1f}]; at their spread 80% "
-        f"power needs an effect of {detectable_effect(differences):.1f})."
+        f"- {claim}: {paired_verdict(differences)} ({name} - {what}: {_paired_intervals(differences)}; at their "
+        f"spread 80% power needs an effect of {detectable_effect(differences):.1f})."
     )
 
 
@@ -825,14 +832,9 @@ def coverage_section(scale: Scale, records: list[dict], folder: pathlib.Path, pl
             else "does not hold" if paired_verdict(shifted) == "does not hold"
             else "not resolved at this scale"
         )  # fmt: skip
-
-        def interval(differences: np.ndarray) -> str:
-            mean, low, high = paired_difference_interval(differences)
-            _, t_low, t_high = paired_t_interval(differences)
-            return f"{mean:+.1f} [{low:+.1f}, {high:+.1f}], t [{t_low:+.1f}, {t_high:+.1f}]"
-
         claims.append(
-            f"- {claim}: {result} ({label} - CQL over {len(pairs)} pairs: shifted {interval(shifted)}; nominal "
-            f"{interval(nominal)}; shifted - nominal {interval(shifted - nominal)}: the edge the hole explains)."
+            f"- {claim}: {result} ({label} - CQL: shifted {_paired_intervals(shifted)}; nominal "
+            f"{_paired_intervals(nominal)}; shifted - nominal {_paired_intervals(shifted - nominal)}: the edge the "
+            "hole explains)."
         )
     return [*lines, ""], claims
