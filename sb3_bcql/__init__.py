@@ -1,7 +1,9 @@
-"""Offline RL (CQL and BCQL) as Stable-Baselines3 algorithms, fed from Minari datasets."""
+"""Offline RL as Stable-Baselines3 algorithms (those of :mod:`sb3_bcql.registry`), fed from Minari datasets."""
+
+from typing import Any
 
 from sb3_bcql.bcql import BCQL, BoundaryStateGenerator, GaussianNoiseGenerator
-from sb3_bcql.common.data import DatasetError, resolve_dataset
+from sb3_bcql.common.data import DatasetError, resolve_dataset, returns_reward_scale
 from sb3_bcql.common.finite_checks import NonFiniteLossError
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.cql import CQL
@@ -15,14 +17,24 @@ from sb3_bcql.evaluation import (
     plot_robustness,
 )
 from sb3_bcql.evaluation.ope import FQE, OPECallback, select_policy
+from sb3_bcql.registry import ALGORITHMS
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> Any:
+    """Every registered algorithm by its name (``from sb3_bcql import IQL``), imported when first asked for."""
+    for entry in ALGORITHMS:
+        if entry.name == name:
+            return entry.load()
+    raise AttributeError(f"module 'sb3_bcql' has no attribute {name!r}")
+
+
 __all__ = [
     "BCQL",
+    "CQL",
     "BoundaryStateGenerator",
     "GaussianNoiseGenerator",
-    "CQL",
     "DatasetError",
     "FQE",
     "NonFiniteLossError",
@@ -36,5 +48,7 @@ __all__ = [
     "plot_attack_sweep",
     "plot_robustness",
     "resolve_dataset",
+    "returns_reward_scale",
     "select_policy",
 ]
+__all__ += [entry.name for entry in ALGORITHMS if entry.name not in __all__]

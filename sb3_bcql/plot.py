@@ -10,13 +10,14 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sb3_bcql.zoo import ZOO_NAMES
 from sb3_bcql.zoo.plots import collect_curves, plot_curves
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m sb3_bcql.plot", description=__doc__.splitlines()[0])
     parser.add_argument("-f", "--folder", default="logs", help="rl-zoo log folder (the -f of train)")
-    parser.add_argument("-a", "--algos", nargs="+", default=["cql", "bcql"])
+    parser.add_argument("-a", "--algos", nargs="+", default=list(ZOO_NAMES))
     parser.add_argument("-e", "--env", required=True, help="env id, e.g. Hopper-v5")
     parser.add_argument("-k", "--key", default="normalized_results", help="array of evaluations.npz to plot")
     parser.add_argument("-o", "--output", default=None, help="image file (default: <env>_curves.png)")

@@ -37,6 +37,12 @@ def pendulum_random(minari_root):
     return build_datasets("Pendulum-v1", ["random"], n_steps=2000, ref_scores=PENDULUM_REF, progress=False)["random"]
 
 
+@pytest.fixture(scope="session")
+def inverted_pendulum_random(minari_root):
+    """5000 random-policy steps on InvertedPendulum-v5 (short terminated episodes): the learning tests' task."""
+    return build_datasets("InvertedPendulum-v5", ["random"], n_steps=5000, namespace="learn", progress=False)["random"]
+
+
 def make_episode(index, obs, actions, terminated, truncated):
     n = len(actions)
     term = np.zeros(n, dtype=bool)

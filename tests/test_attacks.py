@@ -134,7 +134,7 @@ def test_bad_attacks_are_refused(trained, std):
         AdversarialObservation(env, trained, -0.1)
     with pytest.raises(ValueError, match="`std`"):
         AdversarialObservation(env, trained, 0.1, std=np.ones(5))
-    with pytest.raises(TypeError, match="SAC-style actor"):
+    with pytest.raises(TypeError, match="policy has an actor"):
         AdversarialObservation(env, object(), 0.1, "min_q")
     with pytest.raises(ValueError, match="`solver`"):
         attack_sweep(("min_q",), (0.1,), solver="adam")["min_q 0.1"](env, trained)

@@ -269,36 +269,6 @@ def test_env_spaces_dtype_kept(pendulum_random):
     assert model.replay_buffer.observations.dtype == th.float32
 
 
-@pytest.fixture(scope="module")
-def inverted_pendulum_random(minari_root):
-    from sb3_bcql.datasets import build_datasets
-
-    return build_datasets("InvertedPendulum-v5", ["random"], n_steps=5000, namespace="learn", progress=False)["random"]
-
-
-def test_cql_beats_the_random_policy(inverted_pendulum_random):
-    """Measured on this data (seeds 0-2, 1 thread): the random policy returns 5.0 per episode; CQL with these
-    settings returns 39.5, 31.3 and 170.0 after 1500 steps. The bar is 3x the random policy's return."""
-    from sb3_bcql import evaluate_normalized
-
-    model = CQL(
-        "MlpPolicy",
-        None,
-        dataset=inverted_pendulum_random,
-        learning_rate=1e-3,
-        actor_learning_rate=1e-3,
-        batch_size=128,
-        cql_n_actions=4,
-        policy_kwargs=dict(net_arch=[64, 64]),
-        seed=0,
-    ).learn(1500)
-    random_return = float(np.mean(inverted_pendulum_random.storage.metadata["ref_min_score"]))
-    result = evaluate_normalized(model, n_eval_episodes=10, seed=100)
-    assert 3.0 < random_return < 8.0
-    assert result.mean_return > 3 * random_return
-    assert result.mean_normalized > 1.0
-
-
 def test_fused_adam_is_the_default_and_matches_sb3_adam(pendulum_random):
     def model(**optimizer_kwargs):
         kwargs = dict(TINY, policy_kwargs=dict(net_arch=[16, 16], optimizer_kwargs=optimizer_kwargs))

@@ -165,7 +165,6 @@ def test_fqe_refuses_bad_input_before_any_work(lq_random, pendulum_random, handm
         select_policy([tmp_path / "missing.zip"], lq_random)
     with pytest.raises(DatasetError, match="at least one episode to fit on"):
         FQE(PPO("MlpPolicy", "Pendulum-v1", device="cpu"), handmade, held_out_fraction=0.9)  # 3 episodes
-    with pytest.raises(TypeError, match="no online phase"):
-        FQE(linear_policy(-0.6), lq_random).finetune(lq_env(), 10)
+    assert not hasattr(FQE, "finetune")  # FQE evaluates a fixed policy: it has no online phase
     with pytest.raises(DatasetError, match="give `dataset=`"):
         PPO("MlpPolicy", lq_env(), n_steps=64, batch_size=64).learn(64, callback=OPECallback(eval_freq=1))

@@ -64,27 +64,34 @@ def test_no_import_cycle():
 def test_lower_layers_import_nothing_above_them():
     # accel (how networks run) and common (the data layer, the offline base) know nothing of the algorithms,
     # nor common of accel;
-    # evaluation (scores, perturbations, attacks) stands on common only
+    # evaluation (scores, perturbations, attacks) stands on common and the registry, which names the algorithms'
+    # modules and imports them only when asked (its one import of the base is for the type checker)
     allowed = {
         "sb3_bcql.accel": ("sb3_bcql.accel",),
         "sb3_bcql.common": ("sb3_bcql.common",),
-        "sb3_bcql.evaluation": ("sb3_bcql.evaluation", "sb3_bcql.common"),
+        "sb3_bcql.evaluation": ("sb3_bcql.evaluation", "sb3_bcql.common", "sb3_bcql.registry"),
     }
+    assert GRAPH["sb3_bcql.registry"] == {"sb3_bcql.common.offline"}
     for layer, below in allowed.items():
         for name in (n for n in GRAPH if n.startswith(layer)):
             above = [m for m in GRAPH[name] if not m.startswith(below)]
             assert above == [], f"{name} imports {above}"
 
 
-def test_setup_cfg_lists_every_subpackage():
+def test_setup_cfg_installs_every_subpackage_and_the_hyperparameter_files():
+    import setuptools
+
     config = configparser.ConfigParser()
     config.read(PACKAGE.parent / "setup.cfg")
-    listed = set(config["options"]["packages"].split())
-    subpackages = {module_name(path) for path in PACKAGE.rglob("__init__.py")}
-    assert listed == subpackages | {"sb3_bcql.zoo_hyperparams"}
-    # the hyperparameter files are installed with the package, from the top-level folder
-    assert config["options"]["package_dir"].split() == ["sb3_bcql.zoo_hyperparams", "=", "zoo_hyperparams"]
-    assert sorted(p.name for p in (PACKAGE.parent / "zoo_hyperparams").glob("*.yml")) == ["bcql.yml", "cql.yml"]
+    assert config["options"]["packages"].strip() == "find:"
+    found = set(
+        setuptools.find_packages(str(PACKAGE.parent), include=config["options.packages.find"]["include"].split())
+    )
+    assert found == {module_name(path) for path in PACKAGE.rglob("__init__.py")}
+    # the hyperparameter files are package data; the top-level folder is a link to them
+    assert config["options.package_data"]["sb3_bcql"].strip() == "zoo_hyperparams/*.yml"
+    top = PACKAGE.parent / "zoo_hyperparams"
+    assert top.is_symlink() and top.resolve() == (PACKAGE / "zoo_hyperparams").resolve()
 
 
 #: SB3's methods that OfflineAlgorithm copies and adapts (``_setup_learn`` without the env reset,

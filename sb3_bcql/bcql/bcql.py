@@ -39,6 +39,7 @@ from sb3_bcql.common.rng import preserved_rng
 from sb3_bcql.common.validation import check_choice, check_integer, check_number
 from sb3_bcql.cql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
+from sb3_bcql.registry import algorithm_classes
 
 SelfBCQL = TypeVar("SelfBCQL", bound="BCQL")
 
@@ -257,7 +258,8 @@ class BCQL(CQL):
                 self.dataset, self.reference_steps, settings, self.logger, progress
             )
         else:
-            policy, self.reference_ent_coef = given_policy(spec, self.device, (CQL, BCQL, SAC))
+            classes: list[type[BaseAlgorithm]] = [*algorithm_classes(actors=("squashed_gaussian",)), SAC]
+            policy, self.reference_ent_coef = given_policy(spec, self.device, classes)
         check_reference_spaces(policy, self.observation_space, self.action_space)
         return policy
 

@@ -51,13 +51,25 @@ def cql_settings(model: CQL) -> dict[str, Any]:
     return {name: copy.deepcopy(getattr(model, name)) for name in cql_setting_names()}
 
 
+def has_squashed_gaussian_actor(policy: BasePolicy) -> bool:
+    """Whether ``policy``'s actor is SAC's tanh-squashed Gaussian (CQL's, BCQL's, SAC's): the distribution whose
+    entropy BCQL's boundary states are chosen by."""
+    actor = getattr(policy, "actor", None)
+    return isinstance(getattr(actor, "action_dist", None), SquashedDiagGaussianDistribution)
+
+
+def _refuse_actor(model: BaseAlgorithm) -> None:
+    if not has_squashed_gaussian_actor(model.policy):
+        raise ValueError(
+            "The reference policy must have a SAC-style actor, a tanh-squashed Gaussian (CQL, BCQL, SAC, without "
+            f"gSDE), whose entropy the generator climbs; a {type(model).__name__}'s is not."
+        )
+
+
 def check_reference_spec(spec: Any) -> None:
     """Refuse a reference policy spec that cannot work, before any training."""
     if isinstance(spec, BaseAlgorithm):
-        if not hasattr(spec.policy, "actor"):
-            raise ValueError(
-                f"The reference policy must have a SAC-style actor (CQL, BCQL, SAC), got a {type(spec).__name__}."
-            )
+        _refuse_actor(spec)
         return
     if isinstance(spec, (str, os.PathLike)):
         if str(spec) in REFERENCE_KINDS:
@@ -89,8 +101,10 @@ def given_policy(
     """The policy of a given model, or of a model saved by one of ``classes`` (a copy, on ``device``), and the
     model's entropy coefficient (:func:`final_ent_coef`)."""
     if isinstance(spec, BaseAlgorithm):
+        _refuse_actor(spec)
         return copy.deepcopy(spec.policy).to(device), final_ent_coef(spec)
     model = load_model(spec, classes)
+    _refuse_actor(model)
     return model.policy.to(device), final_ent_coef(model)
 
 

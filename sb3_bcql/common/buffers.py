@@ -26,6 +26,10 @@ class OfflineSamples(NamedTuple):
     rewards: th.Tensor
     discounts: th.Tensor | None = None
     returns_to_go: th.Tensor | None = None
+    #: the data's action at the next step, where the buffer keeps them (ReBRAC's critic penalty); zeros at the
+    #: last step of an episode, where ``has_next_action`` is 0
+    next_actions: th.Tensor | None = None
+    has_next_action: th.Tensor | None = None
 
 
 def concatenate_samples(parts: list[OfflineSamples]) -> OfflineSamples:
@@ -40,7 +44,15 @@ def concatenate_samples(parts: list[OfflineSamples]) -> OfflineSamples:
         dones=th.cat([part.dones for part in parts]),
         rewards=th.cat([part.rewards for part in parts]),
         returns_to_go=None if any(r is None for r in returns) else th.cat([r for r in returns if r is not None]),
+        next_actions=_cat_or_none([part.next_actions for part in parts]),
+        has_next_action=_cat_or_none([part.has_next_action for part in parts]),
     )
+
+
+def _cat_or_none(tensors: list[th.Tensor | None]) -> th.Tensor | None:
+    """The rows of ``tensors`` in one, or ``None`` where a part lacks them."""
+    present = [t for t in tensors if t is not None]
+    return th.cat(present) if len(present) == len(tensors) else None
 
 
 def discounted_returns_to_go(rewards: np.ndarray, episode_ends: np.ndarray, gamma: float) -> np.ndarray:
@@ -93,6 +105,8 @@ class OfflineReplayBuffer(BaseBuffer):
     :param seed: seed of the sampling generator
     :param returns_to_go_gamma: also keep each step's discounted return-to-go (of the stored rewards, with
         this discount; Cal-QL's lower bound), returned with the samples
+    :param next_actions: also return each step's next action in the data (``next_actions``, with
+        ``has_next_action`` 0 at the last step of an episode)
     """
 
     def __init__(
@@ -107,6 +121,7 @@ class OfflineReplayBuffer(BaseBuffer):
         reward_bias: float = 0.0,
         seed: int | None = None,
         returns_to_go_gamma: float | None = None,
+        next_actions: bool = False,
     ):
         super().__init__(
             transitions.n_steps,
@@ -135,12 +150,19 @@ class OfflineReplayBuffer(BaseBuffer):
         self.rewards = to_device(rewards).unsqueeze(1)
         self.dones = to_device(transitions.terminations).unsqueeze(1)
         self.truncations = to_device(transitions.truncations).unsqueeze(1)
+        ends = np.zeros(transitions.n_steps, dtype=bool)
+        ends[transitions.episode_starts[1:] - 1] = True
+        ends[-1] = True
         self.returns_to_go: th.Tensor | None = None
         if returns_to_go_gamma is not None:
-            ends = np.zeros(transitions.n_steps, dtype=bool)
-            ends[transitions.episode_starts[1:] - 1] = True
-            ends[-1] = True
             self.returns_to_go = to_device(discounted_returns_to_go(rewards, ends, returns_to_go_gamma))
+        #: per step, the row of the next step's action (its own at an episode's end) and whether there is one
+        self.next_step: th.Tensor | None = None
+        self.has_next_action: th.Tensor | None = None
+        if next_actions:
+            steps = np.arange(transitions.n_steps)
+            self.next_step = to_device(np.where(ends, steps, steps + 1))
+            self.has_next_action = to_device((~ends).astype(np.float32)).unsqueeze(1)
         self.pos = transitions.n_steps
         self.full = True
         self.generator = th.Generator(device=self.device)
@@ -177,6 +199,8 @@ class OfflineReplayBuffer(BaseBuffer):
             dones=self.dones[batch_inds],
             rewards=self.rewards[batch_inds],
             returns_to_go=None if self.returns_to_go is None else self.returns_to_go[batch_inds],
+            next_actions=None if self.next_step is None else self.actions[self.next_step[batch_inds]],
+            has_next_action=None if self.has_next_action is None else self.has_next_action[batch_inds],
         )
 
     def all_observations(self) -> th.Tensor:

@@ -511,3 +511,21 @@ def select_episodes(transitions: TransitionArrays, episodes: np.ndarray) -> Tran
         truncations=transitions.truncations[steps],
         episode_starts=np.cumsum(lengths) - lengths,
     )
+
+
+def returns_reward_scale(dataset: DatasetLike, multiplier: float = 1000.0, download: bool = False) -> float:
+    """``multiplier / (max - min)`` of the dataset's undiscounted episode returns: the ``reward_scale`` with which
+    CORL's IQL (and d3rlpy's ``ReturnBasedRewardScaler``) train on the locomotion datasets, so that the spread of
+    returns, and with it the advantages' scale that IQL's ``beta`` multiplies, is the same on every dataset.
+
+    :raises DatasetError: the dataset's episodes all have the same return (there is no spread to scale by)
+    """
+    resolved = resolve_dataset(dataset, download=download)
+    returns = load_transitions(resolved).episode_returns
+    spread = float(returns.max() - returns.min())
+    if not spread > 0:
+        raise DatasetError(
+            f"Every episode of {resolved.id} returns {returns.max():g}: there is no spread of returns to scale the "
+            "rewards by. Set `reward_scale` yourself."
+        )
+    return multiplier / spread

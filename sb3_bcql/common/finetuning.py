@@ -1,18 +1,18 @@
 """Online fine-tuning of an offline model: SB3's own off-policy loop, fed into a buffer of its own.
 
-:class:`FinetuningMixin` gives :class:`~sb3_bcql.common.offline.OfflineAlgorithm` its
-:meth:`~FinetuningMixin.finetune` (SB3's ``OffPolicyAlgorithm.learn`` on an env, each batch mixing the dataset's
-rows with the online ones), the public :attr:`~FinetuningMixin.phase`, and the online buffer's save and load.
+:class:`FinetuningMixin`, placed before :class:`~sb3_bcql.common.offline.OfflineAlgorithm` in the bases of the
+algorithms whose papers fine-tune (CQL and Cal-QL, BCQL, IQL), gives them :meth:`~FinetuningMixin.finetune`
+(SB3's ``OffPolicyAlgorithm.learn`` on an env, each batch mixing the dataset's rows with the online ones), a
+:attr:`~FinetuningMixin.phase` that changes, and the online buffer's save and load.
 """
 
 from __future__ import annotations
 
 import io
 import pathlib
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
@@ -30,20 +30,22 @@ from sb3_bcql.common.buffers import (
     concatenate_samples,
 )
 from sb3_bcql.common.data import DatasetError, mismatched_space
-from sb3_bcql.common.policies import ObservationNormalizer
 from sb3_bcql.common.validation import check_flag, check_integer, check_number
 
 SelfFinetuning = TypeVar("SelfFinetuning", bound="FinetuningMixin")
 
-if TYPE_CHECKING:  # the mixin's host, for the type checker: SB3's loop, whose attributes it reads
-    _Host = OffPolicyAlgorithm
+if TYPE_CHECKING:  # the mixin's host, for the type checker: the offline base on SB3's loop, whose attributes it reads
+    from sb3_bcql.common.offline import OfflineAlgorithm as _Host
 else:
     _Host = object
 
 
 class FinetuningMixin(_Host):
-    """Online fine-tuning for :class:`~sb3_bcql.common.offline.OfflineAlgorithm` (placed before
-    ``OffPolicyAlgorithm`` in its bases, whose loop, rollouts and action sampling it uses and adapts)."""
+    """Online fine-tuning for an :class:`~sb3_bcql.common.offline.OfflineAlgorithm` (placed before it in the
+    algorithm's bases; it uses and adapts SB3's ``OffPolicyAlgorithm`` loop, rollouts and action sampling)."""
+
+    #: the RNG states saved with the model, with the env steps' own stream
+    _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state", "collect_rng_state")
 
     # the mixin's own state (set by _setup_finetuning)
     _phase: str
@@ -52,24 +54,6 @@ class FinetuningMixin(_Host):
     wait_for_episode_end: bool
     _finetune_source: Any
     finetune_start_timesteps: int | None
-
-    if TYPE_CHECKING:  # what it reads of its host, OfflineAlgorithm
-        dataset_id: str | None
-        observation_space: spaces.Box
-        action_space: spaces.Box
-        replay_buffer: OfflineReplayBuffer | None  # type: ignore[assignment]  # as OfflineAlgorithm declares it
-        eval_env_id: str | None
-        reward_scale: float
-        reward_bias: float
-        collect_rng_state: th.Tensor
-        _metric_sums: dict[str, th.Tensor]
-        _metric_counts: dict[str, int]
-
-        @property
-        def obs_normalizer(self) -> ObservationNormalizer: ...
-        def _returns_to_go_gamma(self) -> float | None: ...
-        def _raise_if_skipped_updates(self) -> None: ...
-        def _restore_saved_rng(self) -> None: ...
 
     def finetune(
         self: SelfFinetuning,
@@ -219,8 +203,16 @@ class FinetuningMixin(_Host):
         """Enter ``phase``; subclasses switch the settings that differ between the phases here."""
         self._phase = phase
 
+    def _setup_model(self) -> None:
+        self._setup_finetuning()
+        super()._setup_model()
+
     def _setup_finetuning(self) -> None:
         """The fine-tuning state of a new (or loaded) model: kept where a load already set it."""
+        # the stream of the actions sampled in env steps, apart from the training's draws
+        collect = th.Generator()
+        collect.manual_seed(self.seed + 3) if self.seed is not None else collect.seed()
+        self.collect_rng_state = collect.get_state()
         self._phase = "offline"
         self.online_buffer = getattr(self, "online_buffer", None)
         self.offline_fraction = getattr(self, "offline_fraction", 0.5)
@@ -256,15 +248,18 @@ class FinetuningMixin(_Host):
         self._finetune_source = env
         return vec_env
 
-    def _setup_finetune(
+    def _setup_learn(
         self,
         total_timesteps: int,
-        callback: MaybeCallback,
-        reset_num_timesteps: bool,
-        tb_log_name: str,
-        progress_bar: bool,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
-        """SB3's online ``_setup_learn`` (env reset, counters, logger, callbacks), after a load's RNG restore."""
+        """Offline, the base's; while fine-tuning, SB3's online ``_setup_learn`` (env reset, counters, logger,
+        callbacks), after a load's RNG restore."""
+        if self.phase != "finetune":
+            return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         self._metric_sums, self._metric_counts = {}, {}
         self._restore_saved_rng()
         return OffPolicyAlgorithm._setup_learn(
@@ -300,8 +295,7 @@ class FinetuningMixin(_Host):
         """A training batch: from the dataset offline; while fine-tuning, ``offline_fraction`` of its rows from
         the dataset and the rest from the online buffer, normalised as the dataset's rows are."""
         if self.phase == "offline":
-            assert self.replay_buffer is not None
-            return self.replay_buffer.sample(batch_size)
+            return super()._sample_batch(batch_size)
         n_offline = round(self.offline_fraction * batch_size)
         online = None
         if n_offline < batch_size:

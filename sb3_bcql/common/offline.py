@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections import deque
 from collections.abc import Iterable
@@ -27,9 +28,7 @@ from stable_baselines3.common.type_aliases import (
 )
 from stable_baselines3.common.utils import configure_logger
 
-from sb3_bcql.common.buffers import (
-    OfflineReplayBuffer,
-)
+from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples
 from sb3_bcql.common.data import (
     DatasetError,
     DatasetLike,
@@ -42,7 +41,6 @@ from sb3_bcql.common.data import (
     make_dataset_env,
     resolve_dataset,
 )
-from sb3_bcql.common.finetuning import FinetuningMixin
 from sb3_bcql.common.finite_checks import FiniteChecks
 from sb3_bcql.common.policies import NormalizedObservationMixin, ObservationNormalizer
 from sb3_bcql.common.reference_scores import reference_scores_and_source
@@ -86,7 +84,7 @@ class SpacesOnlyEnv(gym.Env):
         raise RuntimeError("The dataset records no env: pass `env=` to the model to evaluate it.")
 
 
-class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
+class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
     """Base of the offline algorithms: ``learn()`` runs gradient steps on a fixed dataset.
 
     One timestep is one gradient step, so ``learn(total_timesteps)``, ``EvalCallback.eval_freq``,
@@ -134,7 +132,7 @@ class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
     #: the algorithm of a file (SB3's zips do not record it) and refuses another one's with a clear error
     _file_marker: ClassVar[str | None] = None
     #: RNG states saved with the model, so that a loaded model continues a run exactly
-    _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state", "collect_rng_state")
+    _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state")
     # narrower than SB3's declarations: the offline algorithms take Box spaces and hold the dataset's buffer
     observation_space: spaces.Box
     action_space: spaces.Box
@@ -186,7 +184,9 @@ class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
             )
         if policy_kwargs and "net_arch" in policy_kwargs:
             check_net_arch(policy_kwargs["net_arch"])
-        self.dataset, self.dataset_id, self.eval_env_id = None, None, None
+        self.dataset: MinariDataset | None = None
+        self.dataset_id: str | None = None
+        self.eval_env_id: str | None = None
         self.ref_scores: tuple[float, float] | None = None
         self.ref_scores_source: str | None = None
         if dataset is not None:
@@ -242,14 +242,15 @@ class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
         self.finite_checks = FiniteChecks(self.finite_check_freq, type(self).__name__)
         self.rng_state = th.get_rng_state()
         self.sampler_rng_state = th.zeros(0, dtype=th.uint8)
-        # the stream of the actions sampled in env steps (fine-tuning), apart from the training's draws
-        collect = th.Generator()
-        collect.manual_seed(self.seed + 3) if self.seed is not None else collect.seed()
-        self.collect_rng_state = collect.get_state()
         self._restore_rng_on_learn = False
-        self._setup_finetuning()
         if self.dataset is not None:
             self._fill_buffer(self._read_transitions(self.dataset))
+
+    @property
+    def phase(self) -> str:
+        """What a timestep counts: ``"offline"``, gradient steps on the dataset (the algorithms that fine-tune,
+        :class:`~sb3_bcql.common.finetuning.FinetuningMixin`, are in ``"finetune"`` while they take env steps)."""
+        return "offline"
 
     @property
     def obs_normalizer(self) -> ObservationNormalizer:
@@ -289,12 +290,26 @@ class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
             reward_bias=self.reward_bias,
             seed=self.seed,
             returns_to_go_gamma=self._returns_to_go_gamma(),
+            next_actions=self._needs_next_actions(),
         )
         self.replay_buffer = buffer
 
     def _returns_to_go_gamma(self) -> float | None:
         """The discount of the returns-to-go the buffer keeps for the algorithm (``None``: it needs none)."""
         return None
+
+    def _needs_next_actions(self) -> bool:
+        """Whether the algorithm's batches need the data's next actions (``OfflineSamples.next_actions``)."""
+        return False
+
+    @classmethod
+    def base_arguments(cls, arguments: dict[str, Any]) -> dict[str, Any]:
+        """The keyword arguments of this base's constructor out of a subclass constructor's ``locals()``: a subclass
+        declares the base's settings in its own signature (documented, typed, as SB3's algorithms do) and passes
+        them on with ``super().__init__(policy, env, dataset, **self.base_arguments(locals()))``."""
+        names = inspect.signature(OfflineAlgorithm.__init__).parameters
+        passed = [name for name, p in names.items() if p.kind is inspect.Parameter.KEYWORD_ONLY]
+        return {name: arguments[name] for name in passed if name in arguments}
 
     @classmethod
     def check_settings(cls, policy: str | type[BasePolicy] = "MlpPolicy", **settings: Any) -> None:
@@ -350,8 +365,6 @@ class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
         check_integer("total_timesteps", total_timesteps, low=0)
-        if self.phase == "finetune":
-            return self._setup_finetune(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if self.replay_buffer is None:
             raise DatasetError(
                 f"This {type(self).__name__} has no dataset to learn from (a loaded model keeps only the "
@@ -375,6 +388,8 @@ class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
         self._num_timesteps_at_start = self.num_timesteps
         self._metric_sums, self._metric_counts = {}, {}
         self._restore_saved_rng()
+        if total_timesteps > 0:  # the progress of the step about to run (a run resumed from a checkpoint schedules
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)  # as the straight run)
         if not self._custom_logger:
             self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
         return total_timesteps, self._init_callback(callback, progress_bar)
@@ -437,6 +452,11 @@ class OfflineAlgorithm(FinetuningMixin, SavingMixin, OffPolicyAlgorithm):
         callback.on_rollout_end()
         callback.on_training_end()
         return self
+
+    def _sample_batch(self, batch_size: int) -> OfflineSamples:
+        """A training batch of the dataset's rows."""
+        assert self.replay_buffer is not None, "_setup_learn refuses a model without a dataset"
+        return self.replay_buffer.sample(batch_size)
 
     # ------------------------------------------------------------------ logging and checks
     def _accumulate(self, metrics: dict[str, th.Tensor]) -> None:

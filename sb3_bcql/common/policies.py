@@ -7,7 +7,9 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 
@@ -55,6 +57,28 @@ class NormalizedObservationMixin:
         """Raw observations → what the networks see, as a float32 tensor on the policy's device."""
         obs = th.as_tensor(observation, device=self.obs_normalizer.mean.device)
         return self.obs_normalizer(obs)
+
+
+class LayerNormCritic(ContinuousCritic):
+    """SB3's ``ContinuousCritic`` with a LayerNorm after every hidden linear layer, before its activation (ReBRAC,
+    Tarasov et al. 2023, after Ball et al.'s RLPD: it bounds the Q-values' extrapolation to unseen actions).
+
+    Takes the arguments of ``ContinuousCritic``.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        net_arch, activation_fn = kwargs["net_arch"], kwargs.get("activation_fn", nn.ReLU)
+        features_dim = kwargs["features_dim"]
+        self.q_networks = []
+        for idx in range(self.n_critics):
+            layers = create_mlp(
+                features_dim + get_action_dim(self.action_space), 1, net_arch, activation_fn,
+                post_linear_modules=[nn.LayerNorm],
+            )  # fmt: skip
+            q_net = nn.Sequential(*layers)
+            self.add_module(f"qf{idx}", q_net)  # replaces ContinuousCritic's network of that name
+            self.q_networks.append(q_net)
 
 
 def constructor_arguments(policy: BasePolicy) -> dict[str, Any]:

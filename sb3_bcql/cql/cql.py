@@ -26,6 +26,7 @@ from torch.nn import functional as F
 from sb3_bcql.accel import apply_speed_options, make_speed_options
 from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
+from sb3_bcql.common.finetuning import FinetuningMixin
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.cql.forwards import NetworkForwards
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian, stepped_parameters
@@ -34,7 +35,7 @@ from sb3_bcql.cql.settings import check_cql_settings
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
 
 
-class CQL(OfflineAlgorithm):
+class CQL(FinetuningMixin, OfflineAlgorithm):
     """Conservative Q-Learning (CQL(H)), offline, on SB3's SAC actor and critics.
 
     Paper: https://arxiv.org/abs/2006.04779 (Eq. 2 and the CQL(H) variant, Eq. 4 / Appendix F).
@@ -190,27 +191,7 @@ class CQL(OfflineAlgorithm):
         self.speed_options = make_speed_options(
             use_bf16=use_bf16, compile=compile, compile_mode=compile_mode, critic_block_rows=critic_block_rows
         )
-        super().__init__(
-            policy,
-            env,
-            dataset,
-            download=download,
-            normalize_observations=normalize_observations,
-            reward_scale=reward_scale,
-            reward_bias=reward_bias,
-            clip_actions=clip_actions,
-            learning_rate=learning_rate,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            finite_check_freq=finite_check_freq,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=_init_setup_model,
-        )
+        super().__init__(policy, env, dataset, **self.base_arguments(locals()))
         self.actor_learning_rate = actor_learning_rate
         self.ent_coef = ent_coef
         self.ent_coef_learning_rate = ent_coef_learning_rate

@@ -409,12 +409,12 @@ def load_behavior(folder: pathlib.Path) -> BehaviorAgents | None:
 
 
 def load_agent(path: str | pathlib.Path) -> BaseAlgorithm:
-    """Load a saved SB3 agent of any of SB3's algorithms (or of this package's)."""
+    """Load a saved agent of any of SB3's algorithms or of this package's (:data:`~sb3_bcql.registry.ALGORITHMS`)."""
     import stable_baselines3 as sb3
 
-    from sb3_bcql.cql.cql import CQL
+    from sb3_bcql.registry import algorithm_classes
 
-    return load_model(path, (SAC, sb3.TD3, sb3.DDPG, sb3.PPO, sb3.A2C, CQL))
+    return load_model(path, (SAC, sb3.TD3, sb3.DDPG, sb3.PPO, sb3.A2C, *algorithm_classes()))
 
 
 def build_datasets(

@@ -12,7 +12,8 @@ What the agent sees is ``obs + delta`` with every ``|delta_i| <= epsilon * std_i
 The two optimised attacks have RORL's two solvers: ``"first_order"`` (projected gradient steps from a random
 start: ``steps`` steps of ``step_size`` times the gradient's sign, clipped to the ball) and ``"zero_order"``
 (``samples`` random candidates in the ball, the worst kept). The attacked policy is the model being evaluated;
-the critic is the ``attacker``'s (a CQL, BCQL or SAC: any model with a SAC-style actor and critic), by default
+the critic is the ``attacker``'s (any of the package's algorithms, or an SB3 SAC or TD3: a model whose policy has
+an actor and a critic), by default
 the evaluated model itself (white-box). Either model's observation normalisation is applied inside the attack:
 ``delta`` is in raw observation units.
 """
@@ -39,8 +40,13 @@ DEFAULT_EPSILONS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)
 def _networks(model: Any, need_critic: bool) -> Any:
     policy = getattr(model, "policy", None)
     if policy is None or not hasattr(policy, "actor") or (need_critic and not hasattr(policy, "critic")):
-        what = "a SAC-style actor and critic" if need_critic else "a SAC-style actor"
-        raise TypeError(f"The attack needs a model with {what} (CQL, BCQL, SAC), got {type(model).__name__}.")
+        what = "an actor and a critic" if need_critic else "an actor"
+        from sb3_bcql.registry import ALGORITHMS
+
+        names = ", ".join(entry.name for entry in ALGORITHMS)
+        raise TypeError(
+            f"The attack needs a model whose policy has {what} ({names}, SAC, TD3), got {type(model).__name__}."
+        )
     return policy
 
 
@@ -133,7 +139,7 @@ class AdversarialObservation(gym.ObservationWrapper):
 
     def _victim_action(self, obs: th.Tensor) -> th.Tensor:
         policy = self._victim_policy
-        return policy.actor(_normalize(policy, obs).float(), deterministic=True)
+        return policy._predict(_normalize(policy, obs).float(), deterministic=True)
 
     def objective(self, obs: th.Tensor, delta: th.Tensor) -> th.Tensor:
         """What the attack maximises, per candidate: ``obs`` ``(n, d)`` true states, ``delta`` ``(n, d)``."""

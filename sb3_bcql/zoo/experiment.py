@@ -41,13 +41,10 @@ from sb3_bcql.zoo import OBJECTIVES
 from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
 from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, check_named_classes, evaluate_strings
 
-#: where the hyperparameter files shipped with the package are (used when -conf is not given): inside the
-#: installed package (``setup.cfg`` maps the repository's top-level ``zoo_hyperparams/`` to
-#: ``sb3_bcql/zoo_hyperparams/``), or, in a checkout and an editable install, the repository's folder itself
-SHIPPED_HYPERPARAMS = (
-    pathlib.Path(__file__).resolve().parents[1] / "zoo_hyperparams",
-    pathlib.Path(__file__).resolve().parents[2] / "zoo_hyperparams",
-)
+#: where the hyperparameter files shipped with the package are (used when -conf is not given): the package's
+#: ``zoo_hyperparams/`` (the repository's top-level ``zoo_hyperparams`` links to it, as rl-baselines3-zoo's
+#: ``hyperparams`` links to ``rl_zoo3/hyperparams``)
+SHIPPED_HYPERPARAMS = (pathlib.Path(__file__).resolve().parents[1] / "zoo_hyperparams",)
 
 
 def default_config(algo: str) -> str:
@@ -192,6 +189,13 @@ class OfflineExperimentManager(ExperimentManager):
         check_named_classes(hyperparams, self.trust_config)
         self.finetune_timesteps = check_integer("finetune_timesteps", hyperparams.pop("finetune_timesteps", 0), low=0)
         self.finetune_kwargs = dict(hyperparams.pop("finetune_kwargs", None) or {})
+        from rl_zoo3.utils import ALGOS
+
+        if (self.finetune_timesteps or self.finetune_kwargs) and not hasattr(ALGOS[self.algo], "finetune"):
+            raise ZooConfigError(
+                f"{ALGOS[self.algo].__name__} has no online fine-tuning: remove `finetune_timesteps` and "
+                f"`finetune_kwargs` (set in {self.config} or with -params)."
+            )
         unknown = set(self.finetune_kwargs) - FINETUNE_KWARGS
         if unknown:
             raise ZooConfigError(

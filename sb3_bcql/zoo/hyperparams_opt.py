@@ -1,8 +1,12 @@
-"""Optuna samplers of CQL's and BCQL's hyperparameters, in rl_zoo3's sampler/converter form.
+"""Optuna samplers of the algorithms' hyperparameters, in rl_zoo3's sampler/converter form.
 
-A sampler takes ``(trial, n_actions, n_envs, additional_args)`` and returns model kwargs, as rl_zoo3's
-``HYPERPARAMS_SAMPLER`` entries do; a converter turns a finished trial's ``params`` back into kwargs
-(``--trial-id`` with ``--storage``).
+Each algorithm declares its search space in its folder (``search_space.py``: ``SEARCH_SPACE``, named by its
+:mod:`sb3_bcql.registry` entry): a mapping of searched name → (the model argument it sets, how it is suggested).
+:func:`sample_params` and :func:`convert_params` turn a space into rl_zoo3's sampler and converter. A sampler takes
+``(trial, n_actions, n_envs, additional_args)`` and returns model kwargs, as rl_zoo3's ``HYPERPARAMS_SAMPLER``
+entries do; a converter turns a finished trial's ``params`` back into kwargs (``--trial-id`` with ``--storage``).
+A searched name that is not its argument's sets that key inside the argument's mapping (``net_arch`` in
+``policy_kwargs``, BCQL's ``entropy_weight`` in ``generator_kwargs``).
 """
 
 from __future__ import annotations
@@ -17,6 +21,16 @@ from sb3_bcql.zoo.safe_config import evaluate
 #: ``net_arch`` choices, by name (the name is what Optuna stores)
 NET_ARCHS: dict[str, list[int]] = {"small": [64, 64], "medium": [256, 256], "big": [256, 256, 256]}
 
+#: a search space: searched name → (the model argument it sets, how it is suggested)
+SearchSpace = dict[str, tuple[str, Callable[[optuna.Trial], Any]]]
+
+#: the searches every algorithm shares: the learning rate, the batch size and the net size
+COMMON_SPACE: SearchSpace = {
+    "learning_rate": ("learning_rate", lambda t: t.suggest_float("learning_rate", 3e-5, 1e-3, log=True)),
+    "batch_size": ("batch_size", lambda t: t.suggest_categorical("batch_size", [128, 256, 512])),
+    "net_arch": ("policy_kwargs", lambda t: t.suggest_categorical("net_arch", list(NET_ARCHS))),
+}
+
 
 def _base_kwargs(base: dict[str, Any] | None, name: str) -> dict[str, Any]:
     """A nested kwargs mapping of the base hyperparameters (a string is evaluated as rl_zoo3 does, but with
@@ -25,74 +39,33 @@ def _base_kwargs(base: dict[str, Any] | None, name: str) -> dict[str, Any]:
     return dict(evaluate(value) if isinstance(value, str) else value)
 
 
-def convert_cql_params(params: dict[str, Any], base: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Sampled (or stored) trial params → CQL kwargs; ``base``: the entry's hyperparameters, to merge into."""
-    kwargs: dict[str, Any] = {
-        key: params[key]
-        for key in ("learning_rate", "actor_learning_rate", "cql_alpha", "batch_size", "gamma")
-        if key in params
-    }
-    if "net_arch" in params:
-        policy_kwargs = _base_kwargs(base, "policy_kwargs")
-        policy_kwargs["net_arch"] = NET_ARCHS[params["net_arch"]]
-        kwargs["policy_kwargs"] = policy_kwargs
+def convert_params(params: dict[str, Any], base: dict[str, Any] | None = None, *, space: SearchSpace) -> dict[str, Any]:
+    """Sampled (or stored) trial params → model kwargs; ``base``: the entry's hyperparameters, whose nested
+    mappings (``policy_kwargs``, ``generator_kwargs``) the searched values are merged into."""
+    kwargs: dict[str, Any] = {}
+    for name, (argument, _) in space.items():
+        if name not in params:
+            continue
+        if name == argument:
+            kwargs[name] = params[name]
+            continue
+        nested = kwargs.setdefault(argument, _base_kwargs(base, argument))
+        nested[name] = NET_ARCHS[params[name]] if name == "net_arch" else params[name]
     return kwargs
 
 
-def convert_bcql_params(params: dict[str, Any], base: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Sampled (or stored) trial params → BCQL kwargs (CQL's, plus lambda and beta_G)."""
-    kwargs = convert_cql_params(params, base)
-    if "boundary_weight" in params:
-        kwargs["boundary_weight"] = params["boundary_weight"]
-    if "entropy_weight" in params:
-        generator_kwargs = _base_kwargs(base, "generator_kwargs")
-        generator_kwargs["entropy_weight"] = params["entropy_weight"]
-        kwargs["generator_kwargs"] = generator_kwargs
-    return kwargs
-
-
-#: the searched hyperparameters: name → (the model argument it sets, how it is suggested)
-CQL_SPACE: dict[str, tuple[str, Callable[[optuna.Trial], Any]]] = {
-    "learning_rate": ("learning_rate", lambda t: t.suggest_float("learning_rate", 3e-5, 1e-3, log=True)),
-    "actor_learning_rate": (
-        "actor_learning_rate",
-        lambda t: t.suggest_float("actor_learning_rate", 1e-5, 3e-4, log=True),
-    ),
-    "cql_alpha": ("cql_alpha", lambda t: t.suggest_float("cql_alpha", 0.5, 20.0, log=True)),
-    "batch_size": ("batch_size", lambda t: t.suggest_categorical("batch_size", [128, 256, 512])),
-    "net_arch": ("policy_kwargs", lambda t: t.suggest_categorical("net_arch", list(NET_ARCHS))),
-}
-BCQL_SPACE = {
-    **CQL_SPACE,
-    # lambda of Eq. 6 (paper Table 3 sweeps 0-1.5) and beta_G of Eq. 4 (Table 2 sweeps 0.2-2)
-    "boundary_weight": ("boundary_weight", lambda t: t.suggest_float("boundary_weight", 0.0, 2.0)),
-    "entropy_weight": ("generator_kwargs", lambda t: t.suggest_float("entropy_weight", 0.1, 5.0, log=True)),
-}
-
-
-def _suggest(trial: optuna.Trial, space: dict[str, tuple[str, Callable[[optuna.Trial], Any]]]) -> None:
-    """Suggest every parameter of ``space`` but those whose model argument the user fixed (``-params``)."""
+def sample_params(
+    trial: optuna.Trial,
+    n_actions: int = 0,
+    n_envs: int = 1,
+    additional_args: dict | None = None,
+    *,
+    space: SearchSpace,
+) -> dict[str, Any]:
+    """Suggest every parameter of ``space`` but those whose model argument the user fixed (``-params``: a fixed
+    ``policy_kwargs`` fixes ``net_arch``), and return the model kwargs."""
     fixed: set[str] = getattr(trial, "fixed_hyperparams", set())
     for argument, suggest in space.values():
         if argument not in fixed:
             suggest(trial)
-
-
-def sample_cql_params(
-    trial: optuna.Trial, n_actions: int = 0, n_envs: int = 1, additional_args: dict | None = None
-) -> dict[str, Any]:
-    """Critic and actor learning rates, the conservative weight alpha, the batch size and the net size.
-
-    A hyperparameter given with ``-params`` is fixed: it is not searched (``net_arch`` is fixed by
-    ``policy_kwargs``).
-    """
-    _suggest(trial, CQL_SPACE)
-    return convert_cql_params(trial.params, getattr(trial, "base_hyperparams", None))
-
-
-def sample_bcql_params(
-    trial: optuna.Trial, n_actions: int = 0, n_envs: int = 1, additional_args: dict | None = None
-) -> dict[str, Any]:
-    """CQL's, plus lambda (``boundary_weight``) and beta_G (``entropy_weight``, fixed by ``generator_kwargs``)."""
-    _suggest(trial, BCQL_SPACE)
-    return convert_bcql_params(trial.params, getattr(trial, "base_hyperparams", None))
+    return convert_params(trial.params, getattr(trial, "base_hyperparams", None), space=space)

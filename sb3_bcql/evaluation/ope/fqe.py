@@ -25,7 +25,7 @@ from stable_baselines3.common.utils import ConstantSchedule, polyak_update, upda
 
 from sb3_bcql.common.buffers import OfflineSamples, scale_actions
 from sb3_bcql.common.data import DatasetError, DatasetLike, TransitionArrays, mismatched_space, select_episodes
-from sb3_bcql.common.loading import load_model, marked_algorithms
+from sb3_bcql.common.loading import load_model
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.policies import constructor_arguments
 from sb3_bcql.common.validation import check_flag, check_integer, check_number
@@ -196,27 +196,7 @@ class FQE(OfflineAlgorithm):
         check_number("held_out_fraction", held_out_fraction, low=0.0, high=1.0, high_open=True)
         check_integer("target_update_interval", target_update_interval)
         evaluated = None if isinstance(policy, type) and issubclass(policy, FQEPolicy) else _evaluated_policy(policy)
-        super().__init__(
-            FQEPolicy,
-            env,
-            dataset,
-            download=download,
-            normalize_observations=normalize_observations,
-            reward_scale=reward_scale,
-            reward_bias=reward_bias,
-            clip_actions=clip_actions,
-            learning_rate=learning_rate,
-            batch_size=batch_size,
-            tau=tau,
-            gamma=gamma,
-            finite_check_freq=finite_check_freq,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            seed=seed,
-            device=device,
-            _init_setup_model=False,
-        )
+        super().__init__(FQEPolicy, env, dataset, **{**self.base_arguments(locals()), "_init_setup_model": False})
         self.deterministic = deterministic
         self.held_out_fraction = held_out_fraction
         self.clip_target = clip_target
@@ -248,9 +228,6 @@ class FQE(OfflineAlgorithm):
             self.policy.evaluated.load_state_dict(self._evaluated_source.state_dict())
             self._evaluated_source = None  # copied: the FQE does not follow later changes of the model
         self._setup_finite_check([self.policy.q_net.optimizer])
-
-    def finetune(self, *args: Any, **kwargs: Any) -> Any:
-        raise TypeError("FQE evaluates a fixed policy from data; it has no online phase. Use learn() and estimate().")
 
     def set_evaluated_policy(self, policy: BaseAlgorithm | BasePolicy) -> None:
         """Evaluate the current weights of ``policy`` (of the same class and architecture as the evaluated one)
@@ -415,9 +392,10 @@ class FQE(OfflineAlgorithm):
 def _evaluated_policy(policy: Any) -> BasePolicy:
     """The SB3 policy of a model, a policy, or a saved model's path."""
     if isinstance(policy, (str, os.PathLike)):
-        # this package's algorithms (CQL, BCQL: every OfflineAlgorithm whose files are told apart), then SB3's
-        offline = [cls for cls in marked_algorithms(OfflineAlgorithm) if cls is not FQE]
-        policy = load_model(pathlib.Path(policy), [*offline, *SB3_ALGORITHMS])
+        from sb3_bcql.registry import algorithm_classes
+
+        # this package's algorithms, then SB3's
+        policy = load_model(pathlib.Path(policy), [*algorithm_classes(), *SB3_ALGORITHMS])
     if isinstance(policy, BaseAlgorithm):
         policy = policy.policy
     if not isinstance(policy, BasePolicy):

@@ -1,0 +1,4 @@
+from sb3_bcql.iql.iql import IQL
+from sb3_bcql.iql.policies import IQLPolicy, MlpPolicy
+
+__all__ = ["IQL", "IQLPolicy", "MlpPolicy"]

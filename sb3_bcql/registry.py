@@ -1,0 +1,81 @@
+"""The package's algorithms, in one list that everything else reads.
+
+Loading a saved model by path, the dataset builder's behaviour policy, BCQL's reference policy, FQE's evaluated
+policy, the rl-zoo registration and its search spaces, ``plot``'s default algorithms and the attacks all take the
+algorithms from :data:`ALGORITHMS`. A new algorithm is its folder (``<name>/``: the algorithm, its policies, its
+``search_space.py``), one entry here, its ``zoo_hyperparams/<name>.yml`` and its docs page
+(``docs/guide/<name>.rst``); ``tests/test_registry.py`` checks that the four agree.
+
+Entries name their module rather than import it, so that reading the list imports no algorithm.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sb3_bcql.common.offline import OfflineAlgorithm
+
+#: the kinds of actor: a tanh-squashed Gaussian of state-dependent spread (SAC's), a Gaussian of tanh mean (IQL's),
+#: a deterministic tanh actor (TD3's)
+ACTOR_KINDS = ("squashed_gaussian", "gaussian", "deterministic")
+
+
+@dataclass(frozen=True)
+class RegisteredAlgorithm:
+    """One algorithm of the package.
+
+    :param name: its class's name, exported by ``module``
+    :param module: the package of its folder
+    :param actor: the kind of its actor (one of :data:`ACTOR_KINDS`): what the uses of an actor can ask of it
+        (BCQL's reference needs a squashed Gaussian's entropy; the attacks need a critic and a deterministic action)
+    :param finetunes: whether it has ``finetune()`` (its paper fine-tunes online)
+    :param title: a line that names it and its paper, for listings and docs
+    """
+
+    name: str
+    module: str
+    actor: str
+    finetunes: bool
+    title: str
+
+    @property
+    def zoo_name(self) -> str:
+        """Its name in rl_zoo3 (``-a``), its hyperparameter file's (``zoo_hyperparams/<zoo_name>.yml``) and its
+        docs page's."""
+        return self.name.lower()
+
+    def load(self) -> type[OfflineAlgorithm]:
+        """Its class (importing its module)."""
+        return getattr(importlib.import_module(self.module), self.name)
+
+    def search_space(self) -> dict[str, Any]:
+        """Its ``-optimize`` search space (``<module>.search_space.SEARCH_SPACE``; imports optuna's users only)."""
+        return importlib.import_module(f"{self.module}.search_space").SEARCH_SPACE
+
+
+ALGORITHMS: tuple[RegisteredAlgorithm, ...] = (
+    RegisteredAlgorithm(
+        "CQL", "sb3_bcql.cql", "squashed_gaussian", True, "Conservative Q-Learning (Kumar et al., 2020)"
+    ),
+    RegisteredAlgorithm(
+        "BCQL", "sb3_bcql.bcql", "squashed_gaussian", True, "Boundary data augmentation on CQL (the seed paper)"
+    ),
+    RegisteredAlgorithm("IQL", "sb3_bcql.iql", "gaussian", True, "Implicit Q-Learning (Kostrikov et al., 2021)"),
+)
+
+
+def algorithm(name: str) -> RegisteredAlgorithm:
+    """The entry of ``name`` (its class name or zoo name, any case)."""
+    for entry in ALGORITHMS:
+        if name.lower() in (entry.name.lower(), entry.zoo_name):
+            return entry
+    names = ", ".join(entry.name for entry in ALGORITHMS)
+    raise ValueError(f"No algorithm named {name!r} in sb3_bcql; its algorithms are {names}.")
+
+
+def algorithm_classes(*, actors: tuple[str, ...] = ACTOR_KINDS) -> list[type[OfflineAlgorithm]]:
+    """The classes of the registered algorithms whose actor is of one of ``actors``, in registry order."""
+    return [entry.load() for entry in ALGORITHMS if entry.actor in actors]
