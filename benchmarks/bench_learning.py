@@ -9,6 +9,9 @@ here with the same nets, batch, data and evaluation. Writes a table (final score
 learning-curve plot into ``benchmarks/results/``.
 
 Run: ``python benchmarks/bench_learning.py --env Hopper-v5 --level medium [--steps 8000] [--seeds 0 1 2]``.
+``--family`` runs IQL and TD3+BC beside d3rlpy's instead (``benchmarks/family.py``):
+``python benchmarks/bench_learning.py --family [--tasks Hopper-v5:medium InvertedDoublePendulum-v5:medium]
+[--steps 10000] [--hidden 256 256]``.
 The budget here is far below the papers' 1M steps: the numbers compare implementations at equal
 budget of a small CPU machine, not against the published scores.
 """
@@ -107,7 +110,22 @@ def main() -> None:
     parser.add_argument("--generator-steps", type=int, default=5000)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--tag", default="", help="suffix of the results files")
+    parser.add_argument(
+        "--family", action="store_true", help="IQL and TD3+BC beside d3rlpy's IQL and TD3+BC (benchmarks/family.py)"
+    )
+    parser.add_argument(
+        "--tasks",
+        nargs="+",
+        default=["Hopper-v5:medium", "InvertedDoublePendulum-v5:medium"],
+        help="ENV:LEVEL pairs of --family",
+    )
+    parser.add_argument("--batch", type=int, default=256, help="batch size of --family")
     args = parser.parse_args()
+    if args.family:
+        import family
+
+        family.run_learning(args)
+        return
     import torch as th
 
     th.set_num_threads(args.threads)

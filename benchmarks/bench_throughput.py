@@ -44,8 +44,11 @@ beside its own d3rlpy: the speed of two versions of the code in one run (results
 something it cannot replay) is dropped from the rounds and reported as failed in the results, and the
 script exits with status 1 after writing them.
 
+``--family`` measures IQL and TD3+BC against d3rlpy's IQL and TD3+BC instead (``benchmarks/family.py``; results
+to ``throughput_family.md``).
+
 Run: ``python benchmarks/bench_throughput.py [--steps 60] [--rounds 5] [--threads 2] [--keep-freed-memory]
-[--isolate [--baseline DIR]] [--device cuda] [--modes NAME ...]``.
+[--isolate [--baseline DIR]] [--device cuda] [--modes NAME ...]``, or ``--family [--hidden 256 256]``.
 """
 
 from __future__ import annotations
@@ -339,9 +342,22 @@ def main() -> None:
     parser.add_argument("--device", default="cpu", help="cpu or cuda")
     parser.add_argument("--modes", nargs="+", choices=list(MODES), help="default: CPU_MODES, or CUDA_MODES on cuda")
     parser.add_argument("--tag", default=None, help="suffix of the results files (keeps an earlier run's)")
+    parser.add_argument(
+        "--family", action="store_true", help="IQL and TD3+BC against d3rlpy's (benchmarks/family.py), then stop"
+    )
+    parser.add_argument("--batch", type=int, default=256, help="batch size of --family")
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="hidden layers of --family")
     parser.add_argument("--_child-mode", help=argparse.SUPPRESS)
     parser.add_argument("--_child-out", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.family:
+        import logging
+
+        import family
+
+        logging.getLogger("d3rlpy").setLevel(logging.ERROR)
+        family.run_throughput(args)
+        return
     device = args.device
     if device.startswith("cuda") and not th.cuda.is_available():
         raise SystemExit("--device cuda: PyTorch sees no CUDA device here.")
