@@ -71,12 +71,8 @@ def test_the_critic_penalty_uses_the_datas_next_action_within_episodes(handmade)
     distance = ((next_actions - batch.next_actions) ** 2).sum(-1) * batch.has_next_action.squeeze(-1)
     expected = plain_target - 0.99 * (1 - batch.dones.squeeze(-1)) * 0.3 * distance
     th.testing.assert_close(target, expected.detach(), rtol=1e-5, atol=1e-5)
-    assert PlainNoNextActions(plain)
-
-
-def PlainNoNextActions(model) -> bool:  # noqa: N802 - reads as the property it checks
-    """A TD3+BC without the penalty keeps no next actions (the buffer stores only what the algorithm reads)."""
-    return model.replay_buffer.next_step is None and model.replay_buffer.sample(4).next_actions is None
+    # without the penalty the buffer keeps no next actions: it stores only what the algorithm reads
+    assert plain.replay_buffer.next_step is None and plain.replay_buffer.sample(4).next_actions is None
 
 
 def test_layer_norm_critics_and_the_min_critic(pendulum_random):

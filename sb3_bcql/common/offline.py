@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import inspect
 import time
 from collections import deque
@@ -26,7 +27,7 @@ from stable_baselines3.common.type_aliases import (
     MaybeCallback,
     Schedule,
 )
-from stable_baselines3.common.utils import configure_logger
+from stable_baselines3.common.utils import FloatSchedule, configure_logger, update_learning_rate
 
 from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples
 from sb3_bcql.common.data import (
@@ -51,6 +52,13 @@ SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
 #: added to the per-dimension std of the observations when normalising (as CORL does)
 OBS_STD_EPS = 1e-3
+
+
+@functools.cache
+def _base_keywords() -> tuple[str, ...]:
+    """The keyword-only parameters of :class:`OfflineAlgorithm`'s constructor (read once)."""
+    parameters = inspect.signature(OfflineAlgorithm.__init__).parameters
+    return tuple(name for name, p in parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY)
 
 
 class OfflineProgressBarCallback(ProgressBarCallback):
@@ -302,14 +310,33 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
         """Whether the algorithm's batches need the data's next actions (``OfflineSamples.next_actions``)."""
         return False
 
+    def _actor_schedule(
+        self, actor_optimizer: th.optim.Optimizer, actor_learning_rate: float | Schedule | None
+    ) -> Schedule:
+        """The actor's learning-rate schedule (``actor_learning_rate``; ``None``: ``learning_rate``'s), its first
+        value set on ``actor_optimizer``."""
+        schedule = FloatSchedule(self.learning_rate if actor_learning_rate is None else actor_learning_rate)
+        update_learning_rate(actor_optimizer, schedule(1.0))
+        return schedule
+
+    def _set_learning_rates(
+        self, critic_optimizers: Iterable[th.optim.Optimizer], actor_optimizer: th.optim.Optimizer, actor_lr: float
+    ) -> None:
+        """This step's learning rates, logged: ``learning_rate``'s schedule on ``critic_optimizers`` (the critics and
+        what learns at their rate), ``actor_lr`` on the actor's."""
+        critic_lr = self.lr_schedule(self._current_progress_remaining)
+        for optimizer in critic_optimizers:
+            update_learning_rate(optimizer, critic_lr)
+        update_learning_rate(actor_optimizer, actor_lr)
+        self.logger.record("train/learning_rate", critic_lr)
+        self.logger.record("train/actor_learning_rate", actor_lr)
+
     @classmethod
     def base_arguments(cls, arguments: dict[str, Any]) -> dict[str, Any]:
         """The keyword arguments of this base's constructor out of a subclass constructor's ``locals()``: a subclass
         declares the base's settings in its own signature (documented, typed, as SB3's algorithms do) and passes
         them on with ``super().__init__(policy, env, dataset, **self.base_arguments(locals()))``."""
-        names = inspect.signature(OfflineAlgorithm.__init__).parameters
-        passed = [name for name, p in names.items() if p.kind is inspect.Parameter.KEYWORD_ONLY]
-        return {name: arguments[name] for name in passed if name in arguments}
+        return {name: arguments[name] for name in _base_keywords() if name in arguments}
 
     @classmethod
     def check_settings(cls, policy: str | type[BasePolicy] = "MlpPolicy", **settings: Any) -> None:

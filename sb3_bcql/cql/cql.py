@@ -227,10 +227,7 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
-        self.actor_lr_schedule = FloatSchedule(
-            self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
-        )
-        update_learning_rate(self.actor.optimizer, self.actor_lr_schedule(1.0))
+        self.actor_lr_schedule = self._actor_schedule(self.actor.optimizer, self.actor_learning_rate)
         self.ent_coef_lr_schedule = FloatSchedule(
             self.learning_rate if self.ent_coef_learning_rate is None else self.ent_coef_learning_rate
         )
@@ -265,13 +262,9 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
         progress = self._current_progress_remaining
-        critic_lr, actor_lr = self.lr_schedule(progress), self.actor_lr_schedule(progress)
-        update_learning_rate(self.critic.optimizer, critic_lr)
-        update_learning_rate(self.actor.optimizer, actor_lr)
+        self._set_learning_rates([self.critic.optimizer], self.actor.optimizer, self.actor_lr_schedule(progress))
         if self.ent_coef_optimizer is not None:
             update_learning_rate(self.ent_coef_optimizer, self.ent_coef_lr_schedule(progress))
-        self.logger.record("train/learning_rate", critic_lr)
-        self.logger.record("train/actor_learning_rate", actor_lr)
         for _ in range(gradient_steps):
             self._update(self._sample_batch(batch_size))
 

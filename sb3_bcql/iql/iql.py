@@ -8,7 +8,7 @@ from typing import Any, ClassVar, TypeVar
 import torch as th
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
+from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_bcql.common.buffers import OfflineSamples
@@ -144,10 +144,7 @@ class IQL(FinetuningMixin, OfflineAlgorithm):
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
         self.value = self.policy.value
-        self.actor_lr_schedule = FloatSchedule(
-            self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
-        )
-        update_learning_rate(self.actor.optimizer, self.actor_lr_schedule(1.0))
+        self.actor_lr_schedule = self._actor_schedule(self.actor.optimizer, self.actor_learning_rate)
         self._setup_finite_check((self.actor.optimizer, self.critic.optimizer, self.value.optimizer))
 
     def _actor_lr(self, progress_remaining: float) -> float:
@@ -158,13 +155,8 @@ class IQL(FinetuningMixin, OfflineAlgorithm):
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
-        progress = self._current_progress_remaining
-        critic_lr, actor_lr = self.lr_schedule(progress), self._actor_lr(progress)
-        update_learning_rate(self.critic.optimizer, critic_lr)
-        update_learning_rate(self.value.optimizer, critic_lr)
-        update_learning_rate(self.actor.optimizer, actor_lr)
-        self.logger.record("train/learning_rate", critic_lr)
-        self.logger.record("train/actor_learning_rate", actor_lr)
+        critics = [self.critic.optimizer, self.value.optimizer]
+        self._set_learning_rates(critics, self.actor.optimizer, self._actor_lr(self._current_progress_remaining))
         for _ in range(gradient_steps):
             self._accumulate(self._update(self._sample_batch(batch_size)))
 

@@ -7,14 +7,14 @@ from typing import Any, ClassVar, TypeVar
 import torch as th
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, polyak_update, update_learning_rate
+from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from stable_baselines3.td3.policies import Actor
 from torch.nn import functional as F
 
 from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
-from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
+from sb3_bcql.common.validation import check_integer, check_number, check_rate
 from sb3_bcql.td3bc.policies import TD3BCPolicy
 
 SelfTD3BC = TypeVar("SelfTD3BC", bound="TD3BC")
@@ -127,7 +127,6 @@ class TD3BC(OfflineAlgorithm):
         check_integer("policy_delay", policy_delay)
         check_number("target_policy_noise", target_policy_noise, low=0.0)
         check_number("target_noise_clip", target_noise_clip, low=0.0)
-        check_flag("normalize_observations", normalize_observations)
         super().__init__(policy, env, dataset, **self.base_arguments(locals()))
         self.actor_learning_rate = actor_learning_rate
         self.alpha = alpha
@@ -150,10 +149,7 @@ class TD3BC(OfflineAlgorithm):
         self.critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.actor_batch_norm_stats_target = get_parameters_by_name(self.actor_target, ["running_"])
         self.critic_batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
-        self.actor_lr_schedule = FloatSchedule(
-            self.learning_rate if self.actor_learning_rate is None else self.actor_learning_rate
-        )
-        update_learning_rate(self.actor.optimizer, self.actor_lr_schedule(1.0))
+        self.actor_lr_schedule = self._actor_schedule(self.actor.optimizer, self.actor_learning_rate)
         self._setup_finite_check((self.actor.optimizer, self.critic.optimizer))
 
     def _needs_next_actions(self) -> bool:
@@ -161,12 +157,8 @@ class TD3BC(OfflineAlgorithm):
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         self.policy.set_training_mode(True)
-        progress = self._current_progress_remaining
-        critic_lr, actor_lr = self.lr_schedule(progress), self.actor_lr_schedule(progress)
-        update_learning_rate(self.critic.optimizer, critic_lr)
-        update_learning_rate(self.actor.optimizer, actor_lr)
-        self.logger.record("train/learning_rate", critic_lr)
-        self.logger.record("train/actor_learning_rate", actor_lr)
+        actor_lr = self.actor_lr_schedule(self._current_progress_remaining)
+        self._set_learning_rates([self.critic.optimizer], self.actor.optimizer, actor_lr)
         for _ in range(gradient_steps):
             self._accumulate(self._update(self._sample_batch(batch_size)))
 
