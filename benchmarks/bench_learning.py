@@ -27,17 +27,15 @@ import time
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from common import RESULTS, WORK, bench_scale, settings_folder, write_results  # noqa: E402
-
-
-class D3rlpyPolicy:
-    """d3rlpy's algorithm behind SB3's ``predict`` signature, for ``evaluate_policy``."""
-
-    def __init__(self, algo):  # type: ignore[no-untyped-def]
-        self.algo = algo
-
-    def predict(self, obs, state=None, episode_start=None, deterministic=True):  # type: ignore[no-untyped-def]
-        return self.algo.predict(np.asarray(obs, dtype=np.float32)), state
+from common import (  # noqa: E402
+    RESULTS,
+    WORK,
+    D3rlpyPolicy,
+    bench_scale,
+    d3rlpy_dataset,
+    settings_folder,
+    write_results,
+)
 
 
 def run_d3rlpy(scale, dataset_id: str, seed: int, env_id: str, ref, normalize: bool = False):  # type: ignore[no-untyped-def]
@@ -51,9 +49,7 @@ def run_d3rlpy(scale, dataset_id: str, seed: int, env_id: str, ref, normalize: b
     from sb3_bcql.common.data import load_transitions, resolve_dataset
 
     data = load_transitions(resolve_dataset(dataset_id))
-    mdp = d3rlpy.dataset.MDPDataset(
-        data.step_observations, data.actions, data.rewards, data.terminations, timeouts=data.truncations
-    )
+    mdp = d3rlpy_dataset(data)
     d3rlpy.seed(seed)
     scaler = None
     if normalize:

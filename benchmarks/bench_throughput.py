@@ -155,14 +155,12 @@ def ours(  # type: ignore[no-untyped-def]
 
 def d3rlpy_step(dataset, hidden: int, layers: int, device: str = "cpu", compile_graph: bool = False):
     import d3rlpy
+    from common import d3rlpy_dataset
     from d3rlpy.models.encoders import VectorEncoderFactory
 
     from sb3_bcql.common.data import load_transitions
 
-    data = load_transitions(dataset)
-    mdp = d3rlpy.dataset.MDPDataset(
-        data.step_observations, data.actions, data.rewards, data.terminations, timeouts=data.truncations
-    )
+    mdp = d3rlpy_dataset(load_transitions(dataset))
     algo = d3rlpy.algos.CQLConfig(
         batch_size=BATCH, n_action_samples=N, n_critics=2,
         actor_encoder_factory=VectorEncoderFactory([hidden] * layers),

@@ -19,6 +19,28 @@ WORK = pathlib.Path(__file__).parent / "_work"
 SMALL_TASK_MODEL = {"policy_kwargs": {"net_arch": [64, 64]}, "batch_size": 256}
 
 
+class D3rlpyPolicy:
+    """d3rlpy's algorithm behind SB3's ``predict`` signature, for ``evaluate_policy`` and ``evaluate_normalized``."""
+
+    def __init__(self, algo: Any):
+        self.algo = algo
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):  # type: ignore[no-untyped-def]
+        import numpy as np
+
+        return self.algo.predict(np.asarray(obs, dtype=np.float32)), state
+
+
+def d3rlpy_dataset(transitions: Any) -> Any:
+    """d3rlpy's ``MDPDataset`` of a dataset's transitions (:class:`~sb3_bcql.common.data.TransitionArrays`)."""
+    import d3rlpy
+
+    return d3rlpy.dataset.MDPDataset(
+        transitions.step_observations, transitions.actions, transitions.rewards, transitions.terminations,
+        timeouts=transitions.truncations,
+    )  # fmt: skip
+
+
 def machine() -> dict:
     """What the numbers were measured on."""
     import torch

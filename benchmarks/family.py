@@ -19,7 +19,7 @@ import time
 from typing import Any
 
 import numpy as np
-from common import WORK, task_dataset, write_results
+from common import WORK, D3rlpyPolicy, d3rlpy_dataset, task_dataset, write_results
 
 FAMILY = ("iql", "td3bc")
 LIBRARIES = ("ours", "d3rlpy")
@@ -47,9 +47,7 @@ def d3rlpy_algo(algo: str, dataset_id: str, seed: int, hidden: list[int], batch:
     from d3rlpy.models.encoders import VectorEncoderFactory
 
     data = _transitions(dataset_id)
-    mdp = d3rlpy.dataset.MDPDataset(
-        data.step_observations, data.actions, data.rewards, data.terminations, timeouts=data.truncations
-    )
+    mdp = d3rlpy_dataset(data)
     d3rlpy.seed(seed)
     observations = np.asarray(data.step_observations)
     scaler = d3rlpy.preprocessing.StandardObservationScaler(mean=observations.mean(0), std=observations.std(0))
@@ -73,16 +71,6 @@ def d3rlpy_algo(algo: str, dataset_id: str, seed: int, hidden: list[int], batch:
     model = config.create(device="cpu:0")
     model.build_with_dataset(mdp)
     return model, mdp
-
-
-class D3rlpyPolicy:
-    """d3rlpy's algorithm behind SB3's ``predict`` signature, for ``evaluate_normalized``."""
-
-    def __init__(self, algo: Any):
-        self.algo = algo
-
-    def predict(self, obs, state=None, episode_start=None, deterministic=True):  # type: ignore[no-untyped-def]
-        return self.algo.predict(np.asarray(obs, dtype=np.float32)), state
 
 
 def _t_interval(values: list[float]) -> tuple[float, float]:
