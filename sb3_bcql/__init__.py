@@ -17,6 +17,7 @@ from sb3_bcql.evaluation import (
     plot_robustness,
 )
 from sb3_bcql.evaluation.ope import FQE, OPECallback, select_policy
+from sb3_bcql.export import export_sb3
 from sb3_bcql.registry import ALGORITHMS
 
 __version__ = "0.1.0"
@@ -45,6 +46,7 @@ __all__ = [
     "evaluate_dataset",
     "evaluate_normalized",
     "evaluate_robustness",
+    "export_sb3",
     "plot_attack_sweep",
     "plot_robustness",
     "resolve_dataset",

@@ -1,4 +1,4 @@
-"""``python -m sb3_bcql.datasets build|combine|import-d4rl|list``."""
+"""``python -m sb3_bcql.datasets build|record|from-replay-buffer|combine|import-d4rl|list``."""
 
 from __future__ import annotations
 
@@ -10,12 +10,22 @@ import gymnasium as gym
 from sb3_bcql.datasets.builder import LEVELS, build_datasets
 from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import import_d4rl
+from sb3_bcql.datasets.record import record_dataset
+from sb3_bcql.datasets.replay_buffer import replay_buffer_to_dataset
 
 
 def _ref(args: argparse.Namespace) -> tuple[float, float] | None:
     if (args.ref_min is None) != (args.ref_max is None):
         sys.exit("error: give both --ref-min and --ref-max, or neither")
     return None if args.ref_min is None else (args.ref_min, args.ref_max)
+
+
+def _add_new_dataset_arguments(parser: argparse.ArgumentParser, example: str) -> None:
+    """The new dataset's id, its reference returns and ``--overwrite``."""
+    parser.add_argument("--id", required=True, help=f"new dataset id, e.g. {example}")
+    parser.add_argument("--ref-min", type=float, default=None, help="random return of the normalised score")
+    parser.add_argument("--ref-max", type=float, default=None, help="expert return of the normalised score")
+    parser.add_argument("--overwrite", action="store_true", help="replace a dataset with the new id")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -83,6 +93,35 @@ def main(argv: list[str] | None = None) -> None:
     combine.add_argument("--download", action="store_true", help="fetch missing sources from the Minari hub")
     combine.add_argument("--overwrite", action="store_true", help="replace a dataset with the new id")
 
+    record = sub.add_parser("record", help="record a saved SB3 agent (any algorithm) as a dataset")
+    record.add_argument("agent", help="the saved agent's zip (SB3's or this package's; loading it runs its code)")
+    record.add_argument("--env", required=True, help="Gymnasium env id")
+    record.add_argument("--steps", type=int, required=True, help="transitions to record, over all envs")
+    record.add_argument("--n-envs", type=int, default=1, help="envs stepped side by side (an SB3 DummyVecEnv)")
+    record.add_argument("--deterministic", action="store_true", help="the agent's deterministic actions")
+    record.add_argument("--noise", type=float, default=None, help="std of Gaussian noise on actions scaled to [-1, 1]")
+    record.add_argument("--epsilon", type=float, default=0.0, help="probability of a uniform random action")
+    record.add_argument("--seed", type=int, default=None)
+    _add_new_dataset_arguments(record, "local/hopper/sac-expert-v0")
+    record.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    replay = sub.add_parser("from-replay-buffer", help="convert an SB3 replay buffer (replay_buffer.pkl) to a dataset")
+    replay.add_argument("buffer", help="the pickle model.save_replay_buffer or rl_zoo3's --save-replay-buffer wrote")
+    replay.add_argument("--env", required=True, help="the Gymnasium env id the buffer was collected on")
+    replay.add_argument("--steps", type=int, default=None, help="keep each env's first STEPS transitions only")
+    replay.add_argument(
+        "--actions-unscaled", action="store_true", help="the buffer's actions are in the env's units, not [-1, 1]"
+    )
+    replay.add_argument(
+        "--dones-are", choices=["terminated", "truncated"], default=None,
+        help="what the dones of a buffer without timeouts (handle_timeout_termination=False) were",
+    )  # fmt: skip
+    replay.add_argument(
+        "--wrapped", choices=["error", "drop-first"], default="error",
+        help="a full buffer: refuse it, or drop its oldest part episode",
+    )  # fmt: skip
+    _add_new_dataset_arguments(replay, "local/hopper/sac-replay-v0")
+
     sub.add_parser("list", help="list the local Minari datasets")
 
     args = parser.parse_args(argv)
@@ -116,6 +155,28 @@ def run(args: argparse.Namespace) -> None:
                 f"built {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps, "
                 f"ref scores {meta['ref_min_score']:.1f} / {meta['ref_max_score']:.1f}"
             )
+    elif args.command == "record":
+        from stable_baselines3.common.env_util import make_vec_env
+
+        from sb3_bcql.datasets.builder import load_agent
+
+        _ref(args)  # both or neither, before the agent is loaded
+        agent = load_agent(args.agent)
+        venv = make_vec_env(args.env, n_envs=args.n_envs)
+        dataset = record_dataset(
+            agent, venv, args.steps, args.id, deterministic=args.deterministic, action_noise=args.noise,
+            epsilon=args.epsilon, seed=args.seed, ref_scores=_ref(args), overwrite=args.overwrite,
+            progress=not args.quiet,
+        )  # fmt: skip
+        print(f"recorded {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps")
+    elif args.command == "from-replay-buffer":
+        dataset = replay_buffer_to_dataset(
+            args.buffer, args.id, args.env, n_steps=args.steps, actions_scaled=not args.actions_unscaled,
+            dones_are=args.dones_are, wrapped=args.wrapped, ref_scores=_ref(args), overwrite=args.overwrite,
+        )  # fmt: skip
+        print(
+            f"converted {args.buffer} into {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps"
+        )
     elif args.command == "combine":
         dataset = combine_datasets(
             args.datasets, args.id, ref_scores=_ref(args), download=args.download, overwrite=args.overwrite

@@ -53,6 +53,8 @@ from sb3_bcql.common.reference_scores import (
 )
 from sb3_bcql.common.save_util import atomic_folder
 from sb3_bcql.common.validation import check_integer, check_number
+from sb3_bcql.datasets.replay_buffer import replay_buffer_episodes
+from sb3_bcql.datasets.writing import numbered
 
 LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert", "noisy-expert")
 
@@ -196,41 +198,6 @@ def noisy_policy(
         return (low + 0.5 * (scaled + 1.0) * (high - low)).astype(action_space.dtype)
 
     return policy
-
-
-def replay_episodes(buffer: ReplayBuffer, agent: BaseAlgorithm, n_steps: int) -> list[EpisodeBuffer]:
-    """The first ``n_steps`` transitions of a SAC replay buffer, split into Minari episodes.
-
-    SB3 stores actions scaled to [-1, 1] and the true final observation of each episode in
-    ``next_observations``; ``timeouts`` marks the truncated ends.
-    """
-    obs = buffer.observations[:n_steps, 0]
-    next_obs = buffer.next_observations[:n_steps, 0]
-    actions = agent.policy.unscale_action(buffer.actions[:n_steps, 0])
-    rewards = buffer.rewards[:n_steps, 0]
-    dones = buffer.dones[:n_steps, 0].astype(bool)
-    timeouts = buffer.timeouts[:n_steps, 0].astype(bool)
-    ends = [int(end) for end in np.flatnonzero(dones)]
-    if not ends or ends[-1] != n_steps - 1:
-        ends.append(n_steps - 1)
-    episodes: list[EpisodeBuffer] = []
-    start = 0
-    for end in ends:
-        terminations = dones[start : end + 1] & ~timeouts[start : end + 1]
-        truncations = ~terminations & (dones[start : end + 1] | (np.arange(start, end + 1) == n_steps - 1))
-        truncations[:-1] = False
-        episodes.append(
-            _episode(
-                len(episodes),
-                np.concatenate([obs[start : end + 1], next_obs[end : end + 1]]),
-                actions[start : end + 1],
-                rewards[start : end + 1],
-                terminations,
-                truncations,
-            )
-        )
-        start = end + 1
-    return episodes
 
 
 class _CheckpointReturns(BaseCallback):
@@ -606,10 +573,11 @@ def build_datasets(
             eps = rollout(agent_policy(behavior.medium), n_steps, 3, "medium")
         elif level == "medium-replay":
             assert behavior is not None and behavior.replay is not None and behavior.medium_step is not None
-            eps = replay_episodes(behavior.replay, behavior.expert, behavior.medium_step)
+            space = env.observation_space
+            eps = replay_buffer_episodes(behavior.replay, space, action_space, n_steps=behavior.medium_step)
         else:  # medium-expert
             eps = [*episodes_of("medium"), *episodes_of("expert")]
-            eps = [_renumber(e, i) for i, e in enumerate(eps)]
+            eps = [numbered(e, i) for i, e in enumerate(eps)]
         collected[level] = eps
         return eps
 
@@ -673,17 +641,6 @@ def _warn_if_still_improving(env_id: str, behavior: BehaviorAgents) -> None:
 
 def _create(**kwargs) -> MinariDataset:
     return minari.create_dataset_from_buffers(author="sb3_bcql dataset builder", **kwargs)
-
-
-def _renumber(episode: EpisodeBuffer, index: int) -> EpisodeBuffer:
-    return EpisodeBuffer(
-        id=index,
-        observations=episode.observations,
-        actions=episode.actions,
-        rewards=episode.rewards,
-        terminations=episode.terminations,
-        truncations=episode.truncations,
-    )
 
 
 def _description(

@@ -1,0 +1,244 @@
+"""Offline policies as plain SB3 models: :func:`export_sb3` (``python -m sb3_bcql.export MODEL OUT``).
+
+A CQL, BCQL or IQL model is written as an SB3 ``SAC`` zip, a TD3+BC model as an SB3 ``TD3`` zip, that SB3 alone
+loads (``SAC.load``, ``TD3.load``), rl_zoo3's ``enjoy`` plays and the Hugging Face hub integration packages as any
+SAC or TD3. The exported model takes the env's raw observations and its deterministic actions are the offline
+model's: this package normalises observations before its networks, ``(obs - mean) / std``, and that affine map is
+folded into the first layer of each network that reads observations (the actor, the critics and their targets),
+which is exact up to float rounding. The critics come along where SB3's networks can hold them, so the export
+can also continue training online in SB3's own loop.
+
+- CQL and BCQL: SB3's SAC actor and critics, weight for weight; a learned entropy coefficient keeps its value.
+- IQL: its Gaussian actor has the SAC actor's layers and a tanh mean, so SAC's deterministic action
+  ``tanh(mu(s))`` is IQL's; a state-independent log std becomes SAC's log-std layer with zero weights.
+  SAC's stochastic actions squash a Gaussian sample where IQL clips one, and IQL's value network is not
+  exported (SAC has none).
+- TD3+BC: SB3's TD3 actor and critics; with ReBRAC's LayerNorm critics (``critic_layer_norm``), which SB3's
+  critics cannot hold, only the actor is exported and the critics are freshly initialised (a warning says so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.common.vec_env import VecEnv
+from torch import nn
+
+from sb3_bcql.common.policies import NormalizedObservationMixin, constructor_arguments
+
+#: the SB3 algorithm each actor kind of :data:`sb3_bcql.registry.ALGORITHMS` is exported as
+EXPORTED_AS: dict[str, type[OffPolicyAlgorithm]] = {"squashed_gaussian": SAC, "gaussian": SAC, "deterministic": TD3}
+#: the replay-buffer size written into the export (SB3's default for SAC and TD3): an exported model that
+#: continues online gets SB3's usual buffer
+EXPORTED_BUFFER_SIZE = 1_000_000
+
+
+def export_sb3(
+    model: BaseAlgorithm | str | pathlib.Path,
+    path: str | pathlib.Path,
+    *,
+    env: str | gym.Env | VecEnv | None = None,
+    overwrite: bool = False,
+) -> pathlib.Path:
+    """Write ``model`` as a plain SB3 ``SAC`` (CQL, BCQL, IQL) or ``TD3`` (TD3+BC) zip at ``path``.
+
+    :param model: a model of this package, or the path of a saved one (loaded as SB3 loads a zip: loading runs
+        the code it names, so give only files you trust)
+    :param path: the zip to write (``.zip`` is added where the name has no suffix). For rl_zoo3's ``enjoy``,
+        ``logs/sac/<EnvId>_1/<EnvId>.zip`` is the run it finds with ``--algo sac -f logs --exp-id 1``
+    :param env: the env the export is meant for: its spaces are checked against the model's before anything
+        is written (default: not checked)
+    :param overwrite: replace a file at ``path``; otherwise an existing file is an error and is left untouched
+    :return: the path written
+    """
+    from sb3_bcql.registry import ALGORITHMS, algorithm_classes
+
+    target = pathlib.Path(path)
+    if not target.suffix:
+        target = target.with_suffix(".zip")
+    if target.exists() and not overwrite:
+        raise FileExistsError(f"{target} exists; pass overwrite=True (--overwrite) to replace it.")
+    if isinstance(model, str | pathlib.Path):
+        from sb3_bcql.common.loading import load_model
+
+        model = load_model(model, algorithm_classes())
+    entry = next((entry for entry in ALGORITHMS if type(model) is entry.load()), None)
+    if entry is None:
+        names = ", ".join(entry.name for entry in ALGORITHMS)
+        raise TypeError(f"Only this package's algorithms ({names}) are exported; got a {type(model).__name__}.")
+    assert isinstance(model, OffPolicyAlgorithm)  # every registered algorithm is
+    if env is not None:
+        _check_env(model, env)
+    policy: Any = model.policy
+    extractor = getattr(policy.actor, "features_extractor", None)
+    if not isinstance(policy, NormalizedObservationMixin) or not isinstance(extractor, FlattenExtractor):
+        raise ValueError(
+            "Only MlpPolicy models (SB3's FlattenExtractor) are exported: a custom features extractor sits before "
+            "the first layer that the observation normalisation is folded into."
+        )
+    exported = _empty_model(model, entry.actor)
+    _copy_weights(model, exported, entry.actor)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    partial = target.with_name(f".{target.name}.{os.getpid()}.partial.zip")
+    try:
+        exported.save(partial)
+        os.replace(partial, target)
+    finally:
+        partial.unlink(missing_ok=True)
+    return target
+
+
+def _check_env(model: OffPolicyAlgorithm, env: str | gym.Env | VecEnv) -> None:
+    made = gym.make(env) if isinstance(env, str) else env
+    for name, ours in (("action", model.action_space), ("observation", model.observation_space)):
+        theirs = getattr(made, f"{name}_space")
+        if not isinstance(theirs, gym.spaces.Box):
+            raise ValueError(
+                f"The env has a {type(theirs).__name__} {name} space; the exported model acts on Box spaces "
+                f"({ours}): give the env the model was trained for."
+            )
+        if theirs.shape != ours.shape:
+            raise ValueError(
+                f"The env's {name} space {theirs} does not match the model's {ours}: give the env the model was "
+                "trained for."
+            )
+
+
+def _policy_arguments(model: OffPolicyAlgorithm, actor: str) -> dict[str, Any]:
+    """The exported policy's ``policy_kwargs``: the model's architecture, less what is this package's own."""
+    arguments = constructor_arguments(model.policy)
+    for name in ("critic_layer_norm", "state_dependent_std"):
+        arguments.pop(name, None)
+    optimizer_kwargs = {k: v for k, v in (arguments.get("optimizer_kwargs") or {}).items() if k != "fused"}
+    arguments["optimizer_kwargs"] = optimizer_kwargs
+    if actor == "gaussian":  # SAC's actor options that IQL's actor has no counterpart of: SAC's defaults
+        arguments.update(use_sde=False, log_std_init=-3.0, use_expln=False, clip_mean=2.0)
+    return arguments
+
+
+def _empty_model(model: OffPolicyAlgorithm, actor: str) -> OffPolicyAlgorithm:
+    """An SB3 model of the exported class with the model's spaces, architecture and learning settings."""
+    exported_class = EXPORTED_AS[actor]
+    settings: dict[str, Any] = dict(
+        learning_rate=model.learning_rate,
+        batch_size=model.batch_size,
+        tau=model.tau,
+        gamma=model.gamma,
+        policy_kwargs=_policy_arguments(model, actor),
+    )
+    if exported_class is SAC:
+        ent_coef = getattr(model, "ent_coef", "auto")
+        settings.update(
+            ent_coef=ent_coef if isinstance(ent_coef, float | int | str) else "auto",
+            target_entropy=getattr(model, "target_entropy", -float(np.prod(model.action_space.shape or (1,)))),
+            target_update_interval=getattr(model, "target_update_interval", 1),
+        )
+    else:
+        settings.update(
+            {name: getattr(model, name) for name in ("policy_delay", "target_policy_noise", "target_noise_clip")}
+        )
+    no_env: Any = None  # the spaces are set below: an export needs no env
+    exported = exported_class("MlpPolicy", no_env, buffer_size=1, _init_setup_model=False, device="cpu", **settings)  # type: ignore[call-arg]
+    exported.observation_space, exported.action_space, exported.n_envs = model.observation_space, model.action_space, 1
+    exported._setup_model()
+    exported.buffer_size = EXPORTED_BUFFER_SIZE  # the buffer SB3 makes when the zip is loaded to train on
+    exported.replay_buffer = None
+    return exported
+
+
+def _copy_weights(model: OffPolicyAlgorithm, exported: OffPolicyAlgorithm, actor: str) -> None:
+    """The model's networks into ``exported``'s, with the observation normalisation folded in."""
+    policy: Any = model.policy
+    assert isinstance(policy, NormalizedObservationMixin)
+    exported_policy: Any = exported.policy
+    mean = policy.obs_normalizer.mean.detach().cpu().flatten().double()
+    std = policy.obs_normalizer.std.detach().cpu().flatten().double()
+    state = {
+        k: v.detach().cpu().clone()
+        for k, v in policy.state_dict().items()  # type: ignore[attr-defined]
+        if not k.startswith("obs_normalizer.")
+    }
+    state = {k: v for k, v in state.items() if not k.startswith("value.")}  # IQL's V(s): SAC has none
+    if actor == "gaussian" and "actor.log_std" in state:  # one learned log std: a log-std layer of zero weights
+        log_std = state.pop("actor.log_std")
+        weight = exported_policy.actor.log_std.weight
+        state["actor.log_std.weight"] = th.zeros_like(weight)
+        state["actor.log_std.bias"] = log_std.clone()
+    layer_norm = getattr(policy, "critic_layer_norm", False)
+    if layer_norm:
+        warnings.warn(
+            "The model's critics have LayerNorm layers (critic_layer_norm=True), which SB3's TD3 critics cannot "
+            "hold: only the actor is exported, and the exported critics are freshly initialised.",
+            stacklevel=3,
+        )
+        critics = ("critic.", "critic_target.")
+        state = {k: v for k, v in state.items() if not k.startswith(critics)}
+        state.update({k: v for k, v in exported.policy.state_dict().items() if k.startswith(critics)})
+    obs_dim = mean.numel()
+    for name in _first_layers(exported, actor):
+        if layer_norm and name.startswith(("critic.", "critic_target.")):
+            continue
+        weight, bias = state[f"{name}.weight"].double(), state[f"{name}.bias"].double()
+        reads = weight[:, :obs_dim]  # a critic's first layer reads [observation, action]
+        bias = bias - reads @ (mean / std)
+        weight = weight.clone()
+        weight[:, :obs_dim] = reads / std
+        state[f"{name}.weight"], state[f"{name}.bias"] = weight.float(), bias.float()
+    exported.policy.load_state_dict(state)
+    if isinstance(exported, SAC):
+        log_ent_coef = getattr(model, "log_ent_coef", None)
+        if log_ent_coef is not None and exported.log_ent_coef is not None:
+            with th.no_grad():
+                exported.log_ent_coef.copy_(log_ent_coef.detach().cpu())
+
+
+def _first_layers(exported: OffPolicyAlgorithm, actor: str) -> list[str]:
+    """The names of the linear layers that read the observation first, in the exported policy's state dict."""
+    policy: Any = exported.policy
+    names: list[str] = []
+    if isinstance(exported, SAC):
+        actor_net = policy.actor
+        if len(actor_net.latent_pi) > 0:
+            names.append("actor.latent_pi.0")
+        else:
+            names += ["actor.mu", "actor.log_std"]
+    else:
+        names += ["actor.mu.0", "actor_target.mu.0"]
+    for critic in ("critic", "critic_target"):
+        for index in range(policy.critic.n_critics):
+            names.append(f"{critic}.qf{index}.0")
+    for name in names:
+        module = policy.get_submodule(name)
+        assert isinstance(module, nn.Linear), f"{name} is a {type(module).__name__}"
+    return names
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_bcql.export",
+        description="Write a saved CQL, BCQL, IQL or TD3+BC model as a plain SB3 SAC or TD3 zip.",
+    )
+    parser.add_argument("model", help="the saved model (a zip this package wrote)")
+    parser.add_argument("out", help="the SB3 zip to write, e.g. logs/sac/Hopper-v5_1/Hopper-v5.zip for rl_zoo3")
+    parser.add_argument("--env", default=None, help="check the model's spaces against this env id first")
+    parser.add_argument("--overwrite", action="store_true", help="replace a file at OUT")
+    args = parser.parse_args(argv)
+    written = export_sb3(args.model, args.out, env=args.env, overwrite=args.overwrite)
+    print(
+        f"wrote {written}, a plain SB3 zip: stable_baselines3's SAC.load (CQL, BCQL, IQL) or TD3.load (TD3+BC) plays it"
+    )
+
+
+if __name__ == "__main__":
+    main()
