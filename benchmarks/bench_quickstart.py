@@ -1,10 +1,11 @@
-"""The main job over seeds: BC's, CQL's and BCQL's normalised scores against the behaviour policy's, and the
-job's wall time.
+"""The main job over seeds: BC's, CQL's, IQL's, TD3+BC's and BCQL's normalised scores against the behaviour policy's
+and BC's, each learner's training time, and the job's wall time.
 
 Runs ``python -m sb3_bcql.quickstart --seed N`` as a user would, one process per seed, each on a fresh
 ``MINARI_DATASETS_PATH`` (``benchmarks/_work/quickstart/seed<N>``, emptied first), so that the wall time
-includes building the dataset (the SAC expert, then its noisy episodes). Writes each seed's references, scores,
-margins over the behaviour policy and wall time into ``results/quickstart_margins.md``.
+includes building the dataset (the SAC behaviour learner and its replay). Writes each seed's references, scores,
+CQL's margins over the behaviour policy and over BC, the training times and the wall time into
+``results/quickstart_margins.md``.
 
 Run: ``python benchmarks/bench_quickstart.py [--seeds 0 1 2 3 4]``.
 """
@@ -25,8 +26,11 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from common import WORK, write_results  # noqa: E402
 
-NAMES = {"behaviour policy (the data)": "behaviour", "BC": "BC", "CQL": "CQL", "BCQL": "BCQL"}
-LEARNED = ("BC", "CQL", "BCQL")
+NAMES = {
+    "behaviour policy (the data)": "behaviour", "BC": "BC", "CQL": "CQL", "IQL": "IQL", "TD3+BC": "TD3+BC",
+    "BCQL": "BCQL",
+}  # fmt: skip
+LEARNED = ("BC", "CQL", "IQL", "TD3+BC", "BCQL")
 
 
 def main() -> None:
@@ -54,43 +58,51 @@ def main() -> None:
 
 
 def write_report(runs: list[dict]) -> pathlib.Path:
-    """The results table of the seeds run so far (each seed's dataset has its own random return)."""
+    """The results table of the seeds run so far (each seed's dataset has its own references)."""
     from sb3_bcql.reproduce.sections import mean_std
 
     scores = {
         short: np.asarray([run["policies"][name]["mean_normalized"] for run in runs]) for name, short in NAMES.items()
     }
-    margins = {name: scores[name] - scores["behaviour"] for name in LEARNED}
+    times = {
+        short: np.asarray([run["policies"][name]["train_seconds"] for run in runs], dtype=float)
+        for name, short in NAMES.items()
+        if short in LEARNED
+    }
+    over_data = scores["CQL"] - scores["behaviour"]
+    over_bc = scores["CQL"] - scores["BC"]
     seconds = [run["wall_seconds"] for run in runs]
+    header = " | ".join(NAMES.values())
     lines = [
         "`python -m sb3_bcql.quickstart --seed N` at its defaults, one process per seed on a fresh "
-        "`MINARI_DATASETS_PATH` (the SAC expert and its noisy-expert data built with that seed; the wall time "
+        "`MINARI_DATASETS_PATH` (the SAC behaviour learner and its replay data built with that seed; the wall time "
         "includes the build). Normalised scores: the behaviour policy's is the mean over the data's episodes; "
-        "BC's, CQL's and BCQL's over 10 evaluation episodes.",
+        "the learners' over 10 evaluation episodes.",
         "",
-        "| seed | returns at 0 / 100 | behaviour policy | BC | CQL | BCQL | CQL - behaviour | BCQL - behaviour "
-        "| wall time |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"| seed | returns at 0 / 100 | {header} | CQL - behaviour | CQL - BC | wall time |",
+        "|---" * (len(NAMES) + 5) + "|",
     ]
     for i, run in enumerate(runs):
         low, high = run["ref_scores"]
+        cells = " | ".join(f"{scores[short][i]:.1f}" for short in NAMES.values())
         lines.append(
-            f"| {run['seed']} | {low:.1f} / {high:.1f} | {scores['behaviour'][i]:.1f} | {scores['BC'][i]:.1f} "
-            f"| {scores['CQL'][i]:.1f} | {scores['BCQL'][i]:.1f} | {margins['CQL'][i]:+.1f} "
-            f"| {margins['BCQL'][i]:+.1f} | {seconds[i]:.0f} s |"
+            f"| {run['seed']} | {low:.1f} / {high:.1f} | {cells} | {over_data[i]:+.1f} | {over_bc[i]:+.1f} "
+            f"| {seconds[i]:.0f} s |"
         )
+    means = " | ".join(mean_std(scores[short]) for short in NAMES.values())
     lines.append(
-        f"| mean ± std | | {mean_std(scores['behaviour'])} | {mean_std(scores['BC'])} | {mean_std(scores['CQL'])} "
-        f"| {mean_std(scores['BCQL'])} | {mean_std(margins['CQL'])} | {mean_std(margins['BCQL'])} "
+        f"| mean ± std | | {means} | {mean_std(over_data)} | {mean_std(over_bc)} "
         f"| {np.mean(seconds):.0f} s (max {np.max(seconds):.0f} s) |"
     )
-    sources = sorted({run["ref_source"] for run in runs})
     lines += [
         "",
-        "The references of each seed's dataset: " + " / ".join(sources) + ".",
+        "Training time of each learner (seconds, mean over the seeds; BCQL's includes fitting its boundary "
+        "generator): " + ", ".join(f"{name} {np.mean(times[name]):.0f}" for name in LEARNED) + ".",
         "",
-        f"Smallest margin over the behaviour policy: CQL {margins['CQL'].min():+.1f}, BCQL "
-        f"{margins['BCQL'].min():+.1f} (of {len(runs)} seeds).",
+        "The references of each seed's dataset: " + " / ".join(sorted({run["ref_source"] for run in runs})) + ".",
+        "",
+        f"Smallest margins of CQL (of {len(runs)} seeds): {over_data.min():+.1f} over the behaviour policy, "
+        f"{over_bc.min():+.1f} over BC; means {over_data.mean():+.1f} and {over_bc.mean():+.1f}.",
     ]
     data = {"runs": runs}
     return write_results("quickstart_margins", "\n".join(lines), data)

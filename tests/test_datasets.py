@@ -82,13 +82,16 @@ def test_a_later_build_reuses_the_behaviour_learner(minari_root, monkeypatch):
     assert meta["ref_max_score"] != returns["medium_return"]
     assert "the SB3 SAC expert after 500 steps" in meta["ref_source"]
     monkeypatch.setattr(SAC, "learn", no_training)
-    later = build_datasets("Pendulum-v1", ["medium-replay", "expert"], namespace="reuse", **recipe)
+    later = build_datasets("Pendulum-v1", ["medium-replay", "full-replay", "expert"], namespace="reuse", **recipe)
     for dataset in later.values():  # the same behaviour learner: the same returns and checkpoint
         assert dataset.storage.metadata["ref_min_score"] == first.storage.metadata["ref_min_score"]
         assert dataset.storage.metadata["ref_max_score"] == first.storage.metadata["ref_max_score"]
     description = first.storage.metadata["description"]
     checkpoint = int(description.split("medium checkpoint at step ")[1].split()[0])
     assert later["medium-replay"].total_steps == checkpoint and later["expert"].total_steps == 200
+    full = load_transitions(later["full-replay"])
+    assert full.n_steps == 500  # all SAC collected; medium-replay is its beginning
+    np.testing.assert_array_equal(full.actions[:checkpoint], load_transitions(later["medium-replay"]).actions)
     assert later["expert"].storage.metadata["description"].endswith(description.split("built by sb3_bcql.")[1])
     with pytest.raises(AssertionError, match="SAC trained again"):  # another recipe: another learner
         build_datasets("Pendulum-v1", ["medium"], namespace="reuse-other", **{**recipe, "sac_timesteps": 400})
@@ -216,28 +219,33 @@ def test_build_command_line(minari_root):
 def test_main_job_end_to_end(tmp_path):
     env = {**os.environ, "PYTHONWARNINGS": "ignore", "MINARI_DATASETS_PATH": str(tmp_path / "data")}
     result = subprocess.run(
-        [sys.executable, "-m", "sb3_bcql.quickstart", "--steps", "100", "--data-steps", "500", "--sac-steps", "300",
-         "--eval-episodes", "2", "--generator-steps", "20", "--out", str(tmp_path / "run")],
+        [sys.executable, "-m", "sb3_bcql.quickstart", "--steps", "100", "--sac-steps", "300", "--eval-episodes", "2",
+         "--generator-steps", "20", "--ref-min", "-1200", "--ref-max", "-150", "--out", str(tmp_path / "run")],
         capture_output=True, text=True, env=env, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
-    assert "building local/invertedpendulum/noisy-expert-v0" in result.stdout  # the default: noisy expert data
-    for name in ("BC", "CQL", "BCQL"):
+    assert "building local/pendulum/medium-replay-v0" in result.stdout  # the default: the SAC learner's replay
+    learners = ["BC", "CQL", "IQL", "TD3+BC", "BCQL"]
+    for name in learners:
         assert f"{name}: normalized score" in result.stdout
     assert "BCQL boundary states: KL" in result.stdout
-    # the closing table: the behaviour policy's score from the data's episodes, then BC's, CQL's and BCQL's
+    assert "boundary generator" in result.stderr  # the generator's fit shows its progress
+    # the closing table: the behaviour policy's score from the data's episodes, then each learner's with its time
     table = result.stdout[result.stdout.index("| policy | normalised score |") :]
-    rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines()[2:6]]
-    assert rows == ["behaviour policy (the data)", "BC", "CQL", "BCQL"]
-    assert "Normalised: 0 = return" in table and "100 = return 1000.0" in table
-    assert "InvertedPendulum's maximum return" in table  # the footer says where the references come from
-    assert (tmp_path / "run" / "cql.zip").is_file() and (tmp_path / "run" / "bcql.zip").is_file()
+    rows = [line.split(" | ") for line in table.splitlines()[2:8]]
+    assert [row[0].strip("| ") for row in rows] == ["behaviour policy (the data)", *learners]
+    assert all(row[-1].strip(" |").endswith(" s") for row in rows[1:])  # every learner's training time
+    assert "Normalised: 0 = return -1200.0, 100 = return -150.0" in table
+    for name in ("cql", "iql", "td3bc", "bcql"):
+        assert (tmp_path / "run" / f"{name}.zip").is_file()
     summary = json.loads((tmp_path / "run" / "results.json").read_text())
-    assert list(summary["policies"]) == ["behaviour policy (the data)", "BC", "CQL", "BCQL"]
-    # the scale is a converged one: the dataset's 100 is at least what the builder's SAC expert scored
-    (kept,) = (tmp_path / "data" / BEHAVIOR_CACHE).glob("InvertedPendulum-v5-sac300-*")
-    expert_return = json.loads((kept / "returns.json").read_text())["expert_return"]
-    assert summary["ref_scores"][1] == 1000.0 >= expert_return
+    assert list(summary["policies"]) == ["behaviour policy (the data)", *learners]
+    assert summary["policies"]["CQL"]["train_seconds"] > 0
+    # the data is the SAC learner's replay up to its medium checkpoint
+    (kept,) = (tmp_path / "data" / BEHAVIOR_CACHE).glob("Pendulum-v1-sac300-*")
+    medium_step = json.loads((kept / "returns.json").read_text())["medium_step"]
+    data = minari.MinariDataset(tmp_path / "data" / "local" / "pendulum" / "medium-replay-v0" / "data")
+    assert data.total_steps == medium_step
 
 
 def test_a_coverage_hole_removes_the_states_above_the_cut_and_splits_episodes(handmade):

@@ -11,8 +11,10 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
-def test_the_three_tutorials_are_there():
-    assert [path.name for path in NOTEBOOKS] == ["01_quickstart.ipynb", "02_boundary_states.ipynb", "03_rl_zoo.ipynb"]
+def test_the_four_tutorials_are_there():
+    assert [path.name for path in NOTEBOOKS] == [
+        "01_quickstart.ipynb", "02_boundary_states.ipynb", "03_rl_zoo.ipynb", "04_sb3_bridge.ipynb"
+    ]  # fmt: skip
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda path: path.stem)
@@ -45,3 +47,8 @@ def test_notebook_executes(path, minari_root, tmp_path, monkeypatch):
     if path.stem == "03_rl_zoo":
         assert "final normalised score" in text and "best normalised score" in text
         assert len(list((tmp_path / "logs_nb_tiny").glob("*/InvertedPendulum-v5_*/evaluations.npz"))) == 2
+    if path.stem == "04_sb3_bridge":
+        assert "SAC.load's actions differ from CQL's by at most" in text and "the exported SAC's return" in text
+        gap = float(text.split("differ from CQL's by at most ")[1].split()[0])
+        assert gap < 1e-4
+        assert (tmp_path / "logs" / "sac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()

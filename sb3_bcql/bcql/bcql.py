@@ -8,9 +8,10 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim
-from stable_baselines3.common.type_aliases import GymEnv
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import ConstantSchedule, configure_logger
 from stable_baselines3.sac.policies import SACPolicy
 
@@ -105,7 +106,9 @@ class BCQL(CQL):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
     _file_marker: ClassVar[str | None] = "boundary_weight"
     _saved_state_dicts: ClassVar[tuple[str, ...]] = (*CQL._saved_state_dicts, "generator", "reference_network")
-    _unsaved: ClassVar[tuple[str, ...]] = (*CQL._unsaved, "reference_policy_spec")
+    _unsaved: ClassVar[tuple[str, ...]] = (*CQL._unsaved, "reference_policy_spec", "_fit_progress")
+    #: show progress bars while the reference and the generator are fitted (set by each fit)
+    _fit_progress: bool = False
 
     def __init__(
         self,
@@ -194,17 +197,30 @@ class BCQL(CQL):
         self.reference_network = policy
         self._reference_arch = (type(policy), constructor_arguments(policy))
 
-    def _setup_learn(self, *args: Any, **kwargs: Any):
-        total_timesteps, callback = super()._setup_learn(*args, **kwargs)
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        total_timesteps, callback = super()._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
         if not bool(self.generator.fitted):
-            self.fit_boundary_generator()
+            self.fit_boundary_generator(progress=progress_bar or self.verbose >= 1)
         return total_timesteps, callback
 
-    def fit_boundary_generator(self) -> dict[str, Any]:
+    def fit_boundary_generator(self, progress: bool | None = None) -> dict[str, Any]:
         """Algorithm 1 before the loop: obtain ``pi_pre`` (if needed), then train ``G`` for ``K`` steps.
 
-        Runs on its own RNG streams; called by the first ``learn()``.
+        Runs on its own RNG streams; called by the first ``learn()``, with progress bars of the reference's and the
+        generator's training where ``learn(progress_bar=True)`` or ``verbose >= 1``.
+
+        :param progress: show progress bars (default: where ``verbose >= 1``)
         """
+        self._fit_progress = self.verbose >= 1 if progress is None else progress
         buffer = self.replay_buffer
         if not isinstance(buffer, OfflineReplayBuffer):
             raise RuntimeError("Fitting the boundary generator needs the dataset: attach one with set_dataset().")
@@ -216,10 +232,10 @@ class BCQL(CQL):
                 np.random.SeedSequence(self.seed).generate_state(1)[0] if self.seed is not None else th.seed()
             )
             if self.reference_network is None:
-                if self.verbose >= 1:
+                if self._fit_progress:
                     print(f"BCQL: obtaining the reference policy ({self.reference_policy_name})")
                 self._set_reference(self._obtain_reference())
-            if self.verbose >= 1:
+            if self._fit_progress:
                 print(f"BCQL: training the boundary generator for {self.generator_steps} steps")
             stats = self.generator.fit(
                 buffer.all_observations(),
@@ -227,7 +243,7 @@ class BCQL(CQL):
                 self.generator_steps,
                 batch_size=self.generator_batch_size,
                 logger=self.logger,
-                progress=self.verbose >= 1,
+                progress=self._fit_progress,
             )
         self.generator.requires_grad_(False)
         return stats
@@ -237,7 +253,7 @@ class BCQL(CQL):
         """``pi_pre`` from ``reference_policy`` (:meth:`_set_reference` freezes it)."""
         spec = self.reference_policy_spec
         kind = None if isinstance(spec, BaseAlgorithm) else str(spec)
-        progress = self.verbose >= 1
+        progress = self._fit_progress
         seed = None if self.seed is None else self.seed + 1
         policy: BasePolicy
         if kind == "bc":

@@ -1,4 +1,4 @@
-"""Build D4RL-style Minari datasets locally (random, medium, medium-replay, expert, medium-expert).
+"""Build D4RL-style Minari datasets locally (random, medium, medium-replay, full-replay, expert, medium-expert).
 
 The recipes follow D4RL's MuJoCo datasets, with SB3's SAC as the behaviour learner:
 
@@ -6,6 +6,7 @@ The recipes follow D4RL's MuJoCo datasets, with SB3's SAC as the behaviour learn
 - ``expert``: the fully trained SAC agent (or a saved SB3 agent you give), stochastic actions;
 - ``medium``: a SAC checkpoint whose return is about one third of the way from random to expert;
 - ``medium-replay``: every transition SAC collected while training up to that checkpoint;
+- ``full-replay``: every transition SAC collected over its whole training (D4RL v2's level of that name);
 - ``medium-expert``: medium and expert episodes, half of the steps each;
 - ``noisy-expert``: the expert's deterministic actions with heavy noise, the "imperfect demonstrations" of
   Fujimoto, Meger and Precup (BCQ, ICML 2019): Gaussian noise of std 0.3 on the actions scaled to [-1, 1] and,
@@ -56,7 +57,7 @@ from sb3_bcql.common.validation import check_integer, check_number
 from sb3_bcql.datasets.replay_buffer import replay_buffer_episodes
 from sb3_bcql.datasets.writing import numbered
 
-LEVELS = ("random", "medium", "medium-replay", "expert", "medium-expert", "noisy-expert")
+LEVELS = ("random", "medium", "medium-replay", "full-replay", "expert", "medium-expert", "noisy-expert")
 
 #: the ``noisy-expert`` level's noise: the std of the Gaussian noise on the actions scaled to [-1, 1], and the
 #: probability of a uniform random action instead (the "imperfect" data of Fujimoto et al., 2019)
@@ -72,6 +73,10 @@ KNOWN_MAX_RETURNS = {"invertedpendulum": 1000.0}
 KNOWN_MAX_SOURCES = {"invertedpendulum": "InvertedPendulum's maximum return, 1 a step for 1000 steps"}
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+#: room in the behaviour learner's replay buffer beyond its training steps: SB3 collects whole rounds of
+#: ``train_freq`` steps or episodes, and may pass ``sac_timesteps`` by up to one round
+REPLAY_SLACK = 10_000
 
 #: the folder under ``MINARI_DATASETS_PATH`` that keeps trained behaviour learners (hidden: Minari skips it)
 BEHAVIOR_CACHE = ".sb3_bcql_behavior"
@@ -292,7 +297,9 @@ def train_behavior(
     eval_env = gym.make(env_id)
     random_ret = random_return(eval_env, seed, eval_episodes)
     eval_freq = eval_freq or max(sac_timesteps // 20, 1)
-    kwargs: dict[str, Any] = dict(buffer_size=sac_timesteps + 1, learning_starts=min(1000, sac_timesteps // 10))
+    kwargs: dict[str, Any] = dict(
+        buffer_size=sac_timesteps + REPLAY_SLACK, learning_starts=min(1000, sac_timesteps // 10)
+    )
     kwargs.update(copy.deepcopy(sac_kwargs or {}))  # SAC adds keys to policy_kwargs: keep the caller's intact
     agent = SAC("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
     checkpoints = _CheckpointReturns(
@@ -404,9 +411,9 @@ def build_datasets(
     """Build D4RL-style Minari datasets for a Box-action Gymnasium env, under ``MINARI_DATASETS_PATH``.
 
     :param env_id: a registered Gymnasium env id with Box observation and action spaces
-    :param levels: any of ``random``, ``medium``, ``medium-replay``, ``expert``, ``medium-expert``
+    :param levels: any of :data:`LEVELS`
     :param n_steps: steps per dataset (``medium-replay`` holds what SAC collected up to the
-        medium checkpoint instead; ``medium-expert`` holds ``n_steps`` of each half)
+        medium checkpoint instead, ``full-replay`` all it collected; ``medium-expert`` holds ``n_steps`` of each half)
     :param sac_timesteps: online SAC steps to train the behaviour learner (the expert). ``None``
         (default): :data:`DEFAULT_SAC_TIMESTEPS` where a level needs the behaviour learner (``medium``,
         ``medium-replay``, ``medium-expert``, ``expert`` without ``behavior_policy``). Where it is needed only
@@ -469,7 +476,7 @@ def build_datasets(
 
     short = env_short_name(env_id)
     wanted = set(levels)
-    needed_by = sorted(wanted & {"medium", "medium-replay", "medium-expert"})
+    needed_by = sorted(wanted & {"medium", "medium-replay", "full-replay", "medium-expert"})
     if behavior_policy is None:
         needed_by += sorted(wanted & {"expert", "noisy-expert"})
     max_return = KNOWN_MAX_RETURNS.get(short)
@@ -571,10 +578,10 @@ def build_datasets(
         elif level == "medium":
             assert behavior is not None and behavior.medium is not None
             eps = rollout(agent_policy(behavior.medium), n_steps, 3, "medium")
-        elif level == "medium-replay":
+        elif level in ("medium-replay", "full-replay"):
             assert behavior is not None and behavior.replay is not None and behavior.medium_step is not None
-            space = env.observation_space
-            eps = replay_buffer_episodes(behavior.replay, space, action_space, n_steps=behavior.medium_step)
+            until = behavior.medium_step if level == "medium-replay" else None
+            eps = replay_buffer_episodes(behavior.replay, env.observation_space, action_space, n_steps=until)
         else:  # medium-expert
             eps = [*episodes_of("medium"), *episodes_of("expert")]
             eps = [numbered(e, i) for i, e in enumerate(eps)]
@@ -598,7 +605,9 @@ def build_datasets(
                 algorithm_name=f"sb3_bcql D4RL-style {level} (SB3 SAC behaviour learner)",
                 ref_min_score=float(ref_scores[0]),
                 ref_max_score=float(ref_scores[1]),
-                description=_description(env_id, level, n_steps, sac_timesteps, seed, behavior),
+                description=_description(
+                    env_id, level, sum(len(e.rewards) for e in episodes), sac_timesteps, seed, behavior
+                ),
                 data_format="hdf5",
             )
         built[level].storage.update_metadata({REF_SOURCE_KEY: ref_source})
