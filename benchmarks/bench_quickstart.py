@@ -43,6 +43,7 @@ def main() -> None:
         root, out = WORK / "quickstart" / f"seed{seed}", WORK / "quickstart" / f"run{seed}"
         shutil.rmtree(root, ignore_errors=True)
         shutil.rmtree(out, ignore_errors=True)
+        root.parent.mkdir(parents=True, exist_ok=True)
         env = {**os.environ, "MINARI_DATASETS_PATH": str(root), "PYTHONWARNINGS": "ignore"}
         command = [sys.executable, "-m", "sb3_bcql.quickstart", "--seed", str(seed), "--out", str(out)]
         start = time.perf_counter()

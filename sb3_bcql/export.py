@@ -20,7 +20,6 @@ can also continue training online in SB3's own loop.
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import warnings
 from typing import Any
@@ -36,6 +35,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_bcql.common.policies import NormalizedObservationMixin, constructor_arguments
+from sb3_bcql.common.save_util import atomic_write
 
 #: the SB3 algorithm each actor kind of :data:`sb3_bcql.registry.ALGORITHMS` is exported as
 EXPORTED_AS: dict[str, type[OffPolicyAlgorithm]] = {"squashed_gaussian": SAC, "gaussian": SAC, "deterministic": TD3}
@@ -89,13 +89,8 @@ def export_sb3(
         )
     exported = _empty_model(model, entry.actor)
     _copy_weights(model, exported, entry.actor)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    partial = target.with_name(f".{target.name}.{os.getpid()}.partial.zip")
-    try:
-        exported.save(partial)
-        os.replace(partial, target)
-    finally:
-        partial.unlink(missing_ok=True)
+    with atomic_write(target) as file:  # a failed save leaves a file already at ``target`` as it was
+        exported.save(file)  # type: ignore[arg-type]  # a binary file object
     return target
 
 

@@ -1,16 +1,16 @@
 """The main job, end to end and offline: ``python -m sb3_bcql.quickstart``.
 
 What offline RL is for, and what it adds to imitation: from data that scores poorly, a policy better than the data
-and better than behaviour cloning. The job builds, if it is missing, a ``medium-replay`` dataset of ``Pendulum-v1``:
-a small SB3 SAC learns the swing-up online for 10,000 steps, and the data is everything it collected on the way to
-its medium checkpoint (the checkpoint nearest a third of the way from random actions' return to its own final
-return), converted from its replay buffer. SAC's early episodes swing the pendulum about, worse than random
-actions; the later ones start to swing it up. Behaviour cloning (BC) imitates all of them alike. The offline
-methods learn values from the data's rewards and can tell the good actions from the bad ones. The job reports the
-behaviour policy's score (the returns of the data's episodes), trains BC, CQL, IQL, TD3+BC and BCQL (with that CQL
-as its reference policy, lambda 0.5), evaluates them on one normalised scale (0: uniform random actions, 100: the
-SAC's final return), prints BCQL's boundary-state diagnostics and a table of all with their training times, and
-saves the models.
+and better than behaviour cloning. The job builds, if it is missing, a ``full-replay`` dataset of ``Pendulum-v1``:
+a small SB3 SAC learns the swing-up online for 5,000 steps, and the data is everything it collected while it
+learned, converted from its replay buffer. Its first episodes swing the pendulum about, worse than random actions;
+its later ones swing it up. Behaviour cloning (BC) imitates all of them alike. The offline methods learn values from
+the data's rewards and can tell the good actions from the bad ones.
+
+The job reports the behaviour policy's score (the returns of the data's episodes), trains BC, CQL, IQL, TD3+BC and
+BCQL (with that CQL as its reference policy, lambda 0.5; CQL and BCQL with ``cql_alpha`` 10), evaluates them on one
+normalised scale (0: uniform random actions, 100: the SAC's return at the end of its training), prints BCQL's
+boundary-state diagnostics and a table of all with their training times, and saves the models.
 """
 
 from __future__ import annotations
@@ -20,40 +20,46 @@ import pathlib
 import time
 from typing import Any
 
+import gymnasium as gym
 import minari
 from stable_baselines3.common.logger import Logger
 
 from sb3_bcql.bcql import BCQL
 from sb3_bcql.bcql.reference import train_bc
 from sb3_bcql.common.offline import OfflineAlgorithm
+from sb3_bcql.common.reference_scores import check_reference_returns
 from sb3_bcql.common.save_util import write_json
+from sb3_bcql.common.validation import check_integer, check_number
 from sb3_bcql.cql import CQL
-from sb3_bcql.datasets.builder import build_datasets, default_dataset_id
+from sb3_bcql.datasets.builder import LEVELS, build_datasets, default_dataset_id
 from sb3_bcql.evaluation.scores import EvaluationResult, evaluate_dataset, evaluate_normalized
 from sb3_bcql.iql import IQL
 from sb3_bcql.td3bc import TD3BC
 
 #: the SAC behaviour learner of the job's dataset: small networks and a larger learning rate than SAC's
-#: defaults swing Pendulum up within 10,000 steps (and solve InvertedPendulum in 10,000-15,000)
+#: defaults swing Pendulum up within 5,000 steps (and solve InvertedPendulum in 10,000-15,000)
 BEHAVIOUR_SAC: dict[str, Any] = dict(
     policy_kwargs=dict(net_arch=[64, 64]), learning_rate=1e-3, train_freq=8, gradient_steps=8
 )
 #: the networks and batch of the job's learners (otherwise each algorithm's defaults)
 MODEL_SETTINGS: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[64, 64]), batch_size=256)
+#: CQL's and BCQL's conservative weight in the job: CORL's 10 for Gym-MuJoCo, twice the package's default, which
+#: let CQL fall below BC on some seeds' replay data (``benchmarks/README.md``, the main job's margins)
+CQL_SETTINGS: dict[str, Any] = dict(cql_alpha=10.0)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The job's options (``python -m sb3_bcql.quickstart --help``)."""
     parser = argparse.ArgumentParser(prog="python -m sb3_bcql.quickstart", description=__doc__)
     parser.add_argument("--env", default="Pendulum-v1", help="env of the dataset")
-    parser.add_argument("--level", default="medium-replay", help="dataset level (see python -m sb3_bcql.datasets)")
+    parser.add_argument("--level", default="full-replay", help="dataset level (see python -m sb3_bcql.datasets)")
     parser.add_argument(
         "--data-steps", type=int, default=10_000, help="steps in the dataset, if it is built (not the replay levels)"
     )
     parser.add_argument(
         "--sac-steps",
         type=int,
-        default=10_000,
+        default=5000,
         help="the most steps of the SAC behaviour learner, if the dataset is built (it stops at a known maximum)",
     )
     parser.add_argument(
@@ -81,9 +87,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="BCQL's lambda (the paper's default is 1; it picks lambda per task from 0.5, 1 and 1.5)",
     )
     args = parser.parse_args(argv)
-    if (args.ref_min is None) != (args.ref_max is None):
-        parser.error("give both --ref-min and --ref-max, or neither")
+    try:
+        check_arguments(args)
+    except (ValueError, TypeError, gym.error.Error) as error:
+        parser.error(str(error))  # one "error:" line and exit status 2, before anything is built or trained
     return args
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Every option checked before the job builds or trains anything (a bad ``--steps`` is not found after a
+    dataset build of minutes)."""
+    if (args.ref_min is None) != (args.ref_max is None):
+        raise ValueError("give both --ref-min and --ref-max, or neither")
+    if args.ref_min is not None:
+        check_reference_returns((args.ref_min, args.ref_max), "--ref-min / --ref-max")
+    if args.level not in LEVELS:
+        raise ValueError(f"--level {args.level!r} is not a dataset level; choose from {', '.join(LEVELS)}")
+    gym.spec(args.env)  # an unknown env id: gymnasium's own error, which names close ids
+    for name in ("data_steps", "sac_steps", "steps", "eval_episodes", "generator_steps"):
+        check_integer(f"--{name.replace('_', '-')}", getattr(args, name))
+    check_integer("--seed", args.seed, low=0)
+    check_number("--boundary-weight", args.boundary_weight, low=0.0)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -127,7 +151,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, EvaluationResult], dict[str
     bc = behaviour_cloning(dataset_id, args.steps, args.seed)
     times["BC"] = time.perf_counter() - start
     results["BC"] = _evaluate("BC", bc, args)
-    cql = CQL("MlpPolicy", None, dataset=dataset_id, seed=args.seed, **MODEL_SETTINGS)
+    cql = CQL("MlpPolicy", None, dataset=dataset_id, seed=args.seed, **MODEL_SETTINGS, **CQL_SETTINGS)
     results["CQL"], times["CQL"] = _train_and_report("CQL", cql, args, out / "cql")
     for name, algorithm in (("IQL", IQL), ("TD3+BC", TD3BC)):
         model = algorithm("MlpPolicy", None, dataset=dataset_id, seed=args.seed, **MODEL_SETTINGS)
@@ -144,6 +168,7 @@ def run(args: argparse.Namespace) -> tuple[dict[str, EvaluationResult], dict[str
             generator_steps=args.generator_steps,
             generator_kwargs=dict(entropy_weight=1.0, net_arch=[64, 64]),
             **MODEL_SETTINGS,
+            **CQL_SETTINGS,
         )
         results["BCQL"], times["BCQL"] = _train_and_report("BCQL", bcql, args, out / "bcql")
         diagnostics = bcql.boundary_diagnostics()
@@ -162,7 +187,7 @@ def behaviour_cloning(dataset_id: str, n_steps: int, seed: int) -> CQL:
     model = CQL("MlpPolicy", None, dataset=dataset_id, seed=seed, **MODEL_SETTINGS)
     start = time.perf_counter()
     assert model.replay_buffer is not None
-    train_bc(model.policy, model.replay_buffer, n_steps, model.batch_size, seed, Logger(None, []))
+    train_bc(model.policy, model.replay_buffer, n_steps, model.batch_size, seed, Logger(None, []), progress=True)
     print(f"BC: {n_steps} gradient steps in {time.perf_counter() - start:.0f} s on {dataset_id}")
     return model
 

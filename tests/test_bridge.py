@@ -14,7 +14,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
 
-from sb3_bcql import CQL, IQL, TD3BC
+from sb3_bcql import BCQL, CQL, IQL, TD3BC
 from sb3_bcql.common.data import load_transitions
 from sb3_bcql.datasets import record_dataset, replay_buffer_to_dataset
 from sb3_bcql.datasets.__main__ import main as datasets_main
@@ -257,20 +257,24 @@ def test_replay_buffer_refusals(minari_root, tmp_path):
 def pendulum_models(pendulum_random):
     """A few steps of each exportable algorithm on the Pendulum data (the export is exact at any step)."""
     models = {}
+    settings = dict(dataset=pendulum_random, batch_size=64, seed=0, policy_kwargs=dict(net_arch=[32, 32]))
     for cls in (CQL, IQL, TD3BC):
-        model = cls(
-            "MlpPolicy", None, dataset=pendulum_random, batch_size=64, seed=0, policy_kwargs=dict(net_arch=[32, 32])
-        )
-        models[cls.__name__] = model.learn(50)
+        models[cls.__name__] = cls("MlpPolicy", None, **settings).learn(50)
+    models["CQL-raw"] = CQL("MlpPolicy", None, normalize_observations=False, **settings).learn(50)
+    bcql = BCQL("MlpPolicy", None, reference_policy=models["CQL"], generator_steps=10, **settings)
+    models["BCQL"] = bcql.learn(20)
     return models
 
 
-@pytest.mark.parametrize(("name", "exported_class"), [("CQL", SAC), ("IQL", SAC), ("TD3BC", TD3)])
+@pytest.mark.parametrize(
+    ("name", "exported_class"), [("CQL", SAC), ("CQL-raw", SAC), ("BCQL", SAC), ("IQL", SAC), ("TD3BC", TD3)]
+)
 def test_export_plays_the_models_deterministic_actions(
     pendulum_models, pendulum_random, tmp_path, name, exported_class
 ):
     model = pendulum_models[name]
-    assert not np.allclose(model.policy.obs_normalizer.std.numpy(), 1.0)  # a normalisation to fold in
+    normalised = not np.allclose(model.policy.obs_normalizer.std.numpy(), 1.0)
+    assert normalised == (name != "CQL-raw")  # a normalisation to fold in, or none
     path = export_sb3(model, tmp_path / "exported")
     assert path.name == "exported.zip"
     loaded = exported_class.load(path, device="cpu")

@@ -224,7 +224,7 @@ def test_main_job_end_to_end(tmp_path):
         capture_output=True, text=True, env=env, timeout=300,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
-    assert "building local/pendulum/medium-replay-v0" in result.stdout  # the default: the SAC learner's replay
+    assert "building local/pendulum/full-replay-v0" in result.stdout  # the default: the SAC learner's replay
     learners = ["BC", "CQL", "IQL", "TD3+BC", "BCQL"]
     for name in learners:
         assert f"{name}: normalized score" in result.stdout
@@ -241,11 +241,35 @@ def test_main_job_end_to_end(tmp_path):
     summary = json.loads((tmp_path / "run" / "results.json").read_text())
     assert list(summary["policies"]) == ["behaviour policy (the data)", *learners]
     assert summary["policies"]["CQL"]["train_seconds"] > 0
-    # the data is the SAC learner's replay up to its medium checkpoint
+    # the data is everything the SAC learner collected (whole rounds of its train_freq: 304 steps for 300)
     (kept,) = (tmp_path / "data" / BEHAVIOR_CACHE).glob("Pendulum-v1-sac300-*")
-    medium_step = json.loads((kept / "returns.json").read_text())["medium_step"]
-    data = minari.MinariDataset(tmp_path / "data" / "local" / "pendulum" / "medium-replay-v0" / "data")
-    assert data.total_steps == medium_step
+    collected = SAC.load(kept / "expert.zip", device="cpu").num_timesteps
+    data = minari.MinariDataset(tmp_path / "data" / "local" / "pendulum" / "full-replay-v0" / "data")
+    assert data.total_steps == collected >= 300
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["--env", "NotAnEnv-v0"], "NotAnEnv"),
+        (["--data-steps", "0"], "--data-steps"),
+        (["--level", "nonsense"], "not a dataset level"),
+        (["--steps", "-1"], "--steps"),
+        (["--boundary-weight", "-1"], "--boundary-weight"),
+        (["--ref-min", "0"], "both --ref-min and --ref-max"),
+        (["--ref-min", "5", "--ref-max", "1"], "ref-min"),
+    ],
+)
+def test_main_job_refuses_bad_options_before_any_work(arguments, message, tmp_path, capsys, monkeypatch):
+    from sb3_bcql.quickstart import parse_args
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        parse_args(arguments)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and message in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())  # nothing made
 
 
 def test_a_coverage_hole_removes_the_states_above_the_cut_and_splits_episodes(handmade):

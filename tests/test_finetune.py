@@ -357,6 +357,23 @@ def test_the_same_env_passed_again_continues_its_episodes(handmade):
     np.testing.assert_allclose(returns, expected, rtol=1e-6)  # 102's return spans both calls, and only 102's
 
 
+def test_a_failed_buffer_save_keeps_the_earlier_file(handmade, tmp_path):
+    model = model_on(handmade, gamma=0.5)
+    model.finetune(StepEnv(), 6, learning_starts=100)
+    model.save_replay_buffer(tmp_path / "online")  # SB3's suffix
+    saved = (tmp_path / "online.pkl").read_bytes()
+    observations, pos, full = model.online_buffer.observations.copy(), model.online_buffer.pos, model.online_buffer.full
+    assert pos > 0 or full
+    model.online_buffer.unpicklable = lambda: None  # pickling fails midway through the buffer
+    with pytest.raises(Exception, match="pickle|lambda"):
+        model.save_replay_buffer(tmp_path / "online.pkl")
+    assert (tmp_path / "online.pkl").read_bytes() == saved and len(list(tmp_path.iterdir())) == 1
+    del model.online_buffer.unpicklable
+    model.load_replay_buffer(tmp_path / "online.pkl", truncate_last_traj=False)
+    assert (model.online_buffer.pos, model.online_buffer.full) == (pos, full)  # the earlier save, whole
+    np.testing.assert_array_equal(model.online_buffer.observations, observations)
+
+
 def test_a_forced_reset_after_load_closes_the_open_episode(handmade, tmp_path):
     model = model_on(handmade, gamma=0.5)
     model.finetune(StepEnv(), 12, learning_starts=100)

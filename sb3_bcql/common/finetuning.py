@@ -9,6 +9,7 @@ algorithms whose papers fine-tune (CQL and Cal-QL, BCQL, IQL), gives them :meth:
 from __future__ import annotations
 
 import io
+import os
 import pathlib
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
@@ -30,6 +31,7 @@ from sb3_bcql.common.buffers import (
     concatenate_samples,
 )
 from sb3_bcql.common.data import DatasetError, mismatched_space
+from sb3_bcql.common.save_util import atomic_write
 from sb3_bcql.common.validation import check_flag, check_integer, check_number
 
 SelfFinetuning = TypeVar("SelfFinetuning", bound="FinetuningMixin")
@@ -328,10 +330,22 @@ class FinetuningMixin(_Host):
         )
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """Save :attr:`online_buffer` (a pickle; the dataset is never saved), to continue fine-tuning later."""
+        """Save :attr:`online_buffer` (a pickle; the dataset is never saved), to continue fine-tuning later.
+
+        Written as the model's zip is, atomically (:func:`~sb3_bcql.common.save_util.atomic_write`): a save that
+        fails midway leaves an earlier file at ``path`` as it was. ``.pkl`` is added to a name without a suffix,
+        as SB3 does.
+        """
         if self.online_buffer is None:
             raise ValueError("There is no online buffer to save: it is made by `finetune()`.")
-        save_to_pkl(path, self.online_buffer, self.verbose)
+        if not isinstance(path, str | os.PathLike):
+            save_to_pkl(path, self.online_buffer, self.verbose)
+            return
+        final = pathlib.Path(path)
+        if final.suffix == "":
+            final = final.with_suffix(".pkl")
+        with atomic_write(final) as file:
+            save_to_pkl(file, self.online_buffer, self.verbose)  # type: ignore[arg-type]  # a binary file object
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """Load a saved online buffer into :attr:`online_buffer` (a pickle: only from a trusted source)."""

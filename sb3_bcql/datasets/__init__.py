@@ -14,7 +14,8 @@ from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.coverage import coverage_threshold, cut_coverage_hole
 from sb3_bcql.datasets.d4rl_import import d4rl_episodes, import_d4rl
 from sb3_bcql.datasets.record import record_dataset
-from sb3_bcql.datasets.replay_buffer import replay_buffer_episodes, replay_buffer_to_dataset
+from sb3_bcql.datasets.replay_buffer import replay_buffer_to_dataset
+from sb3_bcql.datasets.replay_episodes import replay_buffer_episodes
 
 __all__ = [
     "D4RL_REF_SCORES",

@@ -54,7 +54,7 @@ from sb3_bcql.common.reference_scores import (
 )
 from sb3_bcql.common.save_util import atomic_folder
 from sb3_bcql.common.validation import check_integer, check_number
-from sb3_bcql.datasets.replay_buffer import replay_buffer_episodes
+from sb3_bcql.datasets.replay_episodes import replay_buffer_episodes
 from sb3_bcql.datasets.writing import numbered
 
 LEVELS = ("random", "medium", "medium-replay", "full-replay", "expert", "medium-expert", "noisy-expert")

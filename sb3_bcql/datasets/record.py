@@ -26,12 +26,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper,
 from tqdm.auto import tqdm
 
 from sb3_bcql.common.validation import check_integer, check_number
+from sb3_bcql.datasets.references import checked_references, reference_scores_of
 from sb3_bcql.datasets.writing import (
     check_spaces,
     check_target,
-    checked_references,
     env_spec_of,
-    reference_scores_of,
     write_episodes,
 )
 

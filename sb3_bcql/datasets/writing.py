@@ -19,7 +19,7 @@ from minari.data_collector import EpisodeBuffer
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_bcql.common.data import DatasetError, check_new_dataset_id, dataset_root, replacing_dataset
-from sb3_bcql.common.reference_scores import D4RL_REF_SCORES, REF_SOURCE_KEY, check_reference_returns
+from sb3_bcql.common.reference_scores import REF_SOURCE_KEY
 
 #: the action spaces a recorded or converted dataset may have (the offline algorithms take ``Box`` actions)
 RECORDABLE_ACTIONS = (gym.spaces.Box, gym.spaces.Discrete)
@@ -51,41 +51,6 @@ def check_spaces(observation_space: gym.Space, action_space: gym.Space, where: s
         np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()
     ):
         raise ValueError(f"{where} has an unbounded Box action space; the offline algorithms need finite bounds.")
-
-
-def checked_references(ref_scores: tuple[float, float] | None) -> tuple[float, float] | None:
-    """``ref_scores`` checked (finite, random below expert), or ``None``."""
-    if ref_scores is None:
-        return None
-    return check_reference_returns(ref_scores, "`ref_scores` (--ref-min / --ref-max)")
-
-
-def reference_scores_of(
-    env_id: str | None, ref_scores: tuple[float, float] | None, seed: int, eval_episodes: int = 10
-) -> tuple[tuple[float, float] | None, str | None]:
-    """The normalised score's references for data of ``env_id``, and where they come from.
-
-    As the builder's: the given ``ref_scores``; else D4RL's for its robots; else, where the env has a known
-    maximum return (InvertedPendulum), uniform random actions' mean return (measured here) and that maximum.
-    Otherwise none: the dataset's scores are then returns only (an expert return is never guessed from the
-    recorded agent, which need not be an expert).
-    """
-    from sb3_bcql.datasets.builder import KNOWN_MAX_RETURNS, KNOWN_MAX_SOURCES, env_short_name, random_return
-
-    if ref_scores is not None:
-        return ref_scores, "given (ref_scores, or --ref-min / --ref-max)"
-    if env_id is None:
-        return None, None
-    short = env_short_name(env_id)
-    if short in D4RL_REF_SCORES:
-        return D4RL_REF_SCORES[short], f"D4RL's random and expert returns for {short} (Fu et al., 2020)"
-    if short in KNOWN_MAX_RETURNS:
-        low = random_return(gym.make(env_id), seed, eval_episodes)
-        source = (
-            f"0: uniform random actions' mean return over {eval_episodes} episodes; 100: {KNOWN_MAX_SOURCES[short]}"
-        )
-        return (low, KNOWN_MAX_RETURNS[short]), source
-    return None, None
 
 
 def env_spec_of(env: gym.Env | VecEnv) -> EnvSpec | None:
