@@ -237,3 +237,13 @@ def test_d4rl_import_uses_d4rl_reference_scores(tmp_path, minari_root):
     with pytest.raises(ValueError, match="No D4RL reference scores"):
         _write_d4rl(tmp_path / "p.hdf5", with_next=True)
         import_d4rl(tmp_path / "p.hdf5", "Pendulum-v1", "test/pendulum/noref-v2")
+
+
+def test_d4rl_import_refuses_a_file_that_is_not_hdf5(tmp_path, minari_root, capsys):
+    from sb3_bcql.datasets.__main__ import main as datasets_main
+
+    (tmp_path / "notes.hdf5").write_text("not an hdf5 file")
+    with pytest.raises(SystemExit) as exit_info:  # one error line, no traceback
+        datasets_main(["import-d4rl", str(tmp_path / "notes.hdf5"), "--env", "Hopper-v5", "--id", "test/hopper/x-v2"])
+    assert "is not an HDF5 file" in str(exit_info.value.code)
+    assert "test/hopper/x-v2" not in minari.list_local_datasets()

@@ -88,6 +88,8 @@ def import_d4rl(
         ref_scores = check_reference_returns(ref_scores, "`ref_scores` (--ref-min / --ref-max)")
     if not path.is_file():
         raise FileNotFoundError(f"No D4RL file at {path}.")
+    if not h5py.is_hdf5(path):
+        raise ValueError(f"{path} is not an HDF5 file: give a D4RL-format .hdf5 file (arrays {list(REQUIRED_KEYS)}).")
     with h5py.File(path, "r") as file:
         missing = [key for key in REQUIRED_KEYS if key not in file]
         if missing:
