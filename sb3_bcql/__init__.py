@@ -17,14 +17,18 @@ from sb3_bcql.evaluation import (
     plot_robustness,
 )
 from sb3_bcql.evaluation.ope import FQE, OPECallback, select_policy
-from sb3_bcql.export import export_sb3
 from sb3_bcql.registry import ALGORITHMS
 
 __version__ = "0.1.0"
 
 
 def __getattr__(name: str) -> Any:
-    """Every registered algorithm by its name (``from sb3_bcql import IQL``), imported when first asked for."""
+    """Every registered algorithm by its name (``from sb3_bcql import IQL``), and :func:`~sb3_bcql.export.export_sb3`,
+    imported when first asked for (so that ``python -m sb3_bcql.export`` runs a module not imported yet)."""
+    if name == "export_sb3":
+        from sb3_bcql.export import export_sb3
+
+        return export_sb3
     for entry in ALGORITHMS:
         if entry.name == name:
             return entry.load()

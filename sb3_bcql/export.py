@@ -34,6 +34,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
+from sb3_bcql.common.cli import refuse
 from sb3_bcql.common.policies import NormalizedObservationMixin, constructor_arguments
 from sb3_bcql.common.save_util import atomic_write
 
@@ -229,7 +230,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env", default=None, help="check the model's spaces against this env id first")
     parser.add_argument("--overwrite", action="store_true", help="replace a file at OUT")
     args = parser.parse_args(argv)
-    written = export_sb3(args.model, args.out, env=args.env, overwrite=args.overwrite)
+    if not pathlib.Path(args.model).is_file() and not pathlib.Path(f"{args.model}.zip").is_file():
+        refuse(f"{args.model}: no such model file")
+    try:
+        written = export_sb3(args.model, args.out, env=args.env, overwrite=args.overwrite)
+    except (ValueError, FileExistsError, gym.error.Error) as error:  # the checks' refusals, named
+        refuse(f"{error}")
     print(
         f"wrote {written}, a plain SB3 zip: stable_baselines3's SAC.load (CQL, BCQL, IQL) or TD3.load (TD3+BC) plays it"
     )

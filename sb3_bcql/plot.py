@@ -8,10 +8,25 @@ Example::
 from __future__ import annotations
 
 import argparse
-import sys
+import os
 
+from sb3_bcql.common.cli import refuse
 from sb3_bcql.zoo import ZOO_NAMES
-from sb3_bcql.zoo.plots import collect_curves, plot_curves
+from sb3_bcql.zoo.plots import PlotInputError, collect_curves, plot_curves
+
+
+def _output_problem(output: str) -> str | None:
+    """What is wrong with ``-o`` (a format matplotlib cannot write, a folder that does not exist), or ``None``."""
+    from matplotlib.figure import Figure
+
+    formats = Figure().canvas.get_supported_filetypes()
+    extension = os.path.splitext(output)[1].lstrip(".").lower()
+    if extension not in formats:
+        return f"-o {output}: the image format must be one of {', '.join(sorted(formats))} (from the file's extension)"
+    folder = os.path.dirname(output) or "."
+    if not os.path.isdir(folder):
+        return f"-o {output}: the folder {folder} does not exist"
+    return None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -22,10 +37,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("-k", "--key", default="normalized_results", help="array of evaluations.npz to plot")
     parser.add_argument("-o", "--output", default=None, help="image file (default: <env>_curves.png)")
     args = parser.parse_args(argv)
-    curves = collect_curves(args.folder, args.algos, args.env, key=args.key)
-    if not curves:
-        sys.exit(f"error: no evaluations.npz for {', '.join(args.algos)} on {args.env} under {args.folder}")
     output = args.output or f"{args.env.replace('/', '-')}_curves.png"
+    problem = _output_problem(output)
+    if problem:
+        parser.error(problem)
+    try:
+        curves = collect_curves(args.folder, args.algos, args.env, key=args.key)
+    except PlotInputError as error:
+        refuse(f"{error}")
+    if not curves:
+        refuse(f"no evaluations.npz for {', '.join(args.algos)} on {args.env} under {args.folder}")
     ylabel = "normalised score" if args.key == "normalized_results" else args.key
     plot_curves(curves, output, title=args.env, ylabel=ylabel)
     print(f"{'algo':6s} {'dataset':40s} {'runs':>4s} {'final':>16s}")

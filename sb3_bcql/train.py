@@ -28,7 +28,9 @@ import argparse
 import sys
 from typing import Any
 
+from sb3_bcql.common.cli import refuse
 from sb3_bcql.common.data import DatasetError
+from sb3_bcql.common.finite_checks import NonFiniteLossError
 from sb3_bcql.zoo import OBJECTIVES, ZooConfigError, register
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, harden_rl_zoo3
 
@@ -70,11 +72,14 @@ def main(argv: list[str] | None = None) -> None:
     try:
         rl_zoo3.train.train()
     except (DatasetError, ZooConfigError, UnsafeConfigError) as error:
-        sys.exit(f"error: {error}")
+        refuse(f"{error}")
+    except NonFiniteLossError as error:  # a run that diverged: its folder holds what it logged until then
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(1) from None
     except ValueError as error:
         if managers:  # raised while training: a traceback is what tells where
             raise
-        sys.exit(f"error: {error}")  # rl_zoo3's checks of the command line (an env id not registered, ...)
+        refuse(f"{error}")  # rl_zoo3's checks of the command line (an env id not registered, ...)
 
 
 if __name__ == "__main__":

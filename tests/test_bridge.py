@@ -122,9 +122,11 @@ def test_record_sb3_agent_with_noise_epsilon_and_wrappers(minari_root, tmp_path)
 
     # frame-stacked observations (which Minari's own recorder cannot take) are kept as the agent sees them
     stacked = VecFrameStack(DummyVecEnv([lambda: gym.make("Pendulum-v1")]), n_stack=3)
-    frames = record_dataset(
-        lambda obs: np.zeros((len(obs), 1), dtype=np.float32), stacked, 30, "test/bridge/stacked-v0", progress=False
-    )
+    with pytest.warns(UserWarning, match="The dataset records no env"):
+        frames = record_dataset(
+            lambda obs: np.zeros((len(obs), 1), dtype=np.float32), stacked, 30, "test/bridge/stacked-v0", progress=False
+        )
+    assert frames.env_spec is None  # Pendulum-v1's observations are not these: opening it would refuse it
     episode = next(frames.iterate_episodes())
     assert episode.observations.shape == (31, 9)
     np.testing.assert_array_equal(episode.observations[1, :6], episode.observations[0, 3:])  # the stack shifts

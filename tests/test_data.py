@@ -245,5 +245,5 @@ def test_d4rl_import_refuses_a_file_that_is_not_hdf5(tmp_path, minari_root, caps
     (tmp_path / "notes.hdf5").write_text("not an hdf5 file")
     with pytest.raises(SystemExit) as exit_info:  # one error line, no traceback
         datasets_main(["import-d4rl", str(tmp_path / "notes.hdf5"), "--env", "Hopper-v5", "--id", "test/hopper/x-v2"])
-    assert "is not an HDF5 file" in str(exit_info.value.code)
+    assert exit_info.value.code == 2 and "is not an HDF5 file" in capsys.readouterr().err
     assert "test/hopper/x-v2" not in minari.list_local_datasets()

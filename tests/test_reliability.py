@@ -36,7 +36,7 @@ from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import import_d4rl
 from sb3_bcql.evaluation import OfflineEnv
 from sb3_bcql.zoo import safe_config
-from sb3_bcql.zoo.plots import collect_curves
+from sb3_bcql.zoo.plots import PlotInputError, collect_curves
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, evaluate, load_yaml
 
 #: an id that resolves to nothing: a check that ran after the dataset was looked up would fail on it instead
@@ -430,7 +430,7 @@ def test_unsafe_yaml_in_a_run_config_is_not_executed(tmp_path):
     (run / "Pendulum-v1").mkdir(parents=True)
     (run / "Pendulum-v1" / "config.yml").write_text(f"!!python/object/apply:os.system ['touch {marker}']\n")
     np.savez(run / "evaluations.npz", timesteps=np.array([1]), normalized_results=np.zeros((1, 1)))
-    with pytest.raises(UnsafeConfigError, match="python/object/apply:os.system"):
+    with pytest.raises(PlotInputError, match="python/object/apply:os.system"):
         collect_curves(str(tmp_path / "logs"), ["cql"], "Pendulum-v1")
     assert not marker.exists()
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 
 import numpy as np
@@ -132,8 +133,12 @@ def test_a_results_folder_of_other_settings_is_refused(finished, tmp_path, capsy
     shutil.copytree(finished / "main", stale / "main")
     settings = json.loads((finished / "scale.json").read_text())
     (stale / "scale.json").write_text(json.dumps({**settings, "episodes": 7}))
-    with pytest.raises(SystemExit, match=r"error: The results folder .*\(episodes differ"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
         main(["--scale", "tiny", "--out", str(stale)])
+    assert exit_info.value.code == 2 and re.search(
+        r"error: The results folder .*\(episodes differ", capsys.readouterr().err
+    )
     # --experiments selects a part of the same settings: the same folder serves
     main(["--scale", "tiny", "--out", str(finished), "--experiments", "lambda", "--list"])
     listed = capsys.readouterr().out.strip().splitlines()
@@ -156,8 +161,10 @@ def test_list_job_and_report(finished, capsys):
     }  # the job reruns alone and gives the same result
     main(["--scale", "tiny", "--out", str(finished)])  # a rerun skips every finished job
     assert capsys.readouterr().out.count("skip ") == len(jobs(TINY))
-    with pytest.raises(SystemExit, match="--job must be in"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
         main(["--scale", "tiny", "--out", str(finished), "--job", "999"])
+    assert exit_info.value.code == 2 and re.search(r"--job must be in", capsys.readouterr().err)
 
 
 def test_a_changed_task_is_refused_only_where_the_folder_holds_its_results(finished, tmp_path):
@@ -256,8 +263,10 @@ def test_a_damaged_record_is_named_reported_missing_and_rerun(finished, tmp_path
     assert json.loads(damaged.path(folder).read_text())["job"] == damaged.name
     assert json.loads(moved.path(folder).read_text())["job"] == moved.name
     (folder / "scale.json").write_text("{not json")
-    with pytest.raises(SystemExit, match=r"error: .*scale\.json cannot be read"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
         main(["--scale", "tiny", "--out", str(folder), "--list"])
+    assert exit_info.value.code == 2 and re.search(r"error: .*scale\.json cannot be read", capsys.readouterr().err)
 
 
 def test_a_job_builds_its_own_task_s_data_only(tmp_path):

@@ -12,6 +12,7 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_bcql.common.data import TransitionArrays
+from sb3_bcql.common.validation import MAX_SCALED_REWARD
 
 
 class OfflineSamples(NamedTuple):
@@ -85,6 +86,23 @@ def scale_actions(actions: np.ndarray, action_space: spaces.Box) -> np.ndarray:
     return actions
 
 
+def check_scaled_rewards(rewards: np.ndarray, reward_scale: float, reward_bias: float) -> None:
+    """Refuse ``reward_scale`` and ``reward_bias`` that take the dataset's rewards beyond :data:`MAX_SCALED_REWARD`
+    (checked before the buffer is filled: a refused setting changes nothing).
+
+    :raises ValueError: naming both settings and the largest scaled reward
+    """
+    if not len(rewards):
+        return
+    largest = float(np.abs(rewards.astype(np.float64)).max()) * abs(reward_scale) + abs(reward_bias)
+    if not largest <= MAX_SCALED_REWARD:
+        raise ValueError(
+            f"`reward_scale` {reward_scale:g} and `reward_bias` {reward_bias:g} make rewards of magnitude up to "
+            f"{largest:.3g}, beyond {MAX_SCALED_REWARD:g}: the critics' float32 targets would overflow. Choose a "
+            "smaller scale (returns_reward_scale() gives the usual one)."
+        )
+
+
 class OfflineReplayBuffer(BaseBuffer):
     """The transitions of an offline dataset, on the model's device, sampled uniformly.
 
@@ -130,6 +148,7 @@ class OfflineReplayBuffer(BaseBuffer):
             device=device,
             n_envs=1,
         )
+        check_scaled_rewards(transitions.rewards, reward_scale, reward_bias)
         observations = transitions.observations
         if obs_mean is not None:
             assert obs_std is not None, "obs_mean and obs_std are given together"

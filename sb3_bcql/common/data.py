@@ -123,6 +123,83 @@ def check_new_dataset_id(dataset_id: Any) -> pathlib.Path:
 REPLACED_DATASETS = ".sb3_bcql_replaced"
 
 
+def _host() -> str:
+    import socket
+
+    return re.sub(r"[^-\w]", "-", socket.gethostname()) or "host"
+
+
+def _aside_name(dataset_id: str) -> str:
+    """The name under :data:`REPLACED_DATASETS` of ``dataset_id`` set aside by this process, on this host."""
+    return f"{dataset_id.replace('/', '__')}.{_host()}.{os.getpid()}.{time.time_ns()}"
+
+
+def _process_gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except (PermissionError, OverflowError, ValueError):
+        return False
+    return False
+
+
+def orphaned_replacements(dataset_id: str) -> list[pathlib.Path]:
+    """The datasets of ``dataset_id`` that a replacement set aside and never restored or deleted: the process that
+    moved them there (on this host) is gone, killed before it could (``SIGKILL``, a power cut). Sets aside by
+    other hosts, or by processes still running, are not listed."""
+    folder = dataset_root() / REPLACED_DATASETS
+    prefix = f"{dataset_id.replace('/', '__')}.{_host()}."
+    if not folder.is_dir():
+        return []
+    found = []
+    for path in sorted(folder.iterdir()):
+        pid_text = path.name[len(prefix) :].split(".")[0] if path.name.startswith(prefix) else ""
+        if pid_text.isdigit() and _process_gone(int(pid_text)):
+            found.append(path)
+    return found
+
+
+def check_no_orphan(dataset_id: str) -> None:
+    """Refuse to go on with ``dataset_id`` while a dataset a killed replacement set aside waits unrestored.
+
+    :raises DatasetError: naming where the set-aside dataset lies and how to restore or discard it
+    """
+    orphans = orphaned_replacements(dataset_id)
+    if orphans:
+        target = dataset_root() / dataset_id
+        raise DatasetError(
+            f"A replacement of dataset {dataset_id} was killed before it finished: the dataset it replaced lies at "
+            f"{orphans[0]}, and {target} may hold a half-written one. To restore the old dataset, remove {target} "
+            f"and move {orphans[0]} to {target}; to keep the new one, delete {orphans[0]}."
+        )
+
+
+@contextlib.contextmanager
+def _termination_as_exit() -> Iterator[None]:
+    """Within the block, ``SIGTERM`` (what ``kill``, ``timeout`` and batch schedulers send) raises ``SystemExit``,
+    so that the block's clean-up runs; where a handler of the user's is installed, or off the main thread, it is
+    left alone."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) not in (
+        signal.SIG_DFL,
+        None,
+    ):
+        yield
+        return
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 @contextlib.contextmanager
 def replacing_dataset(dataset_id: str, overwrite: bool) -> Iterator[pathlib.Path | None]:
     """Write the dataset ``dataset_id`` inside the ``with`` block without ever losing the one it replaces.
@@ -130,30 +207,39 @@ def replacing_dataset(dataset_id: str, overwrite: bool) -> Iterator[pathlib.Path
     A dataset already at that id is moved aside (under :data:`REPLACED_DATASETS`) before the block, and the
     block receives the folder where it now lies, so that it can still be read (a dataset combined into
     itself); it is deleted when the block succeeds, and moved back, over whatever the block half wrote, when
-    the block raises. Yields ``None`` where no dataset is there.
+    the block raises, is interrupted or gets ``SIGTERM``. Yields ``None`` where no dataset is there. A process
+    killed outright (``SIGKILL``) leaves the old dataset aside: the next replacement of, or read by id of, that
+    id says where it lies (:func:`check_no_orphan`).
 
     :raises FileExistsError: a dataset is there and ``overwrite`` is false (nothing is touched)
+    :raises DatasetError: an earlier replacement of the id was killed and left its dataset aside
     """
     target = check_new_dataset_id(dataset_id)
+    check_no_orphan(dataset_id)
     if not target.exists():
         try:
-            yield None
+            with _termination_as_exit():
+                yield None
         except BaseException:
             shutil.rmtree(target, ignore_errors=True)
             raise
         return
     if not overwrite:
         raise FileExistsError(f"Dataset {dataset_id} already exists under {dataset_root()}; pass overwrite=True.")
-    aside = dataset_root() / REPLACED_DATASETS / f"{dataset_id.replace('/', '__')}.{os.getpid()}.{time.time_ns()}"
+    aside = dataset_root() / REPLACED_DATASETS / _aside_name(dataset_id)
     aside.parent.mkdir(parents=True, exist_ok=True)
-    target.rename(aside)
-    try:
-        yield aside
-    except BaseException:
-        shutil.rmtree(target, ignore_errors=True)
-        aside.rename(target)
-        raise
-    shutil.rmtree(aside, ignore_errors=True)
+    with _termination_as_exit():
+        target.rename(aside)
+        try:
+            yield aside
+        except BaseException:
+            shutil.rmtree(target, ignore_errors=True)
+            aside.rename(target)
+            raise
+        # renamed first: a deletion cut off midway leaves no folder that looks like an orphan
+        deleting = aside.with_name(f"deleting.{aside.name}")
+        aside.rename(deleting)
+    shutil.rmtree(deleting, ignore_errors=True)
 
 
 #: the folder of the dataset root that holds the lock files of :func:`dataset_lock`
@@ -203,16 +289,84 @@ def resolve_dataset(dataset: DatasetLike, download: bool = False) -> MinariDatas
         data_path = path / "data" if (path / "data").is_dir() else path
         if not (data_path / "metadata.json").exists():
             raise DatasetError(f"{path} is a folder but holds no Minari dataset (no metadata.json in {data_path}).")
-        return MinariDataset(data_path)
+        return _open_checked(data_path)
     dataset_id = str(dataset)
     local = dataset_root() / dataset_id / "data"
+    if NEW_DATASET_ID.match(dataset_id):
+        check_no_orphan(dataset_id)
     if local.is_dir():
-        return MinariDataset(local)
+        return _open_checked(local)
     if download:
         return minari.load_dataset(dataset_id, download=True)
     raise DatasetError(
         f"Dataset '{dataset_id}' was not found under the Minari dataset root {dataset_root()}. {BUILD_HINT}"
     )
+
+
+def _open_checked(data_path: pathlib.Path) -> MinariDataset:
+    """``MinariDataset(data_path)``, once its metadata's counts are checked (:func:`check_metadata_counts`):
+    Minari allocates an index per recorded episode before anything reads them."""
+    import json
+
+    try:
+        metadata = json.loads((data_path / "metadata.json").read_text())
+    except (OSError, ValueError) as error:
+        raise DatasetError(f"The metadata of the dataset at {data_path} cannot be read as JSON ({error}).") from None
+    if not isinstance(metadata, dict):
+        raise DatasetError(f"The metadata of the dataset at {data_path} is not a JSON object: the dataset is broken.")
+    check_metadata_counts(metadata, data_path)
+    try:
+        return MinariDataset(data_path)
+    except (AssertionError, KeyError, ValueError, TypeError) as error:
+        raise DatasetError(
+            f"The dataset at {data_path} cannot be opened by Minari ({type(error).__name__}: {error})."
+        ) from None
+
+
+def _count(metadata: dict, field: str, data_path: pathlib.Path) -> int:
+    value = metadata.get(field)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise DatasetError(
+            f"The metadata field `{field}` of the dataset at {data_path} is {value!r}, not a count (an integer "
+            ">= 0): the dataset is broken; rebuild it."
+        )
+    return value
+
+
+def check_metadata_counts(metadata: dict, data_path: pathlib.Path) -> None:
+    """Refuse metadata whose ``total_episodes`` or ``total_steps`` is not a count, or disagrees with the episodes
+    the storage holds (for HDF5 storage: its episode groups, and the steps each records), before any array is
+    allocated from them.
+
+    :raises DatasetError: naming the field, what it says and what the storage holds
+    """
+    total_episodes = _count(metadata, "total_episodes", data_path)
+    total_steps = _count(metadata, "total_steps", data_path)
+    main_file = data_path / "main_data.hdf5"
+    if not main_file.is_file():
+        return  # another storage (Arrow): its episodes are counted as they are read
+    import h5py
+
+    try:
+        with h5py.File(main_file, "r") as file:
+            episodes = [name for name in file if name.startswith("episode_")]
+            steps = [file[name].attrs.get("total_steps") for name in episodes]
+    except OSError as error:
+        raise DatasetError(f"The dataset file {main_file} cannot be read as HDF5 ({error}): rebuild it.") from None
+    if len(episodes) != total_episodes:
+        raise DatasetError(
+            f"The metadata field `total_episodes` of the dataset at {data_path} says {total_episodes}, but its "
+            f"storage holds {len(episodes)} episodes: the dataset is broken; rebuild it."
+        )
+    if all(isinstance(count, (int, np.integer)) for count in steps) and sum(map(int, steps)) != total_steps:
+        raise DatasetError(
+            f"The metadata field `total_steps` of the dataset at {data_path} says {total_steps}, but its "
+            f"episodes record {sum(map(int, steps))} steps: the dataset is broken; rebuild it."
+        )
+
+
+#: the longest episode limit a dataset may record for its evaluation env (an evaluation episode runs to it)
+MAX_EPISODE_STEPS = 10**6
 
 
 def dataset_env_spec(dataset: MinariDataset) -> gym.envs.registration.EnvSpec | None:
@@ -248,7 +402,44 @@ def dataset_env_spec(dataset: MinariDataset) -> gym.envs.registration.EnvSpec | 
             f"code: pass the env yourself (`env=gym.make('{spec.id}', ...)`, or `env_kwargs` to OfflineEnv), or "
             "rebuild the dataset."
         )
+    limit = spec.max_episode_steps
+    if limit is not None and (
+        isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= MAX_EPISODE_STEPS
+    ):
+        raise DatasetError(
+            f"Dataset '{dataset.id}' records `max_episode_steps` = {limit!r} for its env '{spec.id}': an episode "
+            f"limit must be an integer from 1 to {MAX_EPISODE_STEPS:,} (or none). Rebuild the dataset, or pass the "
+            "env yourself."
+        )
+    _check_recorded_spaces(dataset, spec)
     return spec
+
+
+def _check_recorded_spaces(dataset: MinariDataset, spec: gym.envs.registration.EnvSpec) -> None:
+    """Refuse a dataset whose spaces differ from those of the env it records (made once from the registered id;
+    remembered on the dataset): a policy trained on its spaces would act in other units, or fail, in that env."""
+    if getattr(dataset, "_sb3_bcql_checked_spec", None) == spec.id:
+        return
+    try:
+        env = gym.make(spec.id)
+    except Exception as error:  # an env that cannot be made here (a missing extra, a broken install)
+        raise DatasetError(
+            f"Dataset '{dataset.id}' records the env '{spec.id}', which cannot be made here "
+            f"({type(error).__name__}: {error}): install what it needs, or pass `env=` yourself."
+        ) from None
+    try:
+        for name in ("observation", "action"):
+            mine, theirs = getattr(dataset, f"{name}_space"), getattr(env, f"{name}_space")
+            differs = box_mismatch(mine, theirs) if isinstance(mine, spaces.Box) else (mine != theirs and "space")
+            if differs:
+                raise DatasetError(
+                    f"The {name} space of dataset '{dataset.id}' is {mine}, but the env it records, '{spec.id}', has "
+                    f"{theirs} (their {differs} differ): a policy trained on this data would act in the wrong units "
+                    "there. Rebuild the dataset on that env, or record the env it was collected on."
+                )
+    finally:
+        env.close()
+    dataset._sb3_bcql_checked_spec = spec.id  # a mark of ours on Minari's object
 
 
 def _plain(value: Any) -> Any:
@@ -277,8 +468,7 @@ def make_dataset_env(dataset: MinariDataset, **env_kwargs: Any) -> gym.Env:
     spec = dataset_env_spec(dataset)
     if spec is None:
         raise DatasetError(f"Dataset '{dataset.id}' records no env: pass `env=` yourself.")
-    limit = spec.max_episode_steps if isinstance(spec.max_episode_steps, int) else None
-    return gym.make(spec.id, max_episode_steps=limit, **env_kwargs)
+    return gym.make(spec.id, max_episode_steps=spec.max_episode_steps, **env_kwargs)
 
 
 def box_mismatch(mine: spaces.Box, theirs: gym.Space) -> str | None:
@@ -301,6 +491,18 @@ def mismatched_space(
         if box_mismatch(ours, theirs) is not None:
             return name, ours, theirs
     return None
+
+
+def refuse_mismatched_space(observation_space: spaces.Box, action_space: spaces.Box, other: Any, message: str) -> None:
+    """Raise :class:`DatasetError` with ``message`` (its ``{space}``, ``{ours}`` and ``{theirs}`` filled in) where one
+    of ``other``'s spaces differs from these (:func:`mismatched_space`)."""
+    mismatch = mismatched_space(observation_space, action_space, other)
+    if mismatch is not None:
+        space, ours, theirs = mismatch
+        named = {"{space}": space, "{ours}": str(ours), "{theirs}": str(theirs)}
+        for field, value in named.items():  # not str.format: the message may hold an id with braces
+            message = message.replace(field, value)
+        raise DatasetError(message)
 
 
 def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_space: gym.Space) -> None:
@@ -394,12 +596,81 @@ def _check_finite(name: str, values: np.ndarray, episode_id: int, dataset_id: st
         )
 
 
+def _check_flags(name: str, flags: np.ndarray, episode_id: int, dataset_id: str) -> None:
+    """Refuse an episode's ``terminations`` or ``truncations`` unless they are 0/1 flags, set at most at its last
+    step: a 0.5 would enter the Bellman targets as half a terminal, and a flag inside an episode would cut its
+    returns there while its observations go on."""
+    flat = flags.reshape(len(flags), -1) if flags.ndim else flags.reshape(1, 1)
+    if flat.shape[1] != 1:
+        raise DatasetError(
+            f"`{name}` of episode {episode_id} of dataset '{dataset_id}' has shape {flags.shape}: one flag per step "
+            "is expected."
+        )
+    values = flat[:, 0]
+    if values.dtype != np.bool_:
+        bad = np.flatnonzero(~np.isin(values, (0, 1)))
+        if bad.size:
+            raise DatasetError(
+                f"`{name}` of episode {episode_id} of dataset '{dataset_id}' holds {values[bad[0]].item()!r} at step "
+                f"{int(bad[0])}: each step's flag must be 0 or 1 (False or True). Rebuild the dataset with boolean "
+                "flags."
+            )
+    inside = np.flatnonzero(values[:-1].astype(bool))
+    if inside.size:
+        raise DatasetError(
+            f"`{name}` of episode {episode_id} of dataset '{dataset_id}' is set at step {int(inside[0])} of "
+            f"{len(values)}: an episode ends at its first termination or truncation, so a flag may be set only at "
+            "its last step. Split the episode there (the builder's `import-d4rl` does) and rebuild the dataset."
+        )
+
+
+#: how far outside its observation space a dataset's observation may lie without a warning, relative to the
+#: width of the bounds (at least 1): float rounding of observations recorded at a bound
+OBSERVATION_BOUND_TOLERANCE = 1e-5
+
+
+def warn_observations_outside(observations: np.ndarray, space: gym.Space, dataset_id: str) -> int:
+    """Warn where observations lie outside the dataset's observation space's finite bounds, naming how many and
+    the farthest (in widths of its dimension's bounds): data recorded in other units, or on another env, would
+    train a policy for inputs it will not see.
+
+    :return: the number of observations outside the bounds
+    """
+    if not isinstance(space, spaces.Box) or not len(observations):
+        return 0
+    low = np.broadcast_to(space.low, space.shape).astype(np.float64).ravel()
+    high = np.broadcast_to(space.high, space.shape).astype(np.float64).ravel()
+    finite_width = np.where(np.isfinite(high - low), high - low, 1.0)
+    scale = np.maximum(1.0, finite_width)
+    flat = observations.reshape(len(observations), -1)
+    excess = np.zeros(flat.shape[1])
+    rows = 0
+    for start in range(0, len(flat), 100_000):  # in chunks: no copy of a large dataset
+        chunk = flat[start : start + 100_000].astype(np.float64)
+        over = np.maximum(chunk - high, low - chunk) / scale  # inf bounds give -inf: never outside
+        outside = over > OBSERVATION_BOUND_TOLERANCE
+        rows += int(outside.any(axis=1).sum())
+        excess = np.maximum(excess, np.where(outside, over, 0.0).max(axis=0))
+    if rows == 0:
+        return 0
+    dim = int(np.argmax(excess))
+    warnings.warn(
+        f"{rows} of the {len(flat)} observations of dataset '{dataset_id}' lie outside its observation space (the "
+        f"farthest {excess[dim]:.3g} times the width of the bounds [{low[dim]:.6g}, {high[dim]:.6g}] beyond them, "
+        "in dimension "
+        f"{dim}). The data may be in other units than the space, or from another env: check it before training.",
+        stacklevel=3,
+    )
+    return rows
+
+
 def load_transitions(dataset: MinariDataset) -> TransitionArrays:
     """Read every episode once into preallocated float32 arrays, validating as it goes.
 
     Raises :class:`DatasetError` for an empty dataset, an episode whose number of
     observations is not its number of steps plus one, or a non-finite value.
     """
+    check_metadata_counts(dataset.storage.metadata, pathlib.Path(dataset.storage.data_path))
     n_episodes = dataset.total_episodes
     n_steps = dataset.total_steps
     if n_episodes == 0 or n_steps == 0:
@@ -430,12 +701,21 @@ def load_transitions(dataset: MinariDataset) -> TransitionArrays:
             )
         if length == 0:
             continue
+        for name, values, shape in (("observations", ep_obs, obs_shape), ("actions", ep_act, act_shape)):
+            if np.shape(values)[1:] != tuple(shape):
+                raise DatasetError(
+                    f"`{name}` of episode {ep_id} of dataset '{dataset.id}' have the shape "
+                    f"{np.shape(values)[1:]} each, but the dataset's metadata records a space of shape "
+                    f"{tuple(shape)}: the dataset is broken; rebuild it."
+                )
         for name, values in (
             ("observations", ep_obs),
             ("actions", ep_act),
             ("rewards", episode["rewards"]),
         ):
             _check_finite(name, np.asarray(values), ep_id, dataset.id)
+        for name in ("terminations", "truncations"):
+            _check_flags(name, np.asarray(episode[name]), ep_id, dataset.id)
         if step + length > n_steps or k >= n_episodes:
             raise DatasetError(f"Dataset '{dataset.id}' holds more steps than its metadata says ({n_steps}).")
         observations[row : row + length + 1] = ep_obs
@@ -450,6 +730,7 @@ def load_transitions(dataset: MinariDataset) -> TransitionArrays:
         row += length + 1
     if step != n_steps:
         raise DatasetError(f"Dataset '{dataset.id}' holds {step} steps but its metadata says {n_steps}.")
+    warn_observations_outside(observations[:row], dataset.observation_space, dataset.id)
     return TransitionArrays(
         observations=observations[:row],
         obs_index=obs_index,

@@ -46,7 +46,16 @@ from sb3_bcql.common.finite_checks import FiniteChecks
 from sb3_bcql.common.policies import NormalizedObservationMixin, ObservationNormalizer
 from sb3_bcql.common.reference_scores import reference_scores_and_source
 from sb3_bcql.common.saving import SavingMixin
-from sb3_bcql.common.validation import check_flag, check_integer, check_net_arch, check_number, check_rate
+from sb3_bcql.common.validation import (
+    MAX_BATCH_SIZE,
+    MAX_REWARD_SCALE,
+    MAX_SCALED_REWARD,
+    check_flag,
+    check_integer,
+    check_number,
+    check_policy_kwargs,
+    check_rate,
+)
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
 
@@ -177,10 +186,10 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
         check_flag("download", download)
         check_flag("normalize_observations", normalize_observations)
         check_flag("clip_actions", clip_actions)
-        check_number("reward_scale", reward_scale)
-        check_number("reward_bias", reward_bias)
+        check_number("reward_scale", reward_scale, low=-MAX_REWARD_SCALE, high=MAX_REWARD_SCALE)
+        check_number("reward_bias", reward_bias, low=-MAX_SCALED_REWARD, high=MAX_SCALED_REWARD)
         check_rate("learning_rate", learning_rate)
-        check_integer("batch_size", batch_size)
+        check_integer("batch_size", batch_size, high=MAX_BATCH_SIZE)
         check_number("tau", tau, low=0.0, high=1.0, low_open=True)
         check_number("gamma", gamma, low=0.0, high=1.0)
         check_integer("finite_check_freq", finite_check_freq, low=0, allow_none=True)
@@ -190,8 +199,8 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
             raise TypeError(
                 f"`policy_kwargs` must be a dict of keyword arguments or None, got {type(policy_kwargs).__name__}."
             )
-        if policy_kwargs and "net_arch" in policy_kwargs:
-            check_net_arch(policy_kwargs["net_arch"])
+        if policy_kwargs:
+            check_policy_kwargs(policy_kwargs)
         self.dataset: MinariDataset | None = None
         self.dataset_id: str | None = None
         self.eval_env_id: str | None = None
@@ -344,9 +353,32 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
         building anything: no networks, no dataset opened.
 
         :raises ValueError: a value the constructor refuses
-        :raises TypeError: a name that is not one of its settings
+        :raises TypeError: a name that is not one of its settings (named, with the class), or a value of the
+            wrong type that a check refuses
         """
+        unknown = sorted(set(settings) - cls.setting_names())
+        if unknown:
+            raise TypeError(
+                f"{', '.join(f'`{name}`' for name in unknown)} {'is' if len(unknown) == 1 else 'are'} not "
+                f"{'a hyperparameter' if len(unknown) == 1 else 'hyperparameters'} of {cls.__name__}: see its "
+                "docstring for the settings it takes."
+            )
         cls(policy, None, None, _init_setup_model=False, **settings)
+
+    @classmethod
+    def setting_names(cls) -> set[str]:
+        """The names of the constructor's keyword arguments (those of the parents it passes ``**kwargs`` on to
+        included), the policy, the dataset's place and private ones apart."""
+        names: set[str] = set()
+        for klass in cls.__mro__:
+            init = klass.__dict__.get("__init__")
+            if init is None:
+                continue
+            parameters = inspect.signature(init).parameters.values()
+            names |= {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+            if not any(p.kind == p.VAR_KEYWORD for p in parameters):
+                break
+        return {name for name in names if not name.startswith("_")} - {"self", "policy", "env"}
 
     def set_dataset(self, dataset: DatasetLike, download: bool = False) -> None:
         """Attach a dataset to a (loaded) model so that ``learn()`` can continue.

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import warnings
 from typing import Any
 
 import numpy as np
@@ -71,23 +72,54 @@ def check_number(
     return number
 
 
-def check_integer(name: str, value: Any, *, low: int = 1, allow_none: bool = False) -> int | None:
-    """``value`` as an int, if it is an integer ``>= low`` (``None`` where ``allow_none``); else ``ValueError``."""
+def check_integer(
+    name: str, value: Any, *, low: int = 1, high: int | None = None, allow_none: bool = False
+) -> int | None:
+    """``value`` as an int, if it is an integer ``>= low`` (and ``<= high``; ``None`` where ``allow_none``); else
+    ``ValueError``."""
     if value is None and allow_none:
         return None
-    wanted = f"an integer >= {low}{' or None' if allow_none else ''}"
+    wanted = f"an integer >= {low}{f' and <= {high:,}' if high is not None else ''}{' or None' if allow_none else ''}"
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ValueError(f"`{name}` must be {wanted}, got {_kind(value)}{_yaml_hint(value)}.")
-    if value < low:
+    number = int(value)
+    if number < low or (high is not None and number > high):
         raise ValueError(f"`{name}` must be {wanted}, got {value}.")
-    return int(value)
+    return number
+
+
+#: the largest magnitude of ``reward_scale``: the usual scales are near 1 (CORL's ``1000 / (max - min return)``)
+MAX_REWARD_SCALE = 1e6
+#: the largest magnitude a scaled reward may reach: a critic's targets sum rewards over about ``1 / (1 - gamma)``
+#: steps in float32, so larger rewards would overflow them (or lose every digit of the smaller terms)
+MAX_SCALED_REWARD = 1e10
+#: the largest learning rate: with Adam, rates above 1 make any of these networks diverge at the first steps
+MAX_LEARNING_RATE = 1.0
+
+#: the largest batch a model samples: a batch is drawn and run through the networks at once, so a larger one
+#: would only exhaust memory (offline RL uses 256 to 1024; ReBRAC's largest is 1024)
+MAX_BATCH_SIZE = 2**20
 
 
 def check_rate(name: str, value: Any, *, allow_none: bool = False) -> None:
-    """A learning rate: a finite number > 0, or a schedule (a callable of the remaining progress)."""
-    if (value is None and allow_none) or callable(value):
+    """A learning rate: a finite number > 0 and <= :data:`MAX_LEARNING_RATE`, or a schedule (a callable of the
+    remaining progress) whose rate is such a number at the start (progress remaining 1) and a finite number >= 0
+    at the end (0): rl_zoo3 wraps a constant of its files in a schedule, so ``learning_rate: .inf`` arrives as
+    one."""
+    if value is None and allow_none:
         return
-    check_number(name, value, low=0.0, low_open=True)
+    if not callable(value):
+        check_number(name, value, low=0.0, low_open=True, high=MAX_LEARNING_RATE)
+        return
+    for progress, low_open in ((1.0, True), (0.0, False)):
+        try:
+            rate = value(progress)
+        except Exception as error:  # a user's schedule, failing in its own way
+            raise ValueError(
+                f"`{name}` is a schedule that fails at progress_remaining={progress:g} ({type(error).__name__}: "
+                f"{error}): it must map the remaining progress (1 to 0) to a learning rate."
+            ) from None
+        check_number(name, rate, low=0.0, low_open=low_open, high=MAX_LEARNING_RATE)
 
 
 def check_net_arch(net_arch: Any) -> None:
@@ -102,6 +134,70 @@ def check_net_arch(net_arch: Any) -> None:
             )
         for width in layers:
             check_integer("net_arch", width)
+
+
+def check_activation(activation_fn: Any) -> None:
+    """``policy_kwargs["activation_fn"]``: an ``nn.Module`` class built without arguments that maps a batch of
+    features to features of the same shape (``nn.ReLU``, ``nn.Tanh``); else ``ValueError``, before any network
+    is built."""
+    import torch as th
+
+    if not (isinstance(activation_fn, type) and issubclass(activation_fn, th.nn.Module)):
+        raise ValueError(f"`activation_fn` must be an activation class such as nn.ReLU, got {_kind(activation_fn)}.")
+    try:
+        with warnings.catch_warnings():  # nn.Softmax's warning of an implicit dimension is for its own users
+            warnings.simplefilter("ignore")
+            features = activation_fn()(th.zeros(2, 3))
+    except Exception as error:  # any failure of a class that is not an activation
+        raise ValueError(
+            f"`activation_fn` must be an activation class built without arguments, such as nn.ReLU or nn.Tanh: "
+            f"{activation_fn.__name__} fails so ({type(error).__name__}: {error})."
+        ) from None
+    if not isinstance(features, th.Tensor) or features.shape != (2, 3):
+        raise ValueError(
+            f"`activation_fn` must map features to features of the same shape, as nn.ReLU does: "
+            f"{activation_fn.__name__} does not."
+        )
+
+
+def check_optimizer(optimizer_class: Any, optimizer_kwargs: Any) -> None:
+    """``policy_kwargs["optimizer_class"]`` (and ``optimizer_kwargs``): a ``torch.optim.Optimizer`` class that
+    takes one gradient step with ``step()`` alone (``th.optim.LBFGS`` needs a closure, which SB3's training
+    loops do not pass); else ``ValueError``. Tried on one parameter, before any network is built."""
+    import torch as th
+
+    if not (isinstance(optimizer_class, type) and issubclass(optimizer_class, th.optim.Optimizer)):
+        raise ValueError(
+            f"`optimizer_class` must be a torch optimiser class such as th.optim.Adam, got {_kind(optimizer_class)}."
+        )
+    if not isinstance(optimizer_kwargs, dict):
+        raise ValueError(f"`optimizer_kwargs` must be a dict of keyword arguments, got {_kind(optimizer_kwargs)}.")
+    parameter = th.nn.Parameter(th.ones(2))
+    try:
+        optimizer = optimizer_class([parameter], **{"lr": 1e-3, **optimizer_kwargs})
+        parameter.sum().backward()
+        optimizer.step()
+    except Exception as error:  # any failure of the optimiser on a plain step
+        raise ValueError(
+            f"`optimizer_class` {optimizer_class.__name__} (with optimizer_kwargs {optimizer_kwargs}) cannot take a "
+            f"plain step() as SB3 trains ({type(error).__name__}: {error}): use one such as th.optim.Adam or AdamW."
+        ) from None
+
+
+def check_policy_kwargs(policy_kwargs: dict[str, Any]) -> None:
+    """The parts of ``policy_kwargs`` that would fail only once networks are built or trained: ``net_arch``
+    (:func:`check_net_arch`), ``activation_fn`` (:func:`check_activation`), ``optimizer_class`` and
+    ``optimizer_kwargs`` (:func:`check_optimizer`)."""
+    if "net_arch" in policy_kwargs:
+        check_net_arch(policy_kwargs["net_arch"])
+    if policy_kwargs.get("activation_fn") is not None:
+        check_activation(policy_kwargs["activation_fn"])
+    if policy_kwargs.get("optimizer_class") is not None or policy_kwargs.get("optimizer_kwargs"):
+        import torch as th
+
+        check_optimizer(
+            policy_kwargs.get("optimizer_class") or th.optim.Adam, policy_kwargs.get("optimizer_kwargs") or {}
+        )
 
 
 def check_flag(name: str, value: Any) -> bool:

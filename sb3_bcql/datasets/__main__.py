@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 import gymnasium as gym
 
+from sb3_bcql.common.cli import refuse
 from sb3_bcql.datasets.builder import LEVELS, build_datasets
 from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import import_d4rl
@@ -16,7 +16,7 @@ from sb3_bcql.datasets.replay_buffer import replay_buffer_to_dataset
 
 def _ref(args: argparse.Namespace) -> tuple[float, float] | None:
     if (args.ref_min is None) != (args.ref_max is None):
-        sys.exit("error: give both --ref-min and --ref-max, or neither")
+        refuse("give both --ref-min and --ref-max, or neither")
     return None if args.ref_min is None else (args.ref_min, args.ref_max)
 
 
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         run(args)
     except (ValueError, FileExistsError, FileNotFoundError, gym.error.Error) as error:  # bad input: no traceback
-        sys.exit(f"error: {error}")
+        refuse(f"{error}")
 
 
 def run(args: argparse.Namespace) -> None:

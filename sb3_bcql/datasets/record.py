@@ -10,6 +10,7 @@ in ``infos``), and the episodes still running when the budget is spent end as tr
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,6 +18,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from gymnasium.envs.registration import EnvSpec
 from minari import MinariDataset
 from minari.data_collector import EpisodeBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -63,6 +65,28 @@ class _OpenEpisode:
             terminations=terminations,
             truncations=truncations,
         )
+
+
+def _spec_of_the_same_spaces(spec: EnvSpec | None, venv: VecEnv) -> EnvSpec | None:
+    """``spec``, where the env made from its id has the spaces the agent sees (``venv``'s); else ``None``, with a
+    warning: wrappers outside the spec (a ``VecFrameStack``) change them, and a dataset must not name an env whose
+    observations are not its own (opening it would refuse it)."""
+    if spec is None:
+        return None
+    made = gym.make(spec.id)
+    try:
+        same = made.observation_space == venv.observation_space and made.action_space == venv.action_space
+    finally:
+        made.close()
+    if not same:
+        warnings.warn(
+            f"The agent sees other spaces than {spec.id}'s ({venv.observation_space} and {venv.action_space}): "
+            "wrappers outside the env's spec change them. The dataset records no env; evaluate a policy trained "
+            "on it through the same wrappers (env=...).",
+            stacklevel=3,
+        )
+        return None
+    return spec
 
 
 def record_dataset(
@@ -118,7 +142,7 @@ def record_dataset(
     check_spaces(venv.observation_space, venv.action_space, "The env")
     action_space = venv.action_space
     noise = _noise(action_noise, action_space, venv.num_envs, seed)
-    env_spec = env_spec_of(venv)
+    env_spec = _spec_of_the_same_spaces(env_spec_of(venv), venv)
     rng = np.random.default_rng(seed)
     if seed is not None:
         venv.seed(seed)

@@ -18,8 +18,8 @@ import argparse
 import dataclasses
 import os
 import pathlib
-import sys
 
+from sb3_bcql.common.cli import refuse
 from sb3_bcql.reproduce.jobs import ResultsFolderError, check_results_folder, jobs, prepare, read_record, run_jobs
 from sb3_bcql.reproduce.report import write_report
 from sb3_bcql.reproduce.scales import EXPERIMENTS, SCALES
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
         if not (args.list or args.report):
             check_writable(results)
     except ResultsFolderError as error:
-        sys.exit(f"error: {error}")
+        refuse(f"{error}")
     every = jobs(scale)
     if args.list:
         for number, job in enumerate(every):
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.job is not None:
         if not 0 <= args.job < len(every):
-            sys.exit(f"error: --job must be in 0..{len(every) - 1} at the {scale.name} scale (see --list)")
+            refuse(f"--job must be in 0..{len(every) - 1} at the {scale.name} scale (see --list)")
         run_jobs(scale, results, [every[args.job]])
         return
     if not args.report:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import math
 import pathlib
 import time
 import warnings
@@ -160,7 +161,43 @@ def read_record(job: Job, results: pathlib.Path) -> dict[str, Any] | None:
             stacklevel=2,
         )
         return None
+    for field, value in dataclasses.asdict(job).items():
+        if record.get(field) != value or type(record.get(field)) is not type(value):
+            warnings.warn(
+                f"The record {path} says {field} {record.get(field)!r}, but its path is job {job.name}'s ({field} "
+                f"{value!r}): the record is malformed, and the job counts as not done.",
+                stacklevel=2,
+            )
+            return None
+    bad = _unusable_number(record)
+    if bad is not None:
+        warnings.warn(
+            f"The record {path} holds {bad[1]!r} at {bad[0]}: a result must be a finite number of magnitude below "
+            f"{MAX_RECORD_MAGNITUDE:g}. The record is malformed, and job {job.name} counts as not done.",
+            stacklevel=2,
+        )
+        return None
     return record
+
+
+#: the largest magnitude of a number in a record (returns, scores, seconds): a larger one is a broken run or an
+#: edited file, and would overflow the report's means to inf
+MAX_RECORD_MAGNITUDE = 1e12
+
+
+def _unusable_number(value: Any, where: str = "the top level") -> tuple[str, Any] | None:
+    """The first number in ``value`` (a record's JSON) that is NaN, infinite or beyond
+    :data:`MAX_RECORD_MAGNITUDE`, as ``(where, number)``; ``None`` where there is none."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, float)):
+        return None if math.isfinite(value) and abs(value) <= MAX_RECORD_MAGNITUDE else (where, value)
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        found = _unusable_number(item, f"{where} > {key}" if where != "the top level" else str(key))
+        if found is not None:
+            return found
+    return None
 
 
 class ResultsFolderError(ValueError):

@@ -14,7 +14,7 @@ import copy
 import pathlib
 from typing import Any
 
-import yaml
+from sb3_bcql.zoo.safe_config import BoundedSafeLoader, UnsafeConfigError, load_yaml
 
 TASK_SEPARATOR = "@"
 
@@ -37,13 +37,17 @@ def split_key(key: str) -> tuple[str, str | None]:
 def load_table(path: str | pathlib.Path) -> dict[str, dict[str, Any]]:
     """Read a zoo hyperparameter YAML file: a mapping of entry key → hyperparameters.
 
-    Keys starting with ``_`` hold YAML anchors shared by entries (templates) and are dropped.
+    Keys starting with ``_`` hold YAML anchors shared by entries (templates) and are dropped. The file is read
+    with YAML's safe loader, bounded (:class:`~sb3_bcql.zoo.safe_config.BoundedSafeLoader`: no alias bomb).
     """
     path = pathlib.Path(path)
     if not path.is_file():
         raise ZooConfigError(f"Hyperparameter file {path} does not exist (pass one with -conf / --conf-file).")
-    with open(path) as file:
-        table = yaml.safe_load(file)
+    with open(path, "rb") as file:
+        try:
+            table = load_yaml(file, BoundedSafeLoader)
+        except UnsafeConfigError as error:
+            raise ZooConfigError(f"{path} cannot be read as a hyperparameter file: {error}") from None
     if not isinstance(table, dict) or not all(isinstance(entry, dict) for entry in table.values()):
         raise ZooConfigError(f"{path} must map entry keys (e.g. 'Hopper-v5@medium') to hyperparameter mappings.")
     return {key: entry for key, entry in table.items() if not key.startswith("_")}

@@ -39,7 +39,7 @@ from sb3_bcql.evaluation.ope.selection import OPECallback
 from sb3_bcql.evaluation.scores import NormalizedEvalCallback
 from sb3_bcql.zoo import OBJECTIVES
 from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
-from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, check_named_classes, evaluate_strings
+from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, check_named_classes, check_unpickled_files, evaluate_strings
 
 #: where the hyperparameter files shipped with the package are (used when -conf is not given): the package's
 #: ``zoo_hyperparams/`` (the repository's top-level ``zoo_hyperparams`` links to it, as rl-baselines3-zoo's
@@ -64,6 +64,12 @@ def default_config(algo: str) -> str:
 FINETUNE_KWARGS = frozenset(
     ("offline_fraction", "learning_starts", "train_freq", "gradient_steps", "buffer_size", "log_interval")
 )
+
+
+#: the model's arguments that rl_zoo3 passes itself, from its flags: a hyperparameter of the same name would be
+#: passed twice
+COMMAND_LINE_SETTINGS = {"seed": "--seed", "verbose": "--verbose", "device": "--device", "tensorboard_log": "-tb",
+                         "env": "--env"}  # fmt: skip
 
 
 class _NormalizedTrial:
@@ -112,6 +118,25 @@ def log_interval_kwargs(log_interval: int) -> dict[str, Any]:
     return {"log_interval": log_interval} if log_interval > 0 else {}
 
 
+def check_trained_agent(path: str) -> None:
+    """``-i``: a model zip to continue from, checked before any folder is made (rl_zoo3 would fail on it only
+    once the run folder exists).
+
+    :raises ZooConfigError: ``path`` is not a file, not named ``.zip``, or not a zip with a model's ``data``
+    """
+    import zipfile
+
+    if not path.endswith(".zip") or not os.path.isfile(path):
+        raise ZooConfigError(f"-i {path}: the trained agent must be an existing model file ending in .zip.")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+    except (OSError, zipfile.BadZipFile) as error:
+        raise ZooConfigError(f"-i {path} is not a zip file ({error}): pass a model saved with save().") from None
+    if "data" not in names:
+        raise ZooConfigError(f"-i {path} is a zip but not a saved model (it has no `data` entry).")
+
+
 class OfflineExperimentManager(ExperimentManager):
     """rl_zoo3's experiment manager for the offline algorithms (``cql``, ``bcql``).
 
@@ -141,6 +166,8 @@ class OfflineExperimentManager(ExperimentManager):
         self.ope_steps = ope_steps
         if kwargs.get("config") is None:
             self.config = default_config(self.algo)
+        if self.trained_agent:
+            check_trained_agent(self.trained_agent)
         self.ref_scores: tuple[float, float] | None = None
         self.ref_scores_source: str | None = None
 
@@ -164,6 +191,13 @@ class OfflineExperimentManager(ExperimentManager):
         for required in ("dataset", "n_timesteps"):
             if required not in hyperparams:
                 raise ZooConfigError(f"The entry '{key}' of {self.config} sets no `{required}`.")
+        steps = hyperparams["n_timesteps"]
+        if isinstance(steps, float) and steps.is_integer():  # rl_zoo3's files write it as !!float 1e6
+            hyperparams["n_timesteps"] = int(steps)
+        try:
+            check_integer("n_timesteps", hyperparams["n_timesteps"])
+        except ValueError as error:
+            raise ZooConfigError(f"{str(error).rstrip('.')} (set in {self.config}, -params or -n).") from None
         self._check_dataset(hyperparams)
         saved = OrderedDict((name, hyperparams[name]) for name in sorted(hyperparams))
         print("Default hyperparameters for environment (ones being tuned will be overridden):")
@@ -173,7 +207,14 @@ class OfflineExperimentManager(ExperimentManager):
     def _check_dataset(self, hyperparams: dict[str, Any]) -> None:
         """Open the dataset and compare its spaces with the env's: fail before any folder is made."""
         dataset = resolve_dataset(hyperparams["dataset"], download=bool(hyperparams.get("download", False)))
-        env = gym.make(self.env_name.gym_id, **(hyperparams.get("env_kwargs") or self.env_kwargs))
+        env_kwargs = hyperparams.get("env_kwargs") or self.env_kwargs
+        try:
+            env = gym.make(self.env_name.gym_id, **env_kwargs)
+        except Exception as error:  # an env's own refusal of its arguments, whatever its type
+            raise ZooConfigError(
+                f"{self.env_name.gym_id} cannot be made with the env kwargs {env_kwargs} (--env-kwargs or "
+                f"`env_kwargs`): {type(error).__name__}: {error}"
+            ) from None
         try:
             check_spaces(dataset, env.observation_space, env.action_space)
         finally:
@@ -186,7 +227,14 @@ class OfflineExperimentManager(ExperimentManager):
         classes checked (:func:`~sb3_bcql.zoo.safe_config.check_named_classes`); and the
         fine-tuning hyperparameters (``finetune_timesteps``, ``finetune_kwargs``) taken out for :meth:`learn`."""
         hyperparams = evaluate_strings(hyperparams, (*EVALUATED_KEYS, "finetune_kwargs"))
+        for name, flag in COMMAND_LINE_SETTINGS.items():
+            if name in hyperparams:
+                raise ZooConfigError(
+                    f"`{name}` is set by rl_zoo3 from the command line ({flag}), not as a hyperparameter: remove it "
+                    f"from {self.config} or -params and pass {flag} instead."
+                )
         check_named_classes(hyperparams, self.trust_config)
+        check_unpickled_files(hyperparams, self.trust_config)
         self.finetune_timesteps = check_integer("finetune_timesteps", hyperparams.pop("finetune_timesteps", 0), low=0)
         self.finetune_kwargs = dict(hyperparams.pop("finetune_kwargs", None) or {})
         from rl_zoo3.utils import ALGOS
@@ -201,7 +249,10 @@ class OfflineExperimentManager(ExperimentManager):
             raise ZooConfigError(
                 f"`finetune_kwargs` takes {', '.join(sorted(FINETUNE_KWARGS))}; not {', '.join(sorted(unknown))}."
             )
-        processed = super()._preprocess_hyperparams(hyperparams)
+        try:
+            processed = super()._preprocess_hyperparams(hyperparams)
+        except ValueError as error:  # rl_zoo3's own refusals ("Invalid value for learning_rate: ...")
+            raise ZooConfigError(f"{str(error).rstrip('.')} (set in {self.config} or with -params).") from None
         self._check_model_settings(processed[0])
         return processed
 
@@ -215,13 +266,7 @@ class OfflineExperimentManager(ExperimentManager):
         settings = {name: value for name, value in hyperparams.items() if name not in ("policy", "dataset")}
         try:
             model_class.check_settings(hyperparams.get("policy", "MlpPolicy"), **settings)
-        except TypeError as error:
-            unknown = str(error).rsplit("argument", 1)[-1].strip(" '")
-            raise ZooConfigError(
-                f"`{unknown}` is not a hyperparameter of {model_class.__name__} (set in {self.config} or with "
-                "-params): see its docstring for the settings it takes."
-            ) from None
-        except ValueError as error:
+        except (TypeError, ValueError) as error:
             raise ZooConfigError(f"{str(error).rstrip('.')} (set in {self.config} or with -params).") from None
 
     def learn(self, model: Any) -> None:

@@ -57,8 +57,59 @@ class UnsafeConfigError(ValueError):
     """A file or string that asks for more than data: an unknown YAML tag, or an expression beyond literals."""
 
 
-class ZooLoader(yaml.SafeLoader):
-    """YAML's safe loader, plus the tags of rl_zoo3's ``config.yml`` and ``args.yml``."""
+#: the most nodes a YAML document may hold once its aliases are expanded: hyperparameter files and rl_zoo3's
+#: configs hold a few hundred; a "billion laughs" document, a few aliases that expand to billions, is refused
+#: before anything walks it (printing or copying it would take minutes and gigabytes)
+MAX_YAML_NODES = 100_000
+
+
+def _expanded_nodes(root: yaml.Node, limit: int) -> int:
+    """How many nodes ``root`` holds with every alias expanded, counting up to just over ``limit`` (each node
+    is visited once: a shared node's size is remembered)."""
+    sizes: dict[int, int] = {}
+    order: list[yaml.Node] = []
+    stack: list[yaml.Node] = [root]
+    while stack:  # depth-first, without recursion: children before their parent in ``order``
+        node = stack.pop()
+        if id(node) in sizes:
+            continue
+        sizes[id(node)] = 1
+        order.append(node)
+        if isinstance(node, yaml.SequenceNode):
+            stack.extend(node.value)
+        elif isinstance(node, yaml.MappingNode):
+            stack.extend(item for pair in node.value for item in pair)
+    for node in reversed(order):
+        if isinstance(node, yaml.SequenceNode):
+            children = list(node.value)
+        elif isinstance(node, yaml.MappingNode):
+            children = [item for pair in node.value for item in pair]
+        else:
+            continue
+        sizes[id(node)] = min(limit + 1, 1 + sum(sizes[id(child)] for child in children))
+    return sizes[id(root)]
+
+
+class BoundedSafeLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a document of over :data:`MAX_YAML_NODES` nodes once its aliases are
+    expanded, or nested too deep to read."""
+
+    def compose_document(self) -> yaml.Node:
+        try:
+            node = super().compose_document()
+        except RecursionError:
+            raise UnsafeConfigError("The YAML document is nested too deep to read.") from None
+        if node is not None and _expanded_nodes(node, MAX_YAML_NODES) > MAX_YAML_NODES:
+            raise UnsafeConfigError(
+                f"The YAML document holds over {MAX_YAML_NODES:,} values once its aliases (*name) are expanded: "
+                "it is refused as an alias bomb. Write the values out, or share fewer levels of aliases."
+            )
+        return node
+
+
+class ZooLoader(BoundedSafeLoader):
+    """YAML's safe loader (bounded, :class:`BoundedSafeLoader`), plus the tags of rl_zoo3's ``config.yml`` and
+    ``args.yml``."""
 
 
 def _ordered_dict(loader: ZooLoader, node: yaml.Node) -> collections.OrderedDict:
@@ -88,12 +139,20 @@ ZooLoader.add_multi_constructor("tag:yaml.org,2002:python/", _refuse)
 ZooLoader.add_multi_constructor("!", _refuse)
 
 
-def load_yaml(stream: Any) -> Any:
-    """Read YAML (a stream or a string) with :class:`ZooLoader`.
+def load_yaml(stream: Any, loader: type[yaml.SafeLoader] = ZooLoader) -> Any:
+    """Read YAML (a stream or a string) with :class:`ZooLoader` (or another safe ``loader``).
 
-    :raises UnsafeConfigError: the YAML holds a tag that would build another Python object
+    :raises UnsafeConfigError: the YAML holds a tag that would build another Python object, is an alias bomb
+        (:data:`MAX_YAML_NODES`) or is not YAML at all (a binary file, a syntax error), with the reason
     """
-    return yaml.load(stream, Loader=ZooLoader)  # noqa: S506 - ZooLoader is a SafeLoader
+    try:
+        return yaml.load(stream, Loader=loader)  # noqa: S506 - a SafeLoader
+    except yaml.YAMLError as error:
+        raise UnsafeConfigError(f"not YAML: {' '.join(str(error).split())}") from None
+    except UnicodeDecodeError:
+        raise UnsafeConfigError("not YAML: the file is not text (it does not decode as UTF-8).") from None
+    except RecursionError:
+        raise UnsafeConfigError("The YAML document is nested too deep to read.") from None
 
 
 def _named_classes() -> dict[str, type]:
@@ -139,7 +198,9 @@ def _value(node: ast.AST, text: str) -> Any:
     if isinstance(node, ast.Tuple):
         return tuple(_value(item, text) for item in node.elts)
     if isinstance(node, ast.Dict) and None not in node.keys:
-        return {_value(key, text): _value(value, text) for key, value in zip(node.keys, node.values) if key is not None}
+        keys = [key for key in node.keys if key is not None]
+        pairs = [(_value(key, text), _value(value, text)) for key, value in zip(keys, node.values)]
+        return _built(dict, [pairs], {}, node, text)
     if isinstance(node, (ast.Name, ast.Attribute)):
         name = _dotted(node)
         if name in NAMED_CLASSES:
@@ -148,7 +209,7 @@ def _value(node: ast.AST, text: str) -> Any:
         if not any(isinstance(arg, ast.Starred) for arg in node.args) and all(k.arg for k in node.keywords):
             args = [_value(arg, text) for arg in node.args]
             kwargs = {k.arg: _value(k.value, text) for k in node.keywords if k.arg is not None}
-            return CALLABLES[node.func.id](*args, **kwargs)
+            return _built(CALLABLES[node.func.id], args, kwargs, node, text)
     segment = ast.get_source_segment(text, node) or ast.dump(node)
     raise UnsafeConfigError(
         f"{segment!r} in {text!r} is not allowed: hyperparameter expressions may hold literals (numbers, strings, "
@@ -157,16 +218,38 @@ def _value(node: ast.AST, text: str) -> Any:
     )
 
 
+def _built(maker: type, args: list[Any], kwargs: dict[str, Any], node: ast.AST, text: str) -> Any:
+    """``maker(*args, **kwargs)`` (``dict``, ``list`` or ``tuple`` of literals), its failure as a refusal."""
+    try:
+        return maker(*args, **kwargs)
+    except (TypeError, ValueError) as error:
+        segment = ast.get_source_segment(text, node) or ast.dump(node)
+        raise UnsafeConfigError(f"{segment!r} in {text!r} cannot be built: {error}.") from None
+
+
+#: the longest hyperparameter expression read (a few hundred characters in practice)
+MAX_EXPRESSION_LENGTH = 10_000
+
+
 def evaluate(text: str) -> Any:
     """The value of a hyperparameter expression (see the module's docstring), with no code run.
 
-    :raises UnsafeConfigError: the expression holds more than literals, dict/list/tuple and torch classes
+    :raises UnsafeConfigError: the expression holds more than literals, dict/list/tuple and torch classes, is
+        not an expression, cannot be built (``dict(1)``, an unhashable key), or is too long or too deeply nested
     """
+    if not isinstance(text, str):
+        raise UnsafeConfigError(f"{text!r} is not a string holding a Python expression.")
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        raise UnsafeConfigError(
+            f"An expression of {len(text):,} characters is refused (at most {MAX_EXPRESSION_LENGTH:,})."
+        )
     try:
         tree = ast.parse(text.strip(), mode="eval")
+        return _value(tree.body, text.strip())
     except SyntaxError as error:
         raise UnsafeConfigError(f"{text!r} is not a Python expression: {error.msg}.") from None
-    return _value(tree.body, text.strip())
+    except (RecursionError, MemoryError):
+        raise UnsafeConfigError(f"{text[:60]!r}... is nested too deeply to read.") from None
 
 
 def evaluate_strings(hyperparams: dict[str, Any], keys: tuple[str, ...] = EVALUATED_KEYS) -> dict[str, Any]:
@@ -251,6 +334,13 @@ def resolve_class_name(key: str, name: Any, trust: bool = False) -> type:
     module_name, _, attribute = name.rpartition(".")
     if not trust and module_name.split(".")[0] not in TRUSTED_PACKAGES:
         raise UnsafeConfigError(f"`{key}: {name}` is refused: {hint}.")
+    if not trust:
+        script = _script_among(module_name)
+        if script is not None:
+            raise UnsafeConfigError(
+                f"`{key}: {name}` is refused: {script} is a script (it runs commands when imported), not a module "
+                f"of classes: {hint}."
+            )
     try:
         found = getattr(importlib.import_module(module_name), attribute)
     except (ImportError, AttributeError) as error:
@@ -261,6 +351,81 @@ def resolve_class_name(key: str, name: Any, trust: bool = False) -> type:
     if not trust and defined_in.split(".")[0] not in TRUSTED_PACKAGES:
         raise UnsafeConfigError(f"`{key}: {name}` is defined in {defined_in}, outside the trusted packages: {hint}.")
     return found
+
+
+def _runs_at_import(statement: ast.stmt) -> bool:
+    """Whether a module's top-level ``statement`` does more than define: a call, or a loop, on its own line.
+    Imports, definitions, assignments, docstrings and ``if``/``try`` blocks of such statements do not."""
+    if isinstance(statement, ast.Expr):
+        return not isinstance(statement.value, ast.Constant)
+    if isinstance(statement, (ast.If, ast.Try)):
+        if isinstance(statement, ast.If) and ast.unparse(statement.test).replace("'", '"') == '__name__ == "__main__"':
+            return False
+        bodies = [statement.body, statement.orelse]
+        if isinstance(statement, ast.Try):
+            bodies += [handler.body for handler in statement.handlers] + [statement.finalbody]
+        return any(_runs_at_import(inner) for body in bodies for inner in body)
+    return isinstance(statement, (ast.For, ast.AsyncFor, ast.While, ast.With, ast.AsyncWith))
+
+
+def _script_among(module_name: str) -> str | None:
+    """The first of ``module_name`` and its parent packages that is not imported yet and whose source runs
+    commands at import (:func:`_runs_at_import`: ``rl_zoo3.benchmark`` parses the command line and runs a
+    benchmark), read without importing it; ``None`` where none does. A module whose source cannot be found or
+    read counts as a script."""
+    import importlib.util
+    import sys
+
+    parts = module_name.split(".")
+    for end in range(1, len(parts) + 1):
+        name = ".".join(parts[:end])
+        if name in sys.modules:
+            continue
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            return None  # not importable: the import below says so
+        if spec is None:
+            return None
+        origin = spec.origin
+        if origin is None or origin == "namespace":  # a namespace package: no code of its own
+            continue
+        if not origin.endswith(".py"):  # compiled: its source cannot be read
+            return name
+        try:
+            with open(origin, encoding="utf-8") as file:
+                tree = ast.parse(file.read(), origin)
+        except (OSError, SyntaxError, UnicodeDecodeError, ValueError):
+            return name
+        if any(_runs_at_import(statement) for statement in tree.body):
+            return name
+    return None
+
+
+#: the keys whose values may name a file that building the model unpickles (SB3's zips pickle some of their
+#: entries), with the values that name no file
+PICKLED_FILE_KEYS: dict[str, tuple[str, ...]] = {"reference_policy": ("bc", "cql")}
+
+
+def check_unpickled_files(hyperparams: dict[str, Any], trust: bool = False) -> dict[str, Any]:
+    """Refuse, unless ``trust``, a value of :data:`PICKLED_FILE_KEYS` that names a file (returned unchanged).
+
+    A model zip is partly pickled: loading one runs any code it names. A config is data, read without running
+    code, so a file it names to load is taken only with ``--trust-config``.
+
+    :raises UnsafeConfigError: such a key names a file (or anything but its known values) and ``trust`` is false
+    """
+    for key, names in PICKLED_FILE_KEYS.items():
+        value = hyperparams.get(key)
+        if trust or value is None or (isinstance(value, str) and value in names):
+            continue
+        raise UnsafeConfigError(
+            f"`{key}: {value!r}` is refused: a config may set it to {' or '.join(map(repr, names))}. A saved model's "
+            "path makes the run load a zip, and loading a zip unpickles it, which can run any code. To reuse a model "
+            "you saved yourself, pass --trust-config on the command line, or pass the path in Python "
+            f"(BCQL(..., {key}=path))."
+        )
+    return hyperparams
 
 
 #: replay buffers rl_zoo3 configs name without a module (rl_zoo3 ``eval``\ s the name in its own namespace)

@@ -24,7 +24,13 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.utils import ConstantSchedule, polyak_update, update_learning_rate
 
 from sb3_bcql.common.buffers import OfflineSamples, scale_actions
-from sb3_bcql.common.data import DatasetError, DatasetLike, TransitionArrays, mismatched_space, select_episodes
+from sb3_bcql.common.data import (
+    DatasetError,
+    DatasetLike,
+    TransitionArrays,
+    refuse_mismatched_space,
+    select_episodes,
+)
 from sb3_bcql.common.loading import load_model
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.policies import constructor_arguments
@@ -195,7 +201,7 @@ class FQE(OfflineAlgorithm):
         check_flag("clip_target", clip_target)
         check_number("held_out_fraction", held_out_fraction, low=0.0, high=1.0, high_open=True)
         check_integer("target_update_interval", target_update_interval)
-        evaluated = None if isinstance(policy, type) and issubclass(policy, FQEPolicy) else _evaluated_policy(policy)
+        evaluated = None if isinstance(policy, type) and issubclass(policy, FQEPolicy) else evaluated_policy(policy)
         super().__init__(FQEPolicy, env, dataset, **{**self.base_arguments(locals()), "_init_setup_model": False})
         self.deterministic = deterministic
         self.held_out_fraction = held_out_fraction
@@ -205,13 +211,13 @@ class FQE(OfflineAlgorithm):
         self._evaluated_source = evaluated
         self._estimation_data: _EstimationData | None = None
         if evaluated is not None:
-            mismatch = mismatched_space(self.observation_space, self.action_space, evaluated)
-            if mismatch is not None:
-                name, ours, theirs = mismatch
-                raise DatasetError(
-                    f"The evaluated policy's {name} space is {theirs}, but the dataset's is {ours}: FQE values "
-                    "a policy on the data of its own task. Give a policy trained on this dataset's env."
-                )
+            refuse_mismatched_space(
+                self.observation_space,
+                self.action_space,
+                evaluated,
+                "The evaluated policy's {space} space is {theirs}, but the dataset's is {ours}: FQE values a "
+                "policy on the data of its own task. Give a policy trained on this dataset's env.",
+            )
             self.policy_kwargs.update(evaluated_class=type(evaluated), evaluated_kwargs=_rebuild_arguments(evaluated))
         if _init_setup_model:
             self._setup_model()
@@ -232,7 +238,7 @@ class FQE(OfflineAlgorithm):
     def set_evaluated_policy(self, policy: BaseAlgorithm | BasePolicy) -> None:
         """Evaluate the current weights of ``policy`` (of the same class and architecture as the evaluated one)
         from here on, keeping the Q-network fitted so far as the starting point (a warm start)."""
-        source = _evaluated_policy(policy)
+        source = evaluated_policy(policy)
         shapes = {name: value.shape for name, value in source.state_dict().items()}
         ours = {name: value.shape for name, value in self.policy.evaluated.state_dict().items()}
         if type(source) is not type(self.policy.evaluated) or shapes != ours:
@@ -389,7 +395,7 @@ class FQE(OfflineAlgorithm):
         return float(np.mean((q - target) ** 2))
 
 
-def _evaluated_policy(policy: Any) -> BasePolicy:
+def evaluated_policy(policy: Any) -> BasePolicy:
     """The SB3 policy of a model, a policy, or a saved model's path."""
     if isinstance(policy, (str, os.PathLike)):
         from sb3_bcql.registry import algorithm_classes

@@ -10,14 +10,15 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+from minari import MinariDataset
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_bcql.common.data import DatasetError, DatasetLike
+from sb3_bcql.common.data import DatasetError, DatasetLike, refuse_mismatched_space, resolve_dataset
 from sb3_bcql.common.rng import preserved_rng
 from sb3_bcql.common.validation import check_integer, check_number
-from sb3_bcql.evaluation.ope.fqe import FQE, FQEEstimate
+from sb3_bcql.evaluation.ope.fqe import FQE, FQEEstimate, evaluated_policy
 
 Candidate = BaseAlgorithm | BasePolicy | str | os.PathLike
 
@@ -101,6 +102,9 @@ def select_policy(
         check_number("max_bellman_ratio", max_bellman_ratio, low=1.0)
     FQE.check_settings(**fqe_kwargs)  # a bad setting or candidate is refused before any FQE is fitted
     named = _named(candidates)
+    resolved = resolve_dataset(dataset, download=bool(fqe_kwargs.get("download", False)))
+    for name, candidate in list(named.items()):  # each loaded once, and checked, before any fit
+        named[name] = _checked_candidate(name, candidate, resolved)
     ranked = PolicyRanking()
     for name, candidate in named.items():
         fqe = FQE(candidate, dataset, seed=seed, **fqe_kwargs)
@@ -152,6 +156,23 @@ def _named(candidates: Mapping[str, Candidate] | Sequence[Candidate]) -> dict[st
     return named
 
 
+def _checked_candidate(name: str, candidate: Candidate, dataset: MinariDataset) -> Candidate:
+    """``candidate`` as FQE takes it (a saved model loaded), once its spaces are the dataset's.
+
+    :raises DatasetError: the candidate acts on other spaces than the dataset's (named)
+    :raises TypeError: the candidate is no model, policy or saved model
+    """
+    policy = evaluated_policy(candidate)
+    refuse_mismatched_space(
+        dataset.observation_space,
+        dataset.action_space,
+        policy,
+        f"Candidate {name!r} has the {{space}} space {{theirs}}, but dataset '{dataset.id}' has {{ours}}: every "
+        "candidate must be a policy of the dataset's task. Nothing was fitted.",
+    )
+    return policy
+
+
 class OPECallback(BaseCallback):
     """Every ``eval_freq`` steps, fit an FQE of the policy being trained and log its estimated value.
 
@@ -193,6 +214,16 @@ class OPECallback(BaseCallback):
             raise DatasetError(
                 "OPECallback fits FQE on a dataset: give `dataset=` (the trained model has none of its own)."
             )
+        if self.dataset is not None:
+            dataset = resolve_dataset(self.dataset, download=bool(self.fqe_kwargs.get("download", False)))
+            refuse_mismatched_space(
+                dataset.observation_space,
+                dataset.action_space,
+                self.model,
+                f"OPECallback's dataset '{dataset.id}' has the {{space}} space {{ours}}, but the trained model has "
+                "{theirs}: FQE values the model on data of its own task. Give that task's dataset.",
+            )
+            self.dataset = dataset
 
     def _on_step(self) -> bool:
         if self.n_calls % self.eval_freq == 0:
