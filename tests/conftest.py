@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 import gymnasium as gym
+import linear_quadratic as lq
 import minari
 import numpy as np
 import pytest
@@ -41,6 +42,13 @@ def pendulum_random(minari_root):
 def inverted_pendulum_random(minari_root):
     """5000 random-policy steps on InvertedPendulum-v5 (short terminated episodes): the learning tests' task."""
     return build_datasets("InvertedPendulum-v5", ["random"], n_steps=5000, namespace="learn", progress=False)["random"]
+
+
+@pytest.fixture(scope="session")
+def lq_random(minari_root):
+    """10000 uniform-random steps of the linear-quadratic task (200 truncated episodes of 50 steps)."""
+    lq.register()
+    return build_datasets(lq.ENV_ID, ["random"], n_steps=10_000, ref_scores=(-100.0, 0.0), progress=False)["random"]
 
 
 def make_episode(index, obs, actions, terminated, truncated):

@@ -13,7 +13,6 @@ from stable_baselines3.common.logger import configure
 
 from sb3_bcql import CQL, FQE, OPECallback, select_policy
 from sb3_bcql.common.data import DatasetError
-from sb3_bcql.datasets import build_datasets
 from sb3_bcql.evaluation.ope.fqe import FQEEstimate
 from sb3_bcql.evaluation.ope.selection import RankedPolicy, mark_diverged
 
@@ -21,13 +20,6 @@ GAMMA = 0.9
 #: the FQE settings of these tests: on this task lr 3e-4 fits within 4% in 3000 steps (1e-4 needs more)
 FQE_SETTINGS = {"learning_rate": 3e-4, "gamma": GAMMA}
 CQL_SETTINGS = {"seed": 0, "batch_size": 64, "gamma": GAMMA, "policy_kwargs": {"net_arch": [32, 32]}}
-
-
-@pytest.fixture(scope="module")
-def lq_random(minari_root):
-    """10000 uniform-random steps of the linear-quadratic task (200 truncated episodes of 50 steps)."""
-    lq.register()
-    return build_datasets(lq.ENV_ID, ["random"], n_steps=10_000, ref_scores=(-100.0, 0.0), progress=False)["random"]
 
 
 def lq_env() -> gym.Env:

@@ -139,6 +139,10 @@ class FQE(OfflineAlgorithm):
     :param deterministic: evaluate the policy's deterministic action (its mean); ``False``: its sampled action
     :param held_out_fraction: the fraction of the dataset's episodes (chosen with ``seed``) held out of the fit,
         on which the Bellman error is measured; ``0``: fit on every episode
+    :param bootstrap: fit on a bootstrap resample of the fitted episodes (as many, drawn with replacement with
+        ``seed``) instead of on each once, and average the value over a resample of the episode starts: one
+        draw of the estimator's sampling distribution, as the members of an ensemble (:class:`~sb3_bcql.
+        evaluation.ope.ensemble.FQEEnsemble`) are, whose spread is the estimate's uncertainty
     :param clip_target: clip the Bellman target to the values a policy can have given the data's rewards
         (``value_range`` of :class:`FQEEstimate`): extrapolation at actions the data never took cannot diverge
     :param target_update_interval: update the target Q-network every this many gradient steps. Each update is
@@ -178,6 +182,7 @@ class FQE(OfflineAlgorithm):
         env: GymEnv | str | None = None,
         deterministic: bool = True,
         held_out_fraction: float = 0.1,
+        bootstrap: bool = False,
         clip_target: bool = True,
         target_update_interval: int = 10,
         tau: float = 1.0,
@@ -199,12 +204,14 @@ class FQE(OfflineAlgorithm):
     ):
         check_flag("deterministic", deterministic)
         check_flag("clip_target", clip_target)
+        check_flag("bootstrap", bootstrap)
         check_number("held_out_fraction", held_out_fraction, low=0.0, high=1.0, high_open=True)
         check_integer("target_update_interval", target_update_interval)
         evaluated = None if isinstance(policy, type) and issubclass(policy, FQEPolicy) else evaluated_policy(policy)
         super().__init__(FQEPolicy, env, dataset, **{**self.base_arguments(locals()), "_init_setup_model": False})
         self.deterministic = deterministic
         self.held_out_fraction = held_out_fraction
+        self.bootstrap = bootstrap
         self.clip_target = clip_target
         self.value_range: tuple[float, float] = (-math.inf, math.inf)
         self.target_update_interval = target_update_interval
@@ -260,20 +267,26 @@ class FQE(OfflineAlgorithm):
                 "needs at least one episode to fit on and one to hold out. Use a larger dataset, another "
                 "fraction, or held_out_fraction=0."
             )
-        order = np.random.default_rng(self.seed).permutation(n_episodes)
+        rng = np.random.default_rng(self.seed)
+        order = rng.permutation(n_episodes)
         fitted, held_out = np.sort(order[n_held_out:]), np.sort(order[:n_held_out])
+        starts = np.arange(n_episodes)  # the episodes whose first state the value is averaged over
+        if self.bootstrap:  # as many episodes, drawn with replacement, for the fit and for the starts
+            fitted = np.sort(rng.choice(fitted, size=len(fitted), replace=True))
+            starts = np.sort(rng.integers(0, n_episodes, size=n_episodes))
         held = select_episodes(transitions, held_out) if n_held_out else None
         rewards = transitions.rewards.astype(np.float64) * self.reward_scale + self.reward_bias
-        self._estimation_data = self._estimation_arrays(transitions, rewards, held)
+        self._estimation_data = self._estimation_arrays(transitions, rewards, held, starts)
         if self.gamma < 1:  # every value is a discounted sum of the data's rewards, 0 after a terminal state
             horizon = 1.0 / (1.0 - self.gamma)
             self.value_range = (float(min(0.0, rewards.min()) * horizon), float(max(0.0, rewards.max()) * horizon))
-        return transitions if held is None else select_episodes(transitions, fitted)
+        return transitions if held is None and not self.bootstrap else select_episodes(transitions, fitted)
 
     def _estimation_arrays(
-        self, transitions: TransitionArrays, rewards: np.ndarray, held: TransitionArrays | None
+        self, transitions: TransitionArrays, rewards: np.ndarray, held: TransitionArrays | None, starts: np.ndarray
     ) -> _EstimationData:
-        """``rewards``: the transitions' rewards as trained on (scaled and shifted)."""
+        """``rewards``: the transitions' rewards as trained on (scaled and shifted); ``starts``: the episodes
+        whose first states the value is averaged over."""
         ends = np.append(transitions.episode_starts[1:], transitions.n_steps)
         returns = np.add.reduceat(rewards, transitions.episode_starts)
         discounted = np.array(
@@ -281,7 +294,7 @@ class FQE(OfflineAlgorithm):
         )
         lengths = ends - transitions.episode_starts
         return _EstimationData(
-            initial_observations=transitions.observations[transitions.obs_index[transitions.episode_starts]],
+            initial_observations=transitions.observations[transitions.obs_index[transitions.episode_starts[starts]]],
             observations=transitions.observations[transitions.obs_index],
             actions=scale_actions(transitions.actions.copy(), self.action_space),
             step_episode_returns=np.repeat(returns, lengths),
@@ -310,7 +323,7 @@ class FQE(OfflineAlgorithm):
             if self.clip_target:  # within the values a policy can have on this data
                 target = target.clamp(*self.value_range)
         # L_Q = 1/2 sum_i E[(Q_i(s, a) - y)^2], each Q-network regressed on the same target
-        q_values = self.policy.q_net(batch.observations, batch.actions)
+        q_values = self.policy.q_estimates(batch.observations, batch.actions)
         q_loss = 0.5 * sum(F.mse_loss(q, target) for q in q_values)
         assert isinstance(q_loss, th.Tensor)
         self._check_finite(q_loss=q_loss)

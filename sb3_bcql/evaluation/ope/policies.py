@@ -32,6 +32,11 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
     :param activation_fn: activation of the Q-networks
     :param optimizer_class: optimiser of the Q-networks
     :param optimizer_kwargs: its keyword arguments
+    :param prior_scale: add ``prior_scale`` times a fixed, randomly initialised network of the same shape to each
+        Q-network (and its target), as randomised prior functions (Osband et al., NeurIPS 2018) do: the trained
+        network learns the difference, so on the data the sum fits the targets, and away from it each member of
+        an ensemble keeps its own prior's shape, where bootstrapping alone lets members agree. In the units of
+        the values; ``0``: no prior
     """
 
     action_space: spaces.Box
@@ -48,6 +53,7 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        prior_scale: float = 0.0,
     ):
         super().__init__(
             observation_space,
@@ -60,12 +66,17 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
         self.net_arch = [256, 256] if net_arch is None else list(net_arch)
         self.n_critics = n_critics
         self.activation_fn = activation_fn
+        self.prior_scale = float(prior_scale)
         self.evaluated_class = evaluated_class
         self.evaluated_kwargs = dict(evaluated_kwargs)
         self.q_net = self._make_q_net()
         self.q_net_target = self._make_q_net()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.set_training_mode(False)
+        self.prior = self._make_q_net() if self.prior_scale else None
+        if self.prior is not None:
+            self.prior.requires_grad_(False)
+            self.prior.set_training_mode(False)
         # as SB3's policies build theirs (its type says Optimizer, which takes no lr)
         optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.q_net.optimizer = optimizer
@@ -98,6 +109,7 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
             net_arch=self.net_arch,
             n_critics=self.n_critics,
             activation_fn=self.activation_fn,
+            prior_scale=self.prior_scale,
         )
         return data
 
@@ -122,10 +134,19 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
             actions = 2.0 * (th.clamp(actions, low, high) - low) / (high - low) - 1.0
         return actions.reshape(obs.shape[0], -1)
 
+    def q_estimates(self, obs: th.Tensor, actions: th.Tensor, target: bool = False) -> list[th.Tensor]:
+        """Each Q-network's ``Q(s, a)`` (its prior added), ``(batch, 1)`` each."""
+        q_net = self.q_net_target if target else self.q_net
+        values = list(q_net(obs, actions))
+        if self.prior is not None:
+            with th.no_grad():
+                priors = self.prior(obs, actions)
+            values = [value + self.prior_scale * prior for value, prior in zip(values, priors)]
+        return values
+
     def q_value(self, obs: th.Tensor, actions: th.Tensor, target: bool = False) -> th.Tensor:
         """The mean over the Q-networks of ``Q(s, a)``, ``(batch, 1)``."""
-        q_net = self.q_net_target if target else self.q_net
-        return th.cat(q_net(obs, actions), dim=1).mean(dim=1, keepdim=True)
+        return th.cat(self.q_estimates(obs, actions, target), dim=1).mean(dim=1, keepdim=True)
 
     def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)

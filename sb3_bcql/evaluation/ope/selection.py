@@ -1,4 +1,5 @@
-"""Choosing a policy without a simulator: candidates ranked by FQE, and an FQE curve along training."""
+"""Choosing a policy without a simulator: candidates ranked by FQE (or by an FQE ensemble's lower confidence
+bound, or by importance sampling), and an FQE curve along training."""
 
 from __future__ import annotations
 
@@ -18,20 +19,43 @@ from stable_baselines3.common.policies import BasePolicy
 from sb3_bcql.common.data import DatasetError, DatasetLike, refuse_mismatched_space, resolve_dataset
 from sb3_bcql.common.rng import preserved_rng
 from sb3_bcql.common.validation import check_integer, check_number
+from sb3_bcql.evaluation.ope.ensemble import EnsembleEstimate, FQEEnsemble
 from sb3_bcql.evaluation.ope.fqe import FQE, FQEEstimate, evaluated_policy
+from sb3_bcql.evaluation.ope.importance import ImportanceEstimate, check_density, fitted_behaviour, importance_estimate
 
 Candidate = BaseAlgorithm | BasePolicy | str | os.PathLike
+#: what :func:`select_policy` ranks by: the estimated value, or an ensemble's lower confidence bound of it
+OBJECTIVES = ("value", "lower_bound")
+#: how :func:`select_policy` estimates each candidate's value (see its ``method``)
+SELECTION_METHODS = ("fqe", "wis", "dr")
 
 
 @dataclasses.dataclass
 class RankedPolicy:
     """One candidate of :func:`select_policy`: its name, FQE's estimate of it, and whether that estimate is
     trusted (``reliable``: in the data's value range, and a held-out Bellman error within ``max_bellman_ratio``
-    of the candidates' median)."""
+    of the candidates' median). With an ensemble, ``estimate`` is the members' mean (their spread as its std)
+    and ``ensemble`` holds the members and the lower bound. With ``method="wis"`` or ``"dr"``, ``importance``
+    holds the estimate ranked by (and ``estimate`` the FQE of doubly robust, ``None`` for ``"wis"``)."""
 
     name: str
-    estimate: FQEEstimate
+    estimate: FQEEstimate | None
     reliable: bool = True
+    ensemble: EnsembleEstimate | None = None
+    importance: ImportanceEstimate | None = None
+
+    @property
+    def value(self) -> float:
+        """The estimated value the candidate is ranked by (under ``objective="value"``)."""
+        if self.importance is not None:
+            return self.importance.initial_value
+        assert self.estimate is not None
+        return self.estimate.initial_value
+
+    @property
+    def lower_bound(self) -> float | None:
+        """The ensemble's lower confidence bound of the value (``None`` without an ensemble)."""
+        return None if self.ensemble is None else self.ensemble.lower_bound
 
 
 class PolicyRanking(list):
@@ -47,18 +71,38 @@ class PolicyRanking(list):
         return [entry.name for entry in self]
 
     def to_markdown(self) -> str:
-        """A table of the ranking: initial value with its bootstrap std, Bellman error, SoftOPC."""
-        lines = [
-            "| rank | policy | initial value | bootstrap std | Bellman error | SoftOPC | trusted |",
-            "|---|---|---|---|---|---|---|",
-        ]
+        """A table of the ranking: initial value with its std (the ensemble's spread, or the bootstrap std over
+        start states of one FQE), the lower bound where an ensemble gave one, Bellman error, SoftOPC; for
+        importance sampling, the value, the effective sample size and the clipped weights."""
+        if any(entry.importance is not None for entry in self):
+            return self._importance_markdown()
+        ensembles = [entry.ensemble for entry in self if entry.ensemble is not None]
+        spread = "ensemble spread" if ensembles else "bootstrap std"
+        bound = [f"{ensembles[0].confidence:.0%} lower bound"] if ensembles else []
+        header = ["rank", "policy", "initial value", spread, *bound, "Bellman error", "SoftOPC", "trusted"]
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for rank, entry in enumerate(self, 1):
             est = entry.estimate
+            assert est is not None
             bellman = "n/a" if est.bellman_error is None else f"{est.bellman_error:.4g}"
             soft_opc = "n/a" if est.soft_opc is None else f"{est.soft_opc:.4g}"
+            lower = [] if not ensembles else ["n/a" if entry.lower_bound is None else f"{entry.lower_bound:.4g}"]
+            row = [str(rank), entry.name, f"{est.initial_value:.4g}", f"{est.initial_value_std:.2g}", *lower]
+            row += [bellman, soft_opc, "yes" if entry.reliable else "no"]
+            lines.append("| " + " | ".join(row) + " |")
+        return "\n".join(lines)
+
+    def _importance_markdown(self) -> str:
+        lines = [
+            "| rank | policy | method | initial value | effective sample size | clipped weights |",
+            "|---|---|---|---|---|---|",
+        ]
+        for rank, entry in enumerate(self, 1):
+            est = entry.importance
+            assert est is not None
             lines.append(
-                f"| {rank} | {entry.name} | {est.initial_value:.4g} | {est.initial_value_std:.2g} | {bellman} "
-                f"| {soft_opc} | {'yes' if entry.reliable else 'no'} |"
+                f"| {rank} | {entry.name} | {est.method} | {est.initial_value:.4g} | "
+                f"{est.effective_sample_size:.1f} of {est.n_episodes} | {est.clipped_fraction:.1%} |"
             )
         return "\n".join(lines)
 
@@ -74,10 +118,19 @@ def select_policy(
     seed: int = 0,
     return_threshold: float | None = None,
     max_bellman_ratio: float | None = 10.0,
+    ensemble_size: int = 1,
+    objective: str = "value",
+    confidence: float = 0.9,
+    prior_scale: float = 0.0,
+    method: str = "fqe",
+    behaviour: Candidate | None = None,
+    behaviour_steps: int = 5000,
+    max_weight: float | None = 100.0,
     progress_bar: bool = False,
     **fqe_kwargs: Any,
 ) -> PolicyRanking:
-    """Rank policies by their FQE-estimated value on ``dataset``: one FQE each, with the same settings and seed.
+    """Rank policies by their estimated value on ``dataset``: one FQE each (or an ensemble of ``ensemble_size``,
+    or an importance-sampling estimate), with the same settings and seed.
 
     Use it to pick a checkpoint (the zips of a ``CheckpointCallback``), a hyperparameter setting or an
     algorithm with no simulator. The estimates are discounted values at the data's initial states; two
@@ -93,36 +146,105 @@ def select_policy(
         candidates' median, or whose value lies outside the data's value range, is not trusted: its fit diverged
         (typically a policy that acts where the data never went) and it ranks after every trusted one, with a
         warning. ``None``: rank by value alone
+    :param ensemble_size: ``1``: one FQE a candidate; more: an :class:`~sb3_bcql.evaluation.ope.ensemble.
+        FQEEnsemble` of that many FQEs on bootstrap resamples of the episodes, whose spread is the estimate's
+        uncertainty (the cost is ``ensemble_size`` fits a candidate)
+    :param objective: ``"value"``: rank by the estimated value; ``"lower_bound"``: by the ensemble's lower
+        confidence bound (pessimistic selection: a value that rests on states or actions the data does not
+        cover is one the members disagree on, and ranks low). Needs ``ensemble_size >= 2``
+    :param confidence: the one-sided confidence of the lower bound, in ``(0.5, 1)``
+    :param prior_scale: the scale of the ensemble members' randomised priors (see
+        :class:`~sb3_bcql.evaluation.ope.ensemble.FQEEnsemble`)
+    :param method: ``"fqe"``: fitted Q evaluation of the deterministic policies; ``"wis"``: per-decision
+        weighted importance sampling, ``"dr"``: doubly robust with an FQE of the stochastic policy as its
+        ``Q`` (:mod:`~sb3_bcql.evaluation.ope.importance`; both value the candidates' stochastic policies and
+        need their densities: SAC, CQL, BCQL, PPO, not TD3)
+    :param behaviour: for ``"wis"`` and ``"dr"``: the policy that recorded the data; ``None``: fitted to it by
+        maximum likelihood, once for all candidates
+    :param behaviour_steps: gradient steps of that fit
+    :param max_weight: for ``"wis"`` and ``"dr"``: the clip of the cumulative importance weights
     :param progress_bar: show each FQE's progress bar
     :param fqe_kwargs: further settings of every :class:`~sb3_bcql.evaluation.ope.fqe.FQE`
     :return: the candidates, best first
     """
     check_integer("n_steps", n_steps)
+    check_integer("ensemble_size", ensemble_size)
+    check_integer("behaviour_steps", behaviour_steps)
+    if method not in SELECTION_METHODS:
+        raise ValueError(f"`method` must be one of 'fqe', 'wis', 'dr', not {method!r}.")
+    if method != "fqe" and (ensemble_size != 1 or objective != "value"):
+        raise ValueError(
+            f"method={method!r} gives one estimate a candidate: the ensemble and its lower bound are FQE's "
+            "(method='fqe')."
+        )
+    if max_weight is not None:
+        check_number("max_weight", max_weight, low=1.0)
+    check_number("confidence", confidence, low=0.5, high=1.0, low_open=True, high_open=True)
+    if objective not in OBJECTIVES:
+        raise ValueError(f"`objective` must be one of 'value', 'lower_bound', not {objective!r}.")
+    if objective == "lower_bound" and ensemble_size < 2:
+        raise ValueError(
+            "objective='lower_bound' ranks by the spread of an ensemble of FQEs: give `ensemble_size` >= 2 (5 is a "
+            "fair start)."
+        )
+    if "bootstrap" in fqe_kwargs:
+        raise TypeError("`bootstrap` is select_policy's to set (every ensemble member is fitted on a resample).")
     if max_bellman_ratio is not None:
         check_number("max_bellman_ratio", max_bellman_ratio, low=1.0)
     FQE.check_settings(**fqe_kwargs)  # a bad setting or candidate is refused before any FQE is fitted
     named = _named(candidates)
     resolved = resolve_dataset(dataset, download=bool(fqe_kwargs.get("download", False)))
     for name, candidate in list(named.items()):  # each loaded once, and checked, before any fit
-        named[name] = _checked_candidate(name, candidate, resolved)
+        named[name] = _checked_candidate(name, candidate, resolved, needs_density=method != "fqe")
     ranked = PolicyRanking()
+    if method != "fqe":
+        mu = _checked_candidate("behaviour", behaviour, resolved, True) if behaviour is not None else None
+        if mu is None:
+            mu = fitted_behaviour(resolved, behaviour_steps, seed, download=bool(fqe_kwargs.get("download", False)))
+        settings = {key: fqe_kwargs[key] for key in ("gamma", "reward_scale", "reward_bias") if key in fqe_kwargs}
     for name, candidate in named.items():
-        fqe = FQE(candidate, dataset, seed=seed, **fqe_kwargs)
-        fqe.learn(n_steps, progress_bar=progress_bar)
-        ranked.append(RankedPolicy(name, fqe.estimate(return_threshold)))
-        del fqe
-    if max_bellman_ratio is not None:
+        if method != "fqe":
+            fqe = None
+            if method == "dr":
+                fqe = FQE(candidate, resolved, seed=seed, **{**fqe_kwargs, "deterministic": False})
+                fqe.learn(n_steps, progress_bar=progress_bar)
+            value = importance_estimate(
+                candidate, resolved, method, behaviour=mu, fqe=fqe, max_weight=max_weight, seed=seed, **settings
+            )
+            ranked.append(RankedPolicy(name, None if fqe is None else fqe.estimate(return_threshold), importance=value))
+            del fqe
+        elif ensemble_size == 1:
+            fqe = FQE(candidate, resolved, seed=seed, **fqe_kwargs)
+            fqe.learn(n_steps, progress_bar=progress_bar)
+            ranked.append(RankedPolicy(name, fqe.estimate(return_threshold)))
+            del fqe
+        else:
+            ensemble = FQEEnsemble(
+                candidate, resolved, n_members=ensemble_size, seed=seed, prior_scale=prior_scale, **fqe_kwargs
+            )
+            ensemble.learn(n_steps, progress_bar=progress_bar)
+            measured = ensemble.estimate(confidence, return_threshold)
+            ranked.append(RankedPolicy(name, measured.as_fqe_estimate(), ensemble=measured))
+            del ensemble
+    if max_bellman_ratio is not None and method == "fqe":
         mark_diverged(ranked, max_bellman_ratio)
-    ranked.sort(key=lambda entry: (entry.reliable, entry.estimate.initial_value), reverse=True)
+
+    def score(entry: RankedPolicy) -> float:
+        return entry.lower_bound if objective == "lower_bound" else entry.value  # type: ignore[return-value]
+
+    ranked.sort(key=lambda entry: (entry.reliable, score(entry)), reverse=True)
     return ranked
 
 
 def mark_diverged(ranked: list[RankedPolicy], max_bellman_ratio: float) -> None:
     """Set ``reliable`` of each candidate: its value in the data's value range, its held-out Bellman error at
     most ``max_bellman_ratio`` times the candidates' median; warn of those that are not."""
-    errors = [entry.estimate.bellman_error for entry in ranked if entry.estimate.bellman_error is not None]
+    estimates = [entry.estimate for entry in ranked]
+    errors = [estimate.bellman_error for estimate in estimates if estimate is not None and estimate.bellman_error]
     median = float(np.median(errors)) if errors else None
     for entry in ranked:
+        if entry.estimate is None:
+            continue
         error = entry.estimate.bellman_error
         diverged = median is not None and error is not None and error > max_bellman_ratio * median
         entry.reliable = entry.estimate.in_range and not diverged
@@ -156,11 +278,14 @@ def _named(candidates: Mapping[str, Candidate] | Sequence[Candidate]) -> dict[st
     return named
 
 
-def _checked_candidate(name: str, candidate: Candidate, dataset: MinariDataset) -> Candidate:
-    """``candidate`` as FQE takes it (a saved model loaded), once its spaces are the dataset's.
+def _checked_candidate(
+    name: str, candidate: Candidate, dataset: MinariDataset, needs_density: bool = False
+) -> BasePolicy:
+    """``candidate`` as FQE takes it (a saved model loaded), once its spaces are the dataset's (and, where
+    ``needs_density``, once it has a density over actions).
 
     :raises DatasetError: the candidate acts on other spaces than the dataset's (named)
-    :raises TypeError: the candidate is no model, policy or saved model
+    :raises TypeError: the candidate is no model, policy or saved model, or has no density where one is needed
     """
     policy = evaluated_policy(candidate)
     refuse_mismatched_space(
@@ -170,6 +295,11 @@ def _checked_candidate(name: str, candidate: Candidate, dataset: MinariDataset) 
         f"Candidate {name!r} has the {{space}} space {{theirs}}, but dataset '{dataset.id}' has {{ours}}: every "
         "candidate must be a policy of the dataset's task. Nothing was fitted.",
     )
+    if needs_density:
+        try:
+            check_density(policy, dataset)
+        except TypeError as error:
+            raise TypeError(f"Candidate {name!r}: {error} Nothing was fitted.") from None
     return policy
 
 
