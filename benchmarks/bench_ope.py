@@ -45,7 +45,7 @@ def main() -> None:
     parser.add_argument("--sac-checkpoints", type=int, nargs="+", default=[1000, 5000])
     parser.add_argument("--fqe-steps", type=int, default=10_000)
     parser.add_argument(
-        "--fqe-variants", nargs="+", default=["1e-4:10:noclip", "1e-4:10"],
+        "--fqe-variants", nargs="+", default=["1e-3:10", "1e-4:10"],
         help="FQE settings to compare, each LEARNING_RATE:TARGET_UPDATE_INTERVAL[:noclip] (noclip: clip_target=False)",
     )  # fmt: skip
     parser.add_argument("--gamma", type=float, default=0.99)
@@ -61,7 +61,7 @@ def candidates(env_id: str, dataset: str, args: argparse.Namespace) -> dict:
     from stable_baselines3.common.logger import Logger
 
     from sb3_bcql import BCQL, CQL
-    from sb3_bcql.bcql.reference import train_bc
+    from sb3_bcql.common.behaviour_cloning import train_bc
 
     folder = WORK / "ope" / env_id
     models: dict = {"CQL, untrained": CQL("MlpPolicy", None, dataset=dataset, seed=0, **SMALL_TASK_MODEL)}

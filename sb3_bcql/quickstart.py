@@ -25,7 +25,7 @@ import minari
 from stable_baselines3.common.logger import Logger
 
 from sb3_bcql.bcql import BCQL
-from sb3_bcql.bcql.reference import train_bc
+from sb3_bcql.common.behaviour_cloning import train_bc
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.reference_scores import check_reference_returns
 from sb3_bcql.common.save_util import write_json
@@ -182,8 +182,9 @@ def run(args: argparse.Namespace) -> tuple[dict[str, EvaluationResult], dict[str
 
 def behaviour_cloning(dataset_id: str, n_steps: int, seed: int) -> CQL:
     """Plain imitation of the data: a CQL model whose actor is fitted by maximum likelihood to the data's
-    actions for ``n_steps`` steps (BCQL's ``"bc"`` reference policy, :func:`~sb3_bcql.bcql.reference.train_bc`)
-    and whose critics are never trained. Its deterministic action is the fitted policy's mean."""
+    actions for ``n_steps`` steps (BCQL's ``"bc"`` reference policy,
+    :func:`~sb3_bcql.common.behaviour_cloning.train_bc`) and whose critics are never trained. Its deterministic
+    action is the fitted policy's mean."""
     model = CQL("MlpPolicy", None, dataset=dataset_id, seed=seed, **MODEL_SETTINGS)
     start = time.perf_counter()
     assert model.replay_buffer is not None

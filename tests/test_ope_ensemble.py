@@ -75,8 +75,8 @@ def test_the_lower_bound_ranks_a_policy_off_the_data_below_one_of_equal_value(lq
     # FQE over-values the policy off the data (-0.507 against -0.596 here): by value it would be chosen ...
     assert by_name["off support"].estimate.initial_value > by_name["in support"].estimate.initial_value, table
     # ... but its members disagree (the priors' doing: without them the spreads are equal, 0.030 and 0.028), and
-    # its lower bound ranks it last. Measured at ensemble seeds 0, 10, 20 with 8 members: spread ratios 8.5, 1.5
-    # and 4.4, the in-support policy first at 0 and 20, not at 10 (benchmarks/README.md)
+    # its lower bound ranks it last. Measured at ensemble seeds 0, 10, 20 with 8 members: spread ratios 8.0, 1.7
+    # and 4.5, the in-support policy first at 0 and 20, not at 10 (benchmarks/results/ope_ensemble.md)
     assert by_name["off support"].ensemble.spread > 3 * by_name["in support"].ensemble.spread, table
     assert ranked.best == "in support", table
     assert "lower bound" in ranked.to_markdown()

@@ -30,9 +30,9 @@ from sb3_bcql.bcql.reference import (
     check_reference_spec,
     cql_settings,
     given_policy,
-    train_bc,
     train_cql,
 )
+from sb3_bcql.common.behaviour_cloning import train_bc
 from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.policies import NormalizedObservationMixin, constructor_arguments

@@ -21,9 +21,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
-from tqdm.auto import tqdm
 
-from sb3_bcql.common.buffers import OfflineReplayBuffer
 from sb3_bcql.common.loading import load_model
 from sb3_bcql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
@@ -106,42 +104,6 @@ def given_policy(
     model = load_model(spec, classes)
     _refuse_actor(model)
     return model.policy.to(device), final_ent_coef(model)
-
-
-def train_bc(
-    policy: CQLPolicy,
-    buffer: OfflineReplayBuffer,
-    n_steps: int,
-    batch_size: int,
-    seed: int,
-    logger: Logger,
-    progress: bool = False,
-) -> CQLPolicy:
-    """Fit ``policy``'s actor by maximum likelihood to the data actions: the empirical behaviour policy.
-
-    ``L_BC = -E_{(s, a) ~ D}[log pi(a|s)]`` for the tanh-squashed Gaussian actor. Samples ``buffer`` with
-    an index generator of its own (seeded with ``seed``), so the model's sampling stream is left untouched.
-    """
-    device = buffer.observations.device
-    rng = th.Generator(device=device)
-    rng.manual_seed(seed)
-    optimizer = policy.actor.optimizer
-    squashed = policy.actor.action_dist
-    assert isinstance(squashed, SquashedDiagGaussianDistribution), "the BC reference is a CQLPolicy (no gSDE)"
-    for step in tqdm(range(1, n_steps + 1), desc="reference policy (BC)", disable=not progress, mininterval=1.0):
-        batch = buffer._get_samples(th.randint(buffer.size(), (batch_size,), generator=rng, device=device))
-        actions = batch.actions.clamp(-1 + 1e-6, 1 - 1e-6)
-        mean, log_std, _ = policy.actor.get_action_dist_params(batch.observations)
-        distribution = squashed.proba_distribution(mean, log_std)
-        loss = -distribution.log_prob(actions, th.atanh(actions)).mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        if step % 1000 == 0 or step == n_steps:
-            logger.record("reference/bc_nll", loss.item())
-            logger.record("reference/step", step)
-            logger.dump(step=step)
-    return policy
 
 
 def train_cql(

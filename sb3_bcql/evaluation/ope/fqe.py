@@ -149,7 +149,9 @@ class FQE(OfflineAlgorithm):
         one more backup of the reward: ``n`` steps back it up ``n / target_update_interval`` times, and a value of
         horizon ``1 / (1 - gamma)`` needs several horizons of backups (too few leave it under-estimated)
     :param tau: the target update's coefficient (``1``: a copy, as fitted Q iteration; below: Polyak averaging)
-    :param learning_rate: learning rate of the Q-network (a constant or a schedule of the remaining progress)
+    :param learning_rate: learning rate of the Q-network (a constant or a schedule of the remaining progress). A
+        fit that has not converged leaves the values of the states and actions the data covers least near the
+        network's initial 0, which, where every reward is negative, is the best value there is (see the OPE guide)
     :param batch_size: minibatch size of each gradient step
     :param gamma: discount factor of the estimated value
     :param normalize_observations: normalise the Q-network's inputs with the dataset's mean and std (the
@@ -186,7 +188,7 @@ class FQE(OfflineAlgorithm):
         clip_target: bool = True,
         target_update_interval: int = 10,
         tau: float = 1.0,
-        learning_rate: float | Schedule = 1e-4,
+        learning_rate: float | Schedule = 1e-3,
         batch_size: int = 256,
         gamma: float = 0.99,
         normalize_observations: bool = True,

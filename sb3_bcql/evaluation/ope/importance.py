@@ -28,12 +28,14 @@ from stable_baselines3.common.distributions import SquashedDiagGaussianDistribut
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 
+from sb3_bcql.common.behaviour_cloning import train_bc
 from sb3_bcql.common.buffers import scale_actions
 from sb3_bcql.common.data import DatasetError, DatasetLike, load_transitions, mismatched_space, resolve_dataset
 from sb3_bcql.common.policies import NormalizedObservationMixin
 from sb3_bcql.common.rng import preserved_rng
 from sb3_bcql.common.validation import check_integer, check_number
 from sb3_bcql.evaluation.ope.fqe import FQE, evaluated_policy
+from sb3_bcql.registry import algorithm
 
 #: what :func:`importance_estimate` computes
 METHODS = ("wis", "is", "dr")
@@ -205,11 +207,8 @@ def check_density(policy: BasePolicy, dataset: Any) -> None:
 
 def fitted_behaviour(dataset: DatasetLike, n_steps: int, seed: int, download: bool = False) -> BasePolicy:
     """The dataset's behaviour policy as a tanh-squashed Gaussian, fitted by maximum likelihood to its actions
-    for ``n_steps`` steps (:func:`~sb3_bcql.bcql.reference.train_bc`)."""
-    from sb3_bcql.bcql.reference import train_bc
-    from sb3_bcql.cql import CQL
-
-    model = CQL("MlpPolicy", None, dataset=dataset, seed=seed, download=download)
+    for ``n_steps`` steps (:func:`~sb3_bcql.common.behaviour_cloning.train_bc`) on a CQL model's actor."""
+    model = algorithm("CQL").load()("MlpPolicy", None, dataset=dataset, seed=seed, download=download)
     assert model.replay_buffer is not None
     return train_bc(model.policy, model.replay_buffer, n_steps, model.batch_size, seed, Logger(None, []))
 
