@@ -65,7 +65,7 @@ def main() -> None:
             print(row, flush=True)
     lines = [
         f"{args.members} members a policy, {args.steps} steps each (nets 32x32, batch 64, lr 1e-3, gamma 0.9); "
-        "both policies' true value on these start states is the same.",
+        "the two policies' true values from uniform start states are -0.5114 and -0.5115.",
         "",
         "| prior scale | seed | in support: mean / spread / lower bound | off support: mean / spread / lower bound "
         "| spread ratio | lower bound ranks in-support first |",

@@ -72,7 +72,7 @@ def test_the_lower_bound_ranks_a_policy_off_the_data_below_one_of_equal_value(lq
     )  # fmt: skip
     by_name = {entry.name: entry for entry in ranked}
     table = ranked.to_markdown()
-    # FQE over-values the policy off the data (-0.507 against -0.596 here): by value it would be chosen ...
+    # FQE over-values the policy off the data (-0.499 against -0.594 here): by value it would be chosen ...
     assert by_name["off support"].estimate.initial_value > by_name["in support"].estimate.initial_value, table
     # ... but its members disagree (the priors' doing: without them the spreads are equal, 0.030 and 0.028), and
     # its lower bound ranks it last. Measured at ensemble seeds 0, 10, 20 with 8 members: spread ratios 8.0, 1.7
