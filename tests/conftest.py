@@ -10,9 +10,16 @@ import minari
 import numpy as np
 import pytest
 import torch as th
+from hypothesis import settings as hypothesis_settings
 from minari.data_collector import EpisodeBuffer
 
 from sb3_bcql.datasets import build_datasets
+
+# the fuzz tests draw the same examples on every run (a test suite that passes or fails on its own), unless
+# SB3_BCQL_HYPOTHESIS=explore asks for new ones
+hypothesis_settings.register_profile("repeatable", derandomize=True)
+hypothesis_settings.register_profile("explore", derandomize=False)
+hypothesis_settings.load_profile(os.environ.get("SB3_BCQL_HYPOTHESIS", "repeatable"))
 
 th.set_num_threads(1)
 

@@ -396,7 +396,9 @@ ON_PENDULUM = ("--algo", "cql", "--env", "Pendulum-v1", "--dataset", "random", "
     [
         ("sb3_bcql.train", (*ON_PENDULUM, "-params", "n_timesteps:-5"), "`n_timesteps` must be an integer >= 1"),
         ("sb3_bcql.train", (*ON_PENDULUM, "-params", "policy_kwargs:[1]"), "`policy_kwargs` must be a dict"),
+        ("sb3_bcql.train", (*ON_PENDULUM, "-params", "policy_kwargs:{1: 2}"), "`policy_kwargs` keys are the"),
         ("sb3_bcql.train", (*ON_PENDULUM, "-params", "learning_rate:1e999"), "`learning_rate` must be a finite"),
+        ("sb3_bcql.train", (*ON_PENDULUM, "-params", f"learning_rate:{10**400}"), "`learning_rate` is 100000000000"),
         ("sb3_bcql.train", (*ON_PENDULUM, "-params", "policy_kwargs:dict(optimizer_class=th.optim.LBFGS)"), "LBFGS"),
         ("sb3_bcql.train", (*ON_PENDULUM, "-i", "afile.zip"), "-i afile.zip is not a zip file"),
         ("sb3_bcql.train", (*ON_PENDULUM, "--env-kwargs", "nonsense:1"), "cannot be made with the env kwargs"),

@@ -187,7 +187,13 @@ def check_optimizer(optimizer_class: Any, optimizer_kwargs: Any) -> None:
 def check_policy_kwargs(policy_kwargs: dict[str, Any]) -> None:
     """The parts of ``policy_kwargs`` that would fail only once networks are built or trained: ``net_arch``
     (:func:`check_net_arch`), ``activation_fn`` (:func:`check_activation`), ``optimizer_class`` and
-    ``optimizer_kwargs`` (:func:`check_optimizer`)."""
+    ``optimizer_kwargs`` (:func:`check_optimizer`); and that every key is a name (they become keyword arguments)."""
+    unnamed = [key for key in policy_kwargs if not isinstance(key, str)]
+    if unnamed:
+        raise ValueError(
+            f"`policy_kwargs` keys are the policy's argument names; {unnamed[0]!r} ({type(unnamed[0]).__name__}) is "
+            "not a name. Write them as strings: dict(net_arch=[64, 64]) or {'net_arch': [64, 64]}."
+        )
     if "net_arch" in policy_kwargs:
         check_net_arch(policy_kwargs["net_arch"])
     if policy_kwargs.get("activation_fn") is not None:

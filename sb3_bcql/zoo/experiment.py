@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import sys
 from collections import OrderedDict
 from collections.abc import Callable
 from pprint import pprint
@@ -249,6 +250,12 @@ class OfflineExperimentManager(ExperimentManager):
             raise ZooConfigError(
                 f"`finetune_kwargs` takes {', '.join(sorted(FINETUNE_KWARGS))}; not {', '.join(sorted(unknown))}."
             )
+        for name, value in hyperparams.items():  # rl_zoo3 takes some to float(): an int beyond it is no setting
+            if isinstance(value, int) and not isinstance(value, bool) and abs(value) > sys.float_info.max:
+                raise ZooConfigError(
+                    f"`{name}` is {str(value)[:12]}... ({len(str(value))} digits), too large a number for any setting "
+                    f"(set in {self.config} or with -params)."
+                )
         try:
             processed = super()._preprocess_hyperparams(hyperparams)
         except ValueError as error:  # rl_zoo3's own refusals ("Invalid value for learning_rate: ...")
