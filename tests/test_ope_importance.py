@@ -15,7 +15,7 @@ from test_ope import GAMMA, linear_policy
 from sb3_bcql import CQL
 from sb3_bcql.common.data import load_transitions
 from sb3_bcql.datasets import record_dataset
-from sb3_bcql.evaluation.ope import importance_estimate, select_policy
+from sb3_bcql.evaluation.ope import FQE, importance_estimate, select_policy
 from sb3_bcql.evaluation.ope.importance import doubly_robust, per_decision_importance_sampling
 
 #: a two-armed bandit: the behaviour's and the evaluated policy's probabilities of each arm, and its rewards
@@ -105,6 +105,11 @@ def test_importance_methods_refuse_what_they_cannot_value_before_any_fit(lq_on_p
     model = CQL("MlpPolicy", None, dataset=pendulum_random, seed=0)
     with pytest.raises(ValueError, match="give `fqe=`"):
         importance_estimate(model, pendulum_random, "dr")
+    with pytest.raises(ValueError, match="values the deterministic policy"):
+        importance_estimate(model, pendulum_random, "dr", fqe=FQE(model, pendulum_random))
+    scaled = FQE(model, pendulum_random, deterministic=False, reward_scale=2.0)
+    with pytest.raises(ValueError, match="the same `reward_scale` and `reward_bias`"):
+        importance_estimate(model, pendulum_random, "dr", fqe=scaled)
     with pytest.raises(ValueError, match="`method` must be one of 'fqe', 'wis', 'dr'"):
         select_policy([model], pendulum_random, 10, method="magic")
     with pytest.raises(ValueError, match="the ensemble and its lower bound are FQE's"):

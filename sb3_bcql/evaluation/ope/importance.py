@@ -30,11 +30,11 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 
 from sb3_bcql.common.behaviour_cloning import train_bc
 from sb3_bcql.common.buffers import scale_actions
-from sb3_bcql.common.data import DatasetError, DatasetLike, load_transitions, mismatched_space, resolve_dataset
+from sb3_bcql.common.data import DatasetLike, load_transitions, refuse_mismatched_space, resolve_dataset
 from sb3_bcql.common.policies import NormalizedObservationMixin
 from sb3_bcql.common.rng import preserved_rng
 from sb3_bcql.common.validation import check_integer, check_number
-from sb3_bcql.evaluation.ope.fqe import FQE, evaluated_policy
+from sb3_bcql.evaluation.ope.fqe import ESTIMATE_BATCH_ROWS, FQE, evaluated_policy
 from sb3_bcql.registry import algorithm
 
 #: what :func:`importance_estimate` computes
@@ -214,12 +214,17 @@ def fitted_behaviour(dataset: DatasetLike, n_steps: int, seed: int, download: bo
 
 
 def _log_probs(policy: BasePolicy, observations: np.ndarray, scaled: np.ndarray, raw: np.ndarray) -> np.ndarray:
+    """``log pi(a|s)`` of the recorded steps, in batches of ``ESTIMATE_BATCH_ROWS``."""
     policy.set_training_mode(False)
+    values = []
     with th.no_grad():
-        obs = th.as_tensor(observations, device=policy.device)
-        if isinstance(policy, NormalizedObservationMixin):  # this package's policies normalise raw observations
-            obs = policy.obs_normalizer(obs)
-        return action_log_prob(policy, obs, scaled, raw).reshape(-1).cpu().numpy().astype(np.float64)
+        for start in range(0, len(observations), ESTIMATE_BATCH_ROWS):
+            rows = slice(start, start + ESTIMATE_BATCH_ROWS)
+            obs = th.as_tensor(observations[rows], device=policy.device)
+            if isinstance(policy, NormalizedObservationMixin):  # this package's policies normalise raw observations
+                obs = policy.obs_normalizer(obs)
+            values.append(action_log_prob(policy, obs, scaled[rows], raw[rows]).reshape(-1).cpu().numpy())
+    return np.concatenate(values).astype(np.float64)
 
 
 # ---------------------------------------------------------------------- the user's estimate
@@ -269,18 +274,18 @@ def importance_estimate(
     check_number("reward_scale", reward_scale)
     check_number("reward_bias", reward_bias)
     if method == "dr":
-        _check_fqe(fqe, gamma)
+        _check_fqe(fqe, gamma, reward_scale, reward_bias)
     resolved = resolve_dataset(dataset, download=download)
     evaluated = evaluated_policy(policy)
     given = None if behaviour is None else evaluated_policy(behaviour)
     for name, candidate in (("evaluated", evaluated), ("behaviour", given)):
-        if candidate is None:
-            continue
-        mismatch = mismatched_space(resolved.observation_space, resolved.action_space, candidate)
-        if mismatch is not None:
-            space, ours, theirs = mismatch
-            raise DatasetError(
-                f"The {name} policy's {space} space is {theirs}, but dataset '{resolved.id}' has {ours}."
+        if candidate is not None:
+            refuse_mismatched_space(
+                resolved.observation_space,
+                resolved.action_space,
+                candidate,
+                f"The {name} policy's {{space}} space is {{theirs}}, but dataset '{resolved.id}' has {{ours}}: "
+                "importance sampling weighs the dataset's own actions. Give policies of its task.",
             )
     with preserved_rng():  # the sampled actions and the fitted behaviour leave the caller's streams untouched
         th.manual_seed(seed)
@@ -324,7 +329,7 @@ def _estimate(
     return ImportanceEstimate(value, method, ess, len(starts), clipped, float(discounted.mean()), float(gamma))
 
 
-def _check_fqe(fqe: FQE | None, gamma: float) -> None:
+def _check_fqe(fqe: FQE | None, gamma: float, reward_scale: float, reward_bias: float) -> None:
     if not isinstance(fqe, FQE):
         raise ValueError(
             "method='dr' uses a fitted FQE of the policy as its Q: give `fqe=` (FQE(..., deterministic=False))."
@@ -336,6 +341,11 @@ def _check_fqe(fqe: FQE | None, gamma: float) -> None:
         )
     if not math.isclose(fqe.gamma, gamma):
         raise ValueError(f"The FQE was fitted with gamma {fqe.gamma:g}, the estimate asks for {gamma:g}: use one.")
+    if (fqe.reward_scale, fqe.reward_bias) != (reward_scale, reward_bias):
+        raise ValueError(
+            f"The FQE values the rewards scaled by {fqe.reward_scale:g} and shifted by {fqe.reward_bias:g}, the "
+            f"estimate by {reward_scale:g} and {reward_bias:g}: give both the same `reward_scale` and `reward_bias`."
+        )
 
 
 def _doubly_robust(
