@@ -91,13 +91,16 @@ def episode_matrix(values: np.ndarray, episode_starts: np.ndarray) -> np.ndarray
     return matrix
 
 
-def _weights(log_ratios: np.ndarray, max_weight: float | None) -> tuple[np.ndarray, float]:
-    """The cumulative weights ``w_t = prod_{t' <= t} rho_t'`` of ``(n_episodes, longest)`` log-ratios (zero after
-    an episode's end: its weight stays), clipped at ``max_weight``, and the fraction that was clipped."""
-    log_weights = np.cumsum(log_ratios, axis=1)
+def _weights(log_ratios: np.ndarray, episode_starts: np.ndarray, max_weight: float | None) -> tuple[np.ndarray, float]:
+    """The cumulative weights ``w_t = prod_{t' <= t} rho_t'`` of the steps' log-ratios, as an ``(n_episodes,
+    longest)`` array (after an episode's end its weight stays), clipped at ``max_weight``, and the fraction of the
+    recorded steps (not the padding after an end) whose weight was clipped."""
+    log_weights = np.cumsum(episode_matrix(log_ratios, episode_starts), axis=1)
     limit = math.log(max_weight) if max_weight is not None else 700.0  # exp(700) is still finite
-    clipped = log_weights > limit
-    return np.exp(np.minimum(log_weights, limit)), float(clipped.mean())
+    lengths = np.append(episode_starts[1:], len(log_ratios)) - episode_starts
+    recorded = np.arange(log_weights.shape[1]) < lengths[:, None]
+    clipped = float(np.mean(log_weights[recorded] > limit))
+    return np.exp(np.minimum(log_weights, limit)), clipped
 
 
 def _normalised(weights: np.ndarray, weighted: bool) -> np.ndarray:
@@ -129,7 +132,7 @@ def per_decision_importance_sampling(
     :param max_weight: clip the cumulative weights at this (``None``: no clipping)
     :return: the estimate, the effective sample size of the episodes' weights, the fraction of clipped weights
     """
-    weights, clipped = _weights(episode_matrix(log_ratios, episode_starts), max_weight)
+    weights, clipped = _weights(log_ratios, episode_starts, max_weight)
     reward_matrix = episode_matrix(rewards, episode_starts)
     discounts = gamma ** np.arange(reward_matrix.shape[1])
     value = float(np.sum(_normalised(weights, weighted) * reward_matrix * discounts))
@@ -159,7 +162,7 @@ def doubly_robust(
     :param final_values: per episode, ``V`` of the state after its last step (0 where that step ended it)
     :return: the estimate, the effective sample size of the episodes' weights, the fraction of clipped weights
     """
-    weights, clipped = _weights(episode_matrix(log_ratios, episode_starts), max_weight)
+    weights, clipped = _weights(log_ratios, episode_starts, max_weight)
     normalised = _normalised(weights, weighted)
     previous = np.concatenate([np.full((len(weights), 1), 1.0 / len(weights)), normalised[:, :-1]], axis=1)
     rewards_m, q_m, v_m = (episode_matrix(x, episode_starts) for x in (rewards, q_values, state_values))
@@ -287,45 +290,27 @@ def importance_estimate(
                 f"The {name} policy's {{space}} space is {{theirs}}, but dataset '{resolved.id}' has {{ours}}: "
                 "importance sampling weighs the dataset's own actions. Give policies of its task.",
             )
-    with preserved_rng():  # the sampled actions and the fitted behaviour leave the caller's streams untouched
-        th.manual_seed(seed)
-        return _estimate(evaluated, given, resolved, method, fqe, gamma, max_weight, behaviour_steps,
-                         n_value_samples, reward_scale, reward_bias, seed, download)  # fmt: skip
-
-
-def _estimate(
-    evaluated: BasePolicy,
-    given: BasePolicy | None,
-    resolved: Any,
-    method: str,
-    fqe: FQE | None,
-    gamma: float,
-    max_weight: float | None,
-    behaviour_steps: int,
-    n_value_samples: int,
-    reward_scale: float,
-    reward_bias: float,
-    seed: int,
-    download: bool,
-) -> ImportanceEstimate:
     transitions = load_transitions(resolved)
     observations = transitions.observations[transitions.obs_index].astype(np.float32)
     raw = transitions.actions.astype(np.float32)
     scaled = scale_actions(raw.copy(), resolved.action_space)
-    log_pi = _log_probs(evaluated, observations, scaled, raw)  # refuses a deterministic policy before any fit
-    mu = given if given is not None else fitted_behaviour(resolved, behaviour_steps, seed, download)
-    log_ratios = log_pi - _log_probs(mu, observations, scaled, raw)
     rewards = transitions.rewards.astype(np.float64) * reward_scale + reward_bias
     starts = transitions.episode_starts
-    if method == "dr":
-        assert fqe is not None
-        value, ess, clipped = _doubly_robust(fqe, transitions, observations, scaled, rewards, log_ratios,
-                                             gamma, max_weight, n_value_samples)  # fmt: skip
-    else:
-        value, ess, clipped = per_decision_importance_sampling(
-            rewards, log_ratios, starts, gamma, weighted=method == "wis", max_weight=max_weight
-        )
-    discounted = episode_matrix(rewards, starts) @ (gamma ** np.arange(episode_matrix(rewards, starts).shape[1]))
+    with preserved_rng():  # the sampled actions and the fitted behaviour leave the caller's streams untouched
+        th.manual_seed(seed)
+        log_pi = _log_probs(evaluated, observations, scaled, raw)  # refuses a deterministic policy before any fit
+        mu = given if given is not None else fitted_behaviour(resolved, behaviour_steps, seed, download)
+        log_ratios = log_pi - _log_probs(mu, observations, scaled, raw)
+        if method == "dr":
+            assert fqe is not None
+            value, ess, clipped = _doubly_robust(fqe, transitions, observations, scaled, rewards, log_ratios,
+                                                 gamma, max_weight, n_value_samples)  # fmt: skip
+        else:
+            value, ess, clipped = per_decision_importance_sampling(
+                rewards, log_ratios, starts, gamma, weighted=method == "wis", max_weight=max_weight
+            )
+    reward_matrix = episode_matrix(rewards, starts)
+    discounted = reward_matrix @ (gamma ** np.arange(reward_matrix.shape[1]))
     return ImportanceEstimate(value, method, ess, len(starts), clipped, float(discounted.mean()), float(gamma))
 
 
