@@ -12,8 +12,8 @@ from test_ope import GAMMA, linear_policy
 from sb3_bcql.datasets import build_datasets, record_dataset
 from sb3_bcql.evaluation.ope import FQE, FQEEnsemble, select_policy
 
-#: small networks and batches (a member fits 3000 steps in about 4 s); at lr 1e-3 a member's fit has converged
-#: (4 seeds on the same data agree within 0.006), at 3e-4 the seeds alone spread the values by 0.13
+#: small networks and batches (a member fits 3000 steps in about 4 s); at lr 1e-3 a member's fit has converged,
+#: at 3e-4 the seeds alone spread the values more than the data does
 ENSEMBLE_SETTINGS = {"learning_rate": 1e-3, "gamma": GAMMA, "batch_size": 64, "policy_kwargs": {"net_arch": [32, 32]}}
 #: two gains of equal value on this task with the actions clipped to [-1, 1] (-0.5114 and -0.5115, computed by
 #: rolling out 2001 start states for 200 steps): -0.6 stays near the data below, -3.22 saturates where it does not
@@ -74,7 +74,7 @@ def test_the_lower_bound_ranks_a_policy_off_the_data_below_one_of_equal_value(lq
     table = ranked.to_markdown()
     # FQE over-values the policy off the data (-0.499 against -0.594 here): by value it would be chosen ...
     assert by_name["off support"].estimate.initial_value > by_name["in support"].estimate.initial_value, table
-    # ... but its members disagree (the priors' doing: without them the spreads are equal, 0.030 and 0.028), and
+    # ... but its members disagree (the priors' doing: without them the spreads are about equal), and
     # its lower bound ranks it last. Measured at ensemble seeds 0, 10, 20 with 8 members: spread ratios 8.0, 1.7
     # and 4.5, the in-support policy first at 0 and 20, not at 10 (benchmarks/results/ope_ensemble.md)
     assert by_name["off support"].ensemble.spread > 3 * by_name["in support"].ensemble.spread, table
