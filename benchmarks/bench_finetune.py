@@ -1,7 +1,7 @@
 """Offline-to-online fine-tuning at a CPU budget: normalised score against env steps.
 
 On each task (a locally built D4RL-style dataset, scored from random actions' return to the builder's expert
-reference), for each seed: SAC from scratch, and CQL, Cal-QL (``cql_calibrated=True``), Cal-QL with the settings
+reference), for each seed: SAC from scratch, and CQL, Cal-QL (``CalQL``), Cal-QL with the settings
 of Cal-QL's reference code and CORL (max-target backup, the temperature at the actor's learning rate, the gap
 clipped at -200) and BCQL (that seed's CQL as its reference policy), trained offline for ``--offline-steps``
 gradient steps, then fine-tuned online with ``model.finetune`` on one env per method, continued across the calls
@@ -57,7 +57,7 @@ def run_task(env_id: str, level: str, args: argparse.Namespace) -> dict:
     import gymnasium as gym
     from stable_baselines3 import SAC
 
-    from sb3_bcql import BCQL, CQL, evaluate_normalized
+    from sb3_bcql import BCQL, CQL, CalQL, evaluate_normalized
 
     dataset = task_dataset(env_id, level)
     checkpoints = list(range(0, args.finetune_steps + 1, args.eval_every))
@@ -72,8 +72,8 @@ def run_task(env_id: str, level: str, args: argparse.Namespace) -> dict:
         seconds["CQL"] += time.perf_counter() - start
         ref_scores = models["CQL"].ref_scores
         offline = {
-            "Cal-QL": (CQL, {"cql_calibrated": True}),
-            "Cal-QL (reference settings)": (CQL, {"cql_calibrated": True, **REFERENCE_SETTINGS}),
+            "Cal-QL": (CalQL, {}),
+            "Cal-QL (reference settings)": (CalQL, REFERENCE_SETTINGS),
             # BCQL holds a copy of the CQL policy: fine-tuning the CQL leaves it alone
             "BCQL": (BCQL, {"reference_policy": models["CQL"], "generator_steps": 1000}),
         }

@@ -4,7 +4,9 @@ The test trains each algorithm for its steps on 5000 random-policy steps of Inve
 random policy's return from 10 evaluation episodes; it runs seed 0. This runs the same settings (read from the test
 module) on seeds 0, 1 and 2 and writes each return and the least margin over the bar: ``results/tiny_task.md``.
 
-Run: ``python benchmarks/bench_tiny_task.py [--seeds 0 1 2]``.
+``--algorithms`` runs only those and keeps the other rows of the last results.
+
+Run: ``python benchmarks/bench_tiny_task.py [--seeds 0 1 2] [--algorithms CalQL]``.
 """
 
 from __future__ import annotations
@@ -16,12 +18,13 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 sys.path.insert(0, str(pathlib.Path(__file__).parents[1] / "tests"))
-from common import WORK, write_results  # noqa: E402
+from common import RESULTS, WORK, write_results  # noqa: E402
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--algorithms", nargs="+", default=None, help="run these only (registry names)")
     args = parser.parse_args()
     import numpy as np
     import torch as th
@@ -40,8 +43,23 @@ def main() -> None:
         build_datasets("InvertedPendulum-v5", ["random"], n_steps=5000, namespace="learn", progress=False)
     dataset = minari.load_dataset(dataset_id)
     random_return = float(np.mean(dataset.storage.metadata["ref_min_score"]))
+    kept: dict[str, str] = {}
+    kept_from = ""
+    if args.algorithms is not None:  # the other algorithms' rows of the last run, as they were
+        import json
+
+        last = json.loads((RESULTS / "tiny_task.json").read_text())
+        if last["seeds"] != args.seeds:
+            sys.exit(f"error: the last run used seeds {last['seeds']}; run every algorithm with --seeds {args.seeds}")
+        rows_by_name = {row.split("|")[1].strip(): row for row in last["rows"]}
+        kept = {name: row for name, row in rows_by_name.items() if name not in args.algorithms}
+        kept_from = f"`{last['command']}`, {last['when']}"
     rows = []
     for entry in ALGORITHMS:
+        if args.algorithms is not None and entry.name not in args.algorithms:
+            if entry.name in kept:
+                rows.append(kept[entry.name])
+            continue
         settings, steps = LEARNING.get(entry.name, LEARNING_DEFAULT)
         returns = []
         for seed in args.seeds:
@@ -57,6 +75,7 @@ def main() -> None:
         [
             f"The random policy returns {random_return:.1f} an episode; the bar is 3x that. Each algorithm with the "
             f"test's settings, seeds {args.seeds}, 10 evaluation episodes from seed 100, 1 torch thread.",
+            *([f"The rows of {', '.join(kept)} are kept from {kept_from}."] if kept else []),
             "",
             "| algorithm | returns per seed | the least over the bar |",
             "|---|---|---|",

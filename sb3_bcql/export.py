@@ -52,7 +52,7 @@ def export_sb3(
     env: str | gym.Env | VecEnv | None = None,
     overwrite: bool = False,
 ) -> pathlib.Path:
-    """Write ``model`` as a plain SB3 ``SAC`` (CQL, BCQL, IQL) or ``TD3`` (TD3+BC) zip at ``path``.
+    """Write ``model`` as a plain SB3 ``SAC`` (CQL, CalQL, BCQL, IQL) or ``TD3`` (TD3+BC) zip at ``path``.
 
     :param model: a model of this package, or the path of a saved one (loaded as SB3 loads a zip: loading runs
         the code it names, so give only files you trust)
@@ -223,7 +223,7 @@ def _first_layers(exported: OffPolicyAlgorithm, actor: str) -> list[str]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m sb3_bcql.export",
-        description="Write a saved CQL, BCQL, IQL or TD3+BC model as a plain SB3 SAC or TD3 zip.",
+        description="Write a saved CQL, CalQL, BCQL, IQL or TD3+BC model as a plain SB3 SAC or TD3 zip.",
     )
     parser.add_argument("model", help="the saved model (a zip this package wrote)")
     parser.add_argument("out", help="the SB3 zip to write, e.g. logs/sac/Hopper-v5_1/Hopper-v5.zip for rl_zoo3")
@@ -237,7 +237,7 @@ def main(argv: list[str] | None = None) -> None:
     except (ValueError, FileExistsError, gym.error.Error) as error:  # the checks' refusals, named
         refuse(f"{error}")
     print(
-        f"wrote {written}, a plain SB3 zip: stable_baselines3's SAC.load (CQL, BCQL, IQL) or TD3.load (TD3+BC) plays it"
+        f"wrote {written}, a plain SB3 zip: stable_baselines3's SAC.load (CQL, CalQL, BCQL, IQL) or TD3.load (TD3+BC) plays it"
     )
 
 

@@ -4,7 +4,7 @@ Loading a saved model by path, the dataset builder's behaviour policy, BCQL's re
 policy, the rl-zoo registration and its search spaces, ``plot``'s default algorithms and the attacks all take the
 algorithms from :data:`ALGORITHMS`. A new algorithm is its folder (``<name>/``: the algorithm, its policies, its
 ``search_space.py``), one entry here, its ``zoo_hyperparams/<name>.yml`` and its docs page
-(``docs/guide/<name>.rst``); ``tests/test_registry.py`` checks that the four agree.
+(``docs/algorithms/<name>.rst``); ``tests/test_registry.py`` checks that the four agree.
 
 Entries name their module rather than import it, so that reading the list imports no algorithm.
 """
@@ -59,6 +59,9 @@ class RegisteredAlgorithm:
 ALGORITHMS: tuple[RegisteredAlgorithm, ...] = (
     RegisteredAlgorithm(
         "CQL", "sb3_bcql.cql", "squashed_gaussian", True, "Conservative Q-Learning (Kumar et al., 2020)"
+    ),
+    RegisteredAlgorithm(
+        "CalQL", "sb3_bcql.calql", "squashed_gaussian", True, "Cal-QL, calibrated CQL (Nakamoto et al., 2023)"
     ),
     RegisteredAlgorithm(
         "BCQL", "sb3_bcql.bcql", "squashed_gaussian", True, "Boundary data augmentation on CQL (the seed paper)"

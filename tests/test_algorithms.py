@@ -29,6 +29,7 @@ SMALL = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, seed=0)
 #: what makes an algorithm's own defaults small (none for those whose defaults are cheap)
 CHEAP = {
     "CQL": dict(cql_n_actions=2),
+    "CalQL": dict(cql_n_actions=2),
     "BCQL": dict(
         cql_n_actions=2, reference_policy="bc", reference_steps=20, generator_steps=10, generator_batch_size=8
     ),  # fmt: skip
@@ -178,6 +179,7 @@ def test_the_zoo_trains_it_from_its_hyperparameter_file(entry, pendulum_random, 
 LEARNING_DEFAULT = (dict(learning_rate=1e-3, batch_size=128), 1500)
 LEARNING = {
     "CQL": (dict(learning_rate=1e-3, actor_learning_rate=1e-3, batch_size=128, cql_n_actions=4), 1500),
+    "CalQL": (dict(learning_rate=1e-3, actor_learning_rate=1e-3, batch_size=128, cql_n_actions=4), 1500),
     "BCQL": (
         dict(learning_rate=1e-3, actor_learning_rate=1e-3, batch_size=128, cql_n_actions=4, reference_policy="bc")
         | dict(reference_steps=500, generator_steps=100),

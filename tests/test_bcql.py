@@ -208,7 +208,7 @@ def test_cql_reference_logs_under_its_own_prefix(pendulum_random):
 NON_DEFAULT_CQL = dict(
     learning_rate=2e-4, actor_learning_rate=3e-5, batch_size=32, tau=0.01, gamma=0.95, ent_coef=0.2,
     target_update_interval=2, target_entropy=-0.5, cql_alpha=2.0, cql_n_actions=3, cql_temperature=0.5,
-    cql_lagrange=True, cql_target_action_gap=3.0, cql_max_target_backup=True, cql_calibrated=True,
+    cql_lagrange=True, cql_target_action_gap=3.0, cql_max_target_backup=True,
     finetune_cql_alpha=1.0, backup_entropy=True, ent_coef_learning_rate=1e-4, cql_clip_diff_min=-100.0,
     cql_clip_diff_max=100.0,
     normalize_observations=False, reward_scale=0.5, reward_bias=0.1, clip_actions=True, finite_check_freq=3,

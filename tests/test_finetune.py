@@ -12,8 +12,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 from test_zoo import CONF, TINY, run_cli
 
-from sb3_bcql import BCQL, CQL
-from sb3_bcql.common.buffers import OnlineReplayBuffer, discounted_returns_to_go
+from sb3_bcql import BCQL, CQL, CalQL
+from sb3_bcql.common.buffers import OfflineSamples, OnlineReplayBuffer, discounted_returns_to_go
 from sb3_bcql.common.data import DatasetError
 
 #: the online episodes' index starts here, so that a row's first observation tells where it came from
@@ -192,7 +192,7 @@ def test_finetune_alpha_and_lambda_apply_to_the_online_phase_only(handmade, monk
 
 
 def test_offline_returns_to_go_by_hand(handmade):
-    model = model_on(handmade, cql_calibrated=True, gamma=0.5)
+    model = model_on(handmade, CalQL, gamma=0.5)
     episodes = list(handmade.storage.get_episodes(handmade.episode_indices))
     expected = []
     for episode in episodes:
@@ -202,31 +202,38 @@ def test_offline_returns_to_go_by_hand(handmade):
     np.testing.assert_allclose(discounted_returns_to_go(np.ones(3), np.array([0, 0, 1], bool), 0.5), [1.75, 1.5, 1])
 
 
-def test_calql_bound_raises_the_policy_actions_values_to_the_returns(handmade):
-    model = model_on(handmade, cql_calibrated=True)
-    for critic in model.critic.q_networks:  # Q(s, a) = 1 everywhere: a hand-computable critic
-        for parameter in critic.parameters():
-            parameter.data.zero_()
-        critic[-1].bias.data.fill_(1.0)
+@pytest.mark.parametrize("next_actions", [True, False])
+def test_calql_bound_raises_the_policy_actions_values_to_the_returns(handmade, next_actions):
+    model = model_on(handmade, CalQL, calql_bound_next_actions=next_actions)
+    plain = model_on(handmade)  # CQL: the same step without the bound
+    for cql in (model, plain):
+        for critic in cql.critic.q_networks:  # Q(s, a) = 1 everywhere: a hand-computable critic
+            for parameter in critic.parameters():
+                parameter.data.zero_()
+            critic[-1].bias.data.fill_(1.0)
     obs = th.zeros(4, 3)
     actions = th.zeros(4, 1)
     mean, log_std = th.zeros(8, 1), th.zeros(8, 1)
-    bound = th.tensor([0.0, 2.0, -float("inf"), 5.0])
+    batch = OfflineSamples(obs, actions, obs, th.zeros(4, 1), th.zeros(4, 1))
+    batch = batch._replace(returns_to_go=th.tensor([0.0, 2.0, -float("inf"), 5.0]))
     n = model.cql_n_actions
-    results = []
-    for lower_bound in (None, bound):
+    results, metrics = [], []
+    for cql in (plain, model):
         th.manual_seed(0)
-        metrics: dict[str, th.Tensor] = {}
-        results.append(model._q_data_and_sampled(obs, actions, mean, log_std, lower_bound, metrics)[1])
+        metrics.append({})
+        results.append(cql._q_data_and_sampled(obs, actions, mean, log_std, batch, metrics[-1])[1])
     raised = results[1] - results[0]
     expected = th.tensor([0.0, 1.0, 0.0, 4.0])  # max(Q, G) - Q with Q = 1
-    th.testing.assert_close(raised[:, n:], expected.expand_as(raised[:, n:]))
+    bounded = slice(n, 3 * n) if next_actions else slice(n, 2 * n)
+    th.testing.assert_close(raised[:, bounded], expected.expand_as(raised[:, bounded]))
     assert th.equal(raised[:, :n], th.zeros_like(raised[:, :n]))  # the uniform actions are not bounded
-    assert float(metrics["train/calql_bound_rate"]) == 0.5
+    if not next_actions:  # nor those of pi(.|s')
+        assert th.equal(raised[:, 2 * n :], th.zeros_like(raised[:, 2 * n :]))
+    assert float(metrics[1]["train/calql_bound_rate"]) == 0.5 and metrics[0] == {}  # CQL's step has no bound
 
 
 def test_calql_trains_offline_and_online(handmade):
-    model = model_on(handmade, cql_calibrated=True).learn(3)
+    model = model_on(handmade, CalQL).learn(3)
     model.finetune(StepEnv(), 12)
     assert model._n_updates == 15
 
@@ -426,13 +433,13 @@ def test_calql_trains_on_online_rows_only_once_their_episode_has_closed(handmade
         return batch
 
     monkeypatch.setattr(OnlineReplayBuffer, "sample", recording)
-    calql = model_on(handmade, cql_calibrated=True)
+    calql = model_on(handmade, CalQL)
     calql.finetune(StepEnv(), 12)
     assert calql.wait_for_episode_end and calql._n_updates == 12
     # episode 100 closes at the 4th step: until then the batches are the dataset's rows only
     assert len(drawn) == 12 - 3 and all(th.isfinite(returns).all() for returns in drawn)
     drawn.clear()
-    plain = model_on(handmade, cql_calibrated=True)
+    plain = model_on(handmade, CalQL)
     plain.finetune(StepEnv(), 12, wait_for_episode_end=False)  # open episodes' rows drawn, without a bound
     assert len(drawn) == 12 and any(th.isneginf(returns).any() for returns in drawn)
     assert not model_on(handmade).finetune(StepEnv(), 2).wait_for_episode_end  # plain CQL needs no bound

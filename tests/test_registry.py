@@ -63,7 +63,8 @@ def test_files_are_told_apart_and_the_registry_loads_them_all():
     markers = [cls._file_marker for cls in marked_algorithms(OfflineAlgorithm)]
     assert len(markers) == len(set(markers)), markers
     assert set(algorithm_classes()) <= set(marked_algorithms(OfflineAlgorithm))
-    assert algorithm_classes(actors=("squashed_gaussian",)) == [algorithm("CQL").load(), algorithm("BCQL").load()]
+    squashed = [algorithm(name).load() for name in ("CQL", "CalQL", "BCQL")]
+    assert algorithm_classes(actors=("squashed_gaussian",)) == squashed
 
 
 def test_an_unknown_name_lists_the_algorithms():

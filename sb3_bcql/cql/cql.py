@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 import math
 import operator
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
@@ -28,9 +28,20 @@ from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.finetuning import FinetuningMixin
 from sb3_bcql.common.offline import OfflineAlgorithm
+from sb3_bcql.common.settings import (
+    Flag,
+    NonNegative,
+    OptionalNonNegative,
+    OptionalRate,
+    Positive,
+    PositiveInt,
+    Real,
+    Satisfies,
+    check_own_settings,
+)  # fmt: skip
 from sb3_bcql.cql.forwards import NetworkForwards
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian, stepped_parameters
-from sb3_bcql.cql.settings import check_cql_settings
+from sb3_bcql.cql.settings import Unbounded, check_clip_order, check_entropy_coefficient, check_target_entropy
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
 
@@ -85,11 +96,6 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
     :param cql_clip_diff_max: upper clip of that gap; ``inf``: no clip
     :param cql_max_target_backup: target ``max_j min_i Q'_i(s', a'_j)`` over ``cql_n_actions`` sampled
         next actions instead of a single sample (the "max-backup" of the CQL code)
-    :param cql_calibrated: Cal-QL (Nakamoto et al., NeurIPS 2023, https://arxiv.org/abs/2303.05479): the
-        Q-values of the policy's actions that the conservative term pushes down are bounded below by the
-        behaviour policy's Monte-Carlo return-to-go of the state, ``Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s))``,
-        ``G(s_t) = sum_k gamma^k r_{t+k}`` to the end of the state's episode (a truncated one counts its recorded
-        steps); the uniform actions are not bounded. Meant to keep the values calibrated for fine-tuning
     :param finetune_cql_alpha: ``alpha`` during online fine-tuning (:meth:`finetune`); ``None`` (default) keeps
         ``cql_alpha``. Offline training always uses ``cql_alpha``
     :param backup_entropy: subtract ``ent_coef * log pi(a'|s')`` in the target (SAC's soft backup;
@@ -144,25 +150,24 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         *,
         download: bool = False,
         learning_rate: float | Schedule = 3e-4,
-        actor_learning_rate: float | Schedule | None = 1e-4,
+        actor_learning_rate: OptionalRate = 1e-4,
         batch_size: int = 256,
         tau: float = 0.005,
         gamma: float = 0.99,
-        ent_coef: str | float = "auto",
-        ent_coef_learning_rate: float | Schedule | None = None,
-        target_update_interval: int = 1,
-        target_entropy: str | float = "auto",
-        cql_alpha: float = 5.0,
-        cql_n_actions: int = 10,
-        cql_temperature: float = 1.0,
-        cql_lagrange: bool = False,
-        cql_target_action_gap: float = 5.0,
-        cql_clip_diff_min: float = -math.inf,
-        cql_clip_diff_max: float = math.inf,
-        cql_max_target_backup: bool = False,
-        cql_calibrated: bool = False,
-        finetune_cql_alpha: float | None = None,
-        backup_entropy: bool = False,
+        ent_coef: Annotated[str | float, Satisfies(check_entropy_coefficient)] = "auto",
+        ent_coef_learning_rate: OptionalRate = None,
+        target_update_interval: PositiveInt = 1,
+        target_entropy: Annotated[str | float, Satisfies(check_target_entropy)] = "auto",
+        cql_alpha: NonNegative = 5.0,
+        cql_n_actions: PositiveInt = 10,
+        cql_temperature: Positive = 1.0,
+        cql_lagrange: Flag = False,
+        cql_target_action_gap: Real = 5.0,
+        cql_clip_diff_min: Unbounded = -math.inf,
+        cql_clip_diff_max: Unbounded = math.inf,
+        cql_max_target_backup: Flag = False,
+        finetune_cql_alpha: OptionalNonNegative = None,
+        backup_entropy: Flag = False,
         normalize_observations: bool = True,
         reward_scale: float = 1.0,
         reward_bias: float = 0.0,
@@ -179,14 +184,8 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         compile_mode: str | None = None,
         critic_block_rows: int | None = None,
     ):
-        check_cql_settings(
-            actor_learning_rate=actor_learning_rate, ent_coef=ent_coef, ent_coef_learning_rate=ent_coef_learning_rate,
-            target_update_interval=target_update_interval, target_entropy=target_entropy, cql_alpha=cql_alpha,
-            cql_n_actions=cql_n_actions, cql_temperature=cql_temperature, cql_lagrange=cql_lagrange,
-            cql_target_action_gap=cql_target_action_gap, cql_clip_diff_min=cql_clip_diff_min,
-            cql_clip_diff_max=cql_clip_diff_max, cql_max_target_backup=cql_max_target_backup,
-            cql_calibrated=cql_calibrated, finetune_cql_alpha=finetune_cql_alpha, backup_entropy=backup_entropy,
-        )  # fmt: skip
+        check_own_settings(CQL, locals())  # each against the range its annotation declares
+        check_clip_order(cql_clip_diff_min, cql_clip_diff_max)
         # how the networks run (sb3_bcql.accel), refused before any work where wrong
         self.speed_options = make_speed_options(
             use_bf16=use_bf16, compile=compile, compile_mode=compile_mode, critic_block_rows=critic_block_rows
@@ -205,7 +204,6 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         self.cql_clip_diff_min = cql_clip_diff_min
         self.cql_clip_diff_max = cql_clip_diff_max
         self.cql_max_target_backup = cql_max_target_backup
-        self.cql_calibrated = cql_calibrated
         self.finetune_cql_alpha = finetune_cql_alpha
         self.backup_entropy = backup_entropy
         self.log_ent_coef: th.Tensor | None = None
@@ -368,13 +366,12 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         Lagrange multiplier's loss (``None`` where off), from one evaluation of the critics:
 
         ``alpha * sum_i E_s[T * logsumexp_j (Q_i(s, a_j) / T) - Q_i(s, a_data)]`` over the ``3N`` sampled actions
-        (density-corrected, Cal-QL's bound on the policy's), each state's gap clipped to
+        (density-corrected; the policy actions' values by :meth:`_policy_values`), each state's gap clipped to
         ``[cql_clip_diff_min, cql_clip_diff_max]``; with ``cql_lagrange``, ``alpha * alpha' * (gap - tau)`` and
         dual ascent on ``alpha'``, which grows while the gap exceeds ``tau``."""
         if not (self._alpha_now > 0 or self.cql_lagrange):
             return self.forwards.q_values(obs, actions), None, None
-        lower_bound = batch.returns_to_go if self.cql_calibrated else None
-        q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean, log_std, lower_bound, metrics)
+        q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean, log_std, batch, metrics)
         logsumexp_q = self.cql_temperature * th.logsumexp(q_sampled / self.cql_temperature, dim=1)
         gap = logsumexp_q - q_data
         if self._clips_gap:
@@ -407,13 +404,12 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         actions: th.Tensor,
         mean: th.Tensor,
         log_std: th.Tensor,
-        lower_bound: th.Tensor | None = None,
+        batch: OfflineSamples | None = None,
         metrics: dict[str, th.Tensor] | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """Q on the data actions ``(n_critics, B)`` and the density-corrected Q of the 3N sampled
-        actions ``(n_critics, 3N, B)``: uniform, ``pi(.|s)`` and ``pi(.|s')``, all at ``s``.
-
-        :param lower_bound: Cal-QL's bound of the policy actions' Q-values, one per state ``(B,)``
+        actions ``(n_critics, 3N, B)``: uniform, ``pi(.|s)`` and ``pi(.|s')``, all at ``s``, the policy actions'
+        values as :meth:`_policy_values` gives them (for ``batch``; unchanged without one).
         """
         n_obs, n = obs.shape[0], self.cql_n_actions
         action_dim = actions.shape[-1]
@@ -424,12 +420,8 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         all_actions = th.cat([actions.unsqueeze(0), uniform, policy_actions])  # (1 + 3N, B, A)
         q = self.forwards.q_values_many(obs, all_actions)
         q_policy = q[:, n + 1 :]
-        if lower_bound is not None:
-            # Cal-QL: Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s)), before the density correction (as Cal-QL's code)
-            bound = lower_bound.reshape(1, 1, -1).to(q_policy.dtype)
-            if metrics is not None:
-                metrics["train/calql_bound_rate"] = (q_policy.detach() < bound).float().mean()
-            q_policy = th.maximum(q_policy, bound)
+        if batch is not None:
+            q_policy = self._policy_values(q_policy, batch, {} if metrics is None else metrics)
         uniform_log_density = action_dim * math.log(0.5)
         q_sampled = th.cat(
             [
@@ -456,8 +448,11 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         super()._set_phase(phase)
         self._cql_alpha_tensor.fill_(self._alpha_now)
 
-    def _returns_to_go_gamma(self) -> float | None:
-        return self.gamma if self.cql_calibrated else None
+    def _policy_values(self, q_policy: th.Tensor, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor:
+        """The critics' values of the ``2N`` policy actions ``(n_critics, 2N, B)`` (``pi(.|s)``'s, then
+        ``pi(.|s')``'s, at ``s``) as the conservative term pushes them down, before the density correction: as
+        they are in CQL (Cal-QL bounds them below, :class:`~sb3_bcql.calql.calql.CalQL`)."""
+        return q_policy
 
     def _actor_regularizer(self, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
         """Extra term of the actor loss (none in CQL; BCQL adds the boundary entropy here)."""
