@@ -237,7 +237,8 @@ def main(argv: list[str] | None = None) -> None:
     except (ValueError, FileExistsError, gym.error.Error) as error:  # the checks' refusals, named
         refuse(f"{error}")
     print(
-        f"wrote {written}, a plain SB3 zip: stable_baselines3's SAC.load (CQL, CalQL, BCQL, IQL) or TD3.load (TD3+BC) plays it"
+        f"wrote {written}, a plain SB3 zip: stable_baselines3's SAC.load (CQL, CalQL, BCQL, IQL) or TD3.load "
+        "(TD3+BC) plays it"
     )
 
 

@@ -4,7 +4,9 @@ Loading a saved model by path, the dataset builder's behaviour policy, BCQL's re
 policy, the rl-zoo registration and its search spaces, ``plot``'s default algorithms and the attacks all take the
 algorithms from :data:`ALGORITHMS`. A new algorithm is its folder (``<name>/``: the algorithm, its policies, its
 ``search_space.py``), one entry here, its ``zoo_hyperparams/<name>.yml`` and its docs page
-(``docs/algorithms/<name>.rst``); ``tests/test_registry.py`` checks that the four agree.
+(``docs/algorithms/<name>.rst``); ``tests/test_registry.py`` checks that the four agree. Its own settings are declared
+with their ranges in its constructor's signature (:mod:`sb3_bcql.common.settings`), its update returns what it
+logs, and the contract test (``tests/test_algorithms.py``) runs it as soon as it is registered.
 
 Entries name their module rather than import it, so that reading the list imports no algorithm.
 """

@@ -32,7 +32,7 @@ def test_conservative_term_matches_straightforward_computation(pendulum_random):
     with th.no_grad():
         mean, log_std, _ = model.actor.get_action_dist_params(th.cat([obs, next_obs]))
         th.manual_seed(5)
-        q_data, q_sampled = model._q_data_and_sampled(obs, actions, mean, log_std)
+        q_data, q_sampled, _ = model._q_data_and_sampled(obs, actions, mean, log_std)
         gap = (th.logsumexp(q_sampled, dim=1) - q_data).mean(dim=1)
 
         th.manual_seed(5)  # the same draws, in the same order: uniform, then Gaussian noise

@@ -89,7 +89,7 @@ def test_batches_hold_the_asked_fraction_of_offline_rows(handmade, fraction, mon
     model = model_on(handmade)
     batches = []
     update = model._update
-    monkeypatch.setattr(model, "_update", lambda batch: (batches.append(batch), update(batch)))
+    monkeypatch.setattr(model, "_update", lambda batch: (batches.append(batch), update(batch))[1])
     model.finetune(StepEnv(), 8, offline_fraction=fraction)
     assert len(batches) == 8
     for batch in batches:
@@ -103,7 +103,7 @@ def test_online_rows_are_normalised_as_the_dataset_is(handmade, monkeypatch):
     model = model_on(handmade, normalize_observations=True, reward_scale=2.0, reward_bias=-1.0)
     batches = []
     update = model._update
-    monkeypatch.setattr(model, "_update", lambda batch: (batches.append(batch), update(batch)))
+    monkeypatch.setattr(model, "_update", lambda batch: (batches.append(batch), update(batch))[1])
     model.finetune(StepEnv(), 3, offline_fraction=0.0)
     normalizer = model.policy.obs_normalizer
     raw = batches[-1].observations * normalizer.std + normalizer.mean
@@ -168,7 +168,9 @@ def test_bcql_finetunes_with_its_boundary_term_and_its_generator_frozen(handmade
     generator = flat(model.generator).clone()
     terms = []
     regularizer = model._actor_regularizer
-    monkeypatch.setattr(model, "_actor_regularizer", lambda *args: terms.append(regularizer(*args)) or terms[-1])
+    monkeypatch.setattr(
+        model, "_actor_regularizer", lambda batch: terms.append(regularizer(batch)[0]) or (terms[-1], {})
+    )
     model.finetune(StepEnv(), 6, offline_fraction=0.5)
     assert len(terms) == 6 and all(term is not None and term.requires_grad for term in terms)
     assert th.equal(flat(model.generator), generator)
@@ -181,10 +183,12 @@ def test_finetune_alpha_and_lambda_apply_to_the_online_phase_only(handmade, monk
     ).learn(2)  # fmt: skip
     seen = []
     update = model._update
-    monkeypatch.setattr(model, "_update", lambda batch: (seen.append(model._cql_alpha_tensor.item()), update(batch)))
+    monkeypatch.setattr(model, "_update", lambda batch: (seen.append(model._cql_alpha_tensor.item()), update(batch))[1])
     terms = []
     regularizer = model._actor_regularizer
-    monkeypatch.setattr(model, "_actor_regularizer", lambda *args: terms.append(regularizer(*args)) or terms[-1])
+    monkeypatch.setattr(
+        model, "_actor_regularizer", lambda batch: terms.append(regularizer(batch)[0]) or (terms[-1], {})
+    )
     model.finetune(StepEnv(), 3)
     assert seen == [0.5] * 3 and terms == [None] * 3  # lambda 0 online: no boundary term
     model.learn(2)
@@ -220,8 +224,9 @@ def test_calql_bound_raises_the_policy_actions_values_to_the_returns(handmade, n
     results, metrics = [], []
     for cql in (plain, model):
         th.manual_seed(0)
-        metrics.append({})
-        results.append(cql._q_data_and_sampled(obs, actions, mean, log_std, batch, metrics[-1])[1])
+        _, q_sampled, logged = cql._q_data_and_sampled(obs, actions, mean, log_std, batch)
+        results.append(q_sampled)
+        metrics.append(logged)
     raised = results[1] - results[0]
     expected = th.tensor([0.0, 1.0, 0.0, 4.0])  # max(Q, G) - Q with Q = 1
     bounded = slice(n, 3 * n) if next_actions else slice(n, 2 * n)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -37,12 +37,41 @@ from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.policies import NormalizedObservationMixin, constructor_arguments
 from sb3_bcql.common.rng import preserved_rng
-from sb3_bcql.common.validation import check_choice, check_integer, check_number
+from sb3_bcql.common.settings import (
+    Integer,
+    NonNegative,
+    OneOf,
+    OptionalNonNegative,
+    Positive,
+    PositiveInt,
+    Real,
+    Satisfies,
+    check_own_settings,
+)
 from sb3_bcql.cql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
 from sb3_bcql.registry import algorithm_classes
 
 SelfBCQL = TypeVar("SelfBCQL", bound="BCQL")
+
+
+def check_kwargs(name: str, value: Any) -> None:
+    """Refuse keyword arguments that are not a dict (or ``None``)."""
+    if value is not None and not isinstance(value, dict):
+        raise TypeError(f"`{name}` must be a dict of keyword arguments or None, got {type(value).__name__}.")
+
+
+def check_generator_kwargs(name: str, value: Any) -> None:
+    """Keyword arguments of the generator, with beta_G in its range where given."""
+    check_kwargs(name, value)
+    if value and "entropy_weight" in value:
+        check_entropy_weight(f"{name}['entropy_weight'] (beta_G)", value["entropy_weight"])
+
+
+def check_generator_class(name: str, value: Any) -> None:
+    """Refuse a generator class that is not a :class:`~sb3_bcql.bcql.generators.BaseBoundaryGenerator`."""
+    if not (isinstance(value, type) and issubclass(value, BaseBoundaryGenerator)):
+        raise TypeError(f"`{name}` must subclass BaseBoundaryGenerator, got {value!r}.")
 
 
 class BCQL(CQL):
@@ -117,38 +146,24 @@ class BCQL(CQL):
         dataset: DatasetLike | None = None,
         *,
         reference_policy: str | BaseAlgorithm = "cql",
-        reference_steps: int = 100_000,
-        reference_learning_rate: float = 1e-4,
-        reference_kwargs: dict[str, Any] | None = None,
-        boundary_weight: float = 1.0,
-        finetune_boundary_weight: float | None = None,
-        boundary_entropy_estimator: str = "sampled",
-        boundary_entropy_samples: int = 1,
-        boundary_entropy_margin: float = 0.0,
-        generator_class: type[BaseBoundaryGenerator] = BoundaryStateGenerator,
-        generator_kwargs: dict[str, Any] | None = None,
-        generator_steps: int = 5000,
-        generator_batch_size: int = 256,
+        reference_steps: PositiveInt = 100_000,
+        reference_learning_rate: Positive = 1e-4,
+        reference_kwargs: Annotated[dict[str, Any] | None, Satisfies(check_kwargs)] = None,
+        boundary_weight: NonNegative = 1.0,
+        finetune_boundary_weight: OptionalNonNegative = None,
+        boundary_entropy_estimator: Annotated[str, OneOf(BOUNDARY_TERMS)] = "sampled",
+        boundary_entropy_samples: PositiveInt = 1,
+        boundary_entropy_margin: Real = 0.0,
+        generator_class: Annotated[type[BaseBoundaryGenerator], Satisfies(check_generator_class)] = (
+            BoundaryStateGenerator
+        ),
+        generator_kwargs: Annotated[dict[str, Any] | None, Satisfies(check_generator_kwargs)] = None,
+        generator_steps: Annotated[int, Integer(low=0)] = 5000,
+        generator_batch_size: PositiveInt = 256,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        check_integer("reference_steps", reference_steps)
-        check_number("reference_learning_rate", reference_learning_rate, low=0.0, low_open=True)
-        check_number("boundary_weight", boundary_weight, low=0.0)
-        if finetune_boundary_weight is not None:
-            check_number("finetune_boundary_weight", finetune_boundary_weight, low=0.0)
-        check_choice("boundary_entropy_estimator", boundary_entropy_estimator, BOUNDARY_TERMS)
-        check_integer("boundary_entropy_samples", boundary_entropy_samples)
-        check_number("boundary_entropy_margin", boundary_entropy_margin)
-        check_integer("generator_steps", generator_steps, low=0)
-        check_integer("generator_batch_size", generator_batch_size)
-        for name, value in (("reference_kwargs", reference_kwargs), ("generator_kwargs", generator_kwargs)):
-            if value is not None and not isinstance(value, dict):
-                raise TypeError(f"`{name}` must be a dict of keyword arguments or None, got {type(value).__name__}.")
-        if not (isinstance(generator_class, type) and issubclass(generator_class, BaseBoundaryGenerator)):
-            raise TypeError(f"`generator_class` must subclass BaseBoundaryGenerator, got {generator_class!r}.")
-        if generator_kwargs and "entropy_weight" in generator_kwargs:
-            check_entropy_weight("generator_kwargs['entropy_weight'] (beta_G)", generator_kwargs["entropy_weight"])
+        check_own_settings(BCQL, locals())  # each against the range its annotation declares
         if _init_setup_model:
             check_reference_spec(reference_policy)
         self.reference_policy_spec = reference_policy
@@ -291,24 +306,25 @@ class BCQL(CQL):
         return mean, log_std
 
     # ------------------------------------------------------------------ the boundary term of Eq. 6
-    def _actor_regularizer(self, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
+    def _actor_regularizer(self, batch: OfflineSamples) -> tuple[th.Tensor | None, dict[str, th.Tensor]]:
         """The boundary term of Eq. 6 at ``s_hat = G(z, s)`` for the batch's states: ``-lambda * H[pi(.|s_hat)]``, or
-        ``lambda * relu(H_ref(s_hat) + margin - H_pi(s_hat))`` for ``"matched"``."""
+        ``lambda * relu(H_ref(s_hat) + margin - H_pi(s_hat))`` for ``"matched"``; and what to log."""
         if self._boundary_weight_now == 0:
-            return None
+            return None, {}
         boundary_states = self.generator.sample(batch.observations)
         mean, log_std = self.forwards.actor_params(boundary_states)
         if self.boundary_entropy_estimator == "matched":
             with th.no_grad():
                 reference_entropy = squashed_entropy(*self._reference_distribution(boundary_states))
             gap, entropy = matched_entropy_gap(mean, log_std, reference_entropy, self.boundary_entropy_margin)
-            metrics["train/boundary_entropy"] = entropy.mean()
-            metrics["train/boundary_ref_entropy"] = reference_entropy.mean()
-            metrics["train/boundary_entropy_gap"] = gap.mean()
-            return self._boundary_weight_now * gap.mean()
+            logged = {
+                "train/boundary_entropy": entropy.mean(),
+                "train/boundary_ref_entropy": reference_entropy.mean(),
+                "train/boundary_entropy_gap": gap.mean(),
+            }
+            return self._boundary_weight_now * gap.mean(), logged
         entropy = policy_entropy(mean, log_std, self.boundary_entropy_samples, self.boundary_entropy_estimator).mean()
-        metrics["train/boundary_entropy"] = entropy
-        return -self._boundary_weight_now * entropy
+        return -self._boundary_weight_now * entropy, {"train/boundary_entropy": entropy}
 
     @property
     def _boundary_weight_now(self) -> float:

@@ -9,7 +9,7 @@ from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
-from sb3_bcql.common.validation import check_flag
+from sb3_bcql.common.settings import Flag, check_own_settings
 from sb3_bcql.cql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
 
@@ -48,11 +48,11 @@ class CalQL(CQL):
         env: GymEnv | str | None,
         dataset: DatasetLike | None = None,
         *,
-        calql_bound_next_actions: bool = True,
+        calql_bound_next_actions: Flag = True,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        check_flag("calql_bound_next_actions", calql_bound_next_actions)
+        check_own_settings(CalQL, locals())  # against the range its annotation declares
         self.calql_bound_next_actions = calql_bound_next_actions
         super().__init__(policy, env, dataset, _init_setup_model=_init_setup_model, **kwargs)
 
@@ -60,14 +60,14 @@ class CalQL(CQL):
         """The buffers keep each row's return-to-go at the model's discount: the bound."""
         return self.gamma
 
-    def _policy_values(self, q_policy: th.Tensor, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor:
+    def _policy_values(self, q_policy: th.Tensor, batch: OfflineSamples) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """Cal-QL's one change to CQL: ``Q_i(s, a_pi) <- max(Q_i(s, a_pi), G(s))`` (``-inf``, no bound, for an
-        online row whose episode is still open)."""
+        online row whose episode is still open), and the fraction of the values it raised."""
         assert batch.returns_to_go is not None, "the buffers keep the returns-to-go of a CalQL (_returns_to_go_gamma)"
         bound = batch.returns_to_go.reshape(1, 1, -1).to(q_policy.dtype)
         bounded = q_policy if self.calql_bound_next_actions else q_policy[:, : self.cql_n_actions]
-        metrics["train/calql_bound_rate"] = (bounded.detach() < bound).float().mean()
+        logged = {"train/calql_bound_rate": (bounded.detach() < bound).float().mean()}
         raised = th.maximum(bounded, bound)
         if self.calql_bound_next_actions:
-            return raised
-        return th.cat([raised, q_policy[:, self.cql_n_actions :]], dim=1)
+            return raised, logged
+        return th.cat([raised, q_policy[:, self.cql_n_actions :]], dim=1), logged

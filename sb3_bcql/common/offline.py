@@ -7,7 +7,7 @@ import inspect
 import time
 from collections import deque
 from collections.abc import Iterable
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
 
 import gymnasium as gym
 import numpy as np
@@ -46,15 +46,14 @@ from sb3_bcql.common.finite_checks import FiniteChecks
 from sb3_bcql.common.policies import NormalizedObservationMixin, ObservationNormalizer
 from sb3_bcql.common.reference_scores import reference_scores_and_source
 from sb3_bcql.common.saving import SavingMixin
+from sb3_bcql.common.settings import Flag, Integer, Number, Rate, Satisfies, check_own_settings
 from sb3_bcql.common.validation import (
     MAX_BATCH_SIZE,
     MAX_REWARD_SCALE,
     MAX_SCALED_REWARD,
     check_flag,
     check_integer,
-    check_number,
-    check_policy_kwargs,
-    check_rate,
+    check_policy_kwargs_argument,
 )
 
 SelfOfflineAlgorithm = TypeVar("SelfOfflineAlgorithm", bound="OfflineAlgorithm")
@@ -161,20 +160,20 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
         env: GymEnv | str | None,
         dataset: DatasetLike | None = None,
         *,
-        download: bool = False,
-        normalize_observations: bool = False,
-        reward_scale: float = 1.0,
-        reward_bias: float = 0.0,
-        clip_actions: bool = False,
-        learning_rate: float | Schedule = 3e-4,
-        batch_size: int = 256,
-        tau: float = 0.005,
-        gamma: float = 0.99,
-        finite_check_freq: int | None = None,
-        policy_kwargs: dict[str, Any] | None = None,
+        download: Flag = False,
+        normalize_observations: Flag = False,
+        reward_scale: Annotated[float, Number(low=-MAX_REWARD_SCALE, high=MAX_REWARD_SCALE)] = 1.0,
+        reward_bias: Annotated[float, Number(low=-MAX_SCALED_REWARD, high=MAX_SCALED_REWARD)] = 0.0,
+        clip_actions: Flag = False,
+        learning_rate: Annotated[float | Schedule, Rate()] = 3e-4,
+        batch_size: Annotated[int, Integer(high=MAX_BATCH_SIZE)] = 256,
+        tau: Annotated[float, Number(low=0.0, high=1.0, low_open=True)] = 0.005,
+        gamma: Annotated[float, Number(low=0.0, high=1.0)] = 0.99,
+        finite_check_freq: Annotated[int | None, Integer(low=0, allow_none=True)] = None,
+        policy_kwargs: Annotated[dict[str, Any] | None, Satisfies(check_policy_kwargs_argument)] = None,
         tensorboard_log: str | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
+        verbose: Annotated[int, Integer(low=0)] = 0,
+        seed: Annotated[int | None, Integer(low=0, allow_none=True)] = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
@@ -183,24 +182,7 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
                 f"{type(self).__name__} learns offline and needs `dataset=` (a Minari dataset id, a dataset "
                 "folder or a MinariDataset). Only `load()` builds a model without one."
             )
-        check_flag("download", download)
-        check_flag("normalize_observations", normalize_observations)
-        check_flag("clip_actions", clip_actions)
-        check_number("reward_scale", reward_scale, low=-MAX_REWARD_SCALE, high=MAX_REWARD_SCALE)
-        check_number("reward_bias", reward_bias, low=-MAX_SCALED_REWARD, high=MAX_SCALED_REWARD)
-        check_rate("learning_rate", learning_rate)
-        check_integer("batch_size", batch_size, high=MAX_BATCH_SIZE)
-        check_number("tau", tau, low=0.0, high=1.0, low_open=True)
-        check_number("gamma", gamma, low=0.0, high=1.0)
-        check_integer("finite_check_freq", finite_check_freq, low=0, allow_none=True)
-        check_integer("seed", seed, low=0, allow_none=True)
-        check_integer("verbose", verbose, low=0)
-        if policy_kwargs is not None and not isinstance(policy_kwargs, dict):
-            raise TypeError(
-                f"`policy_kwargs` must be a dict of keyword arguments or None, got {type(policy_kwargs).__name__}."
-            )
-        if policy_kwargs:
-            check_policy_kwargs(policy_kwargs)
+        check_own_settings(OfflineAlgorithm, locals())  # each against the range its annotation declares
         self.dataset: MinariDataset | None = None
         self.dataset_id: str | None = None
         self.eval_env_id: str | None = None

@@ -206,6 +206,15 @@ def check_policy_kwargs(policy_kwargs: dict[str, Any]) -> None:
         )
 
 
+def check_policy_kwargs_argument(name: str, policy_kwargs: Any) -> None:
+    """Refuse ``policy_kwargs`` that are not a dict (or ``None``), or whose entries the policy would refuse
+    (:func:`check_policy_kwargs`)."""
+    if policy_kwargs is not None and not isinstance(policy_kwargs, dict):
+        raise TypeError(f"`{name}` must be a dict of keyword arguments or None, got {type(policy_kwargs).__name__}.")
+    if policy_kwargs:
+        check_policy_kwargs(policy_kwargs)
+
+
 def check_flag(name: str, value: Any) -> bool:
     """``value`` if it is a ``bool`` (NumPy's included); else ``ValueError`` (``"False"`` and ``0`` are not flags)."""
     if not isinstance(value, (bool, np.bool_)):

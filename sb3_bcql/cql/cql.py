@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 import math
 import operator
-from typing import Annotated, Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, NamedTuple, TypeVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
@@ -38,12 +38,25 @@ from sb3_bcql.common.settings import (
     Real,
     Satisfies,
     check_own_settings,
-)  # fmt: skip
+)
 from sb3_bcql.cql.forwards import NetworkForwards
 from sb3_bcql.cql.policies import CQLPolicy, sample_squashed_gaussian, stepped_parameters
 from sb3_bcql.cql.settings import Unbounded, check_clip_order, check_entropy_coefficient, check_target_entropy
 
 SelfCQL = TypeVar("SelfCQL", bound="CQL")
+
+
+class ConservativeLoss(NamedTuple):
+    """What :meth:`CQL._conservative_loss` computes from one evaluation of the critics."""
+
+    #: the critics' values of the data actions, ``(n_critics, B)``
+    q_data: th.Tensor
+    #: the conservative term of the critics' loss (``None`` where alpha is 0 and the Lagrange version is off)
+    loss: th.Tensor | None
+    #: the Lagrange multiplier's loss (``None`` where the Lagrange version is off)
+    multiplier_loss: th.Tensor | None
+    #: what to log
+    logged: dict[str, th.Tensor]
 
 
 class CQL(FinetuningMixin, OfflineAlgorithm):
@@ -264,13 +277,13 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         if self.ent_coef_optimizer is not None:
             update_learning_rate(self.ent_coef_optimizer, self.ent_coef_lr_schedule(progress))
         for _ in range(gradient_steps):
-            self._update(self._sample_batch(batch_size))
+            self._accumulate(self._update(self._sample_batch(batch_size)))
 
-    def _update(self, batch: OfflineSamples) -> None:
-        """One gradient step of CQL on ``batch``: SAC's update with the conservative term in the critics' loss."""
+    def _update(self, batch: OfflineSamples) -> dict[str, th.Tensor]:
+        """One gradient step of CQL on ``batch``: SAC's update with the conservative term in the critics' loss.
+        Returns the step's losses and statistics (on the device: the base logs their means)."""
         obs, actions, next_obs = batch.observations, batch.actions, batch.next_observations
         n_obs = obs.shape[0]
-        metrics: dict[str, th.Tensor] = {}
         self.forwards.begin_step()
 
         # the actor at s and s' (one forward); a ~ pi(.|s) with gradient for the actor loss
@@ -280,19 +293,18 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         log_prob = log_prob.reshape(-1, 1)
 
         # entropy coefficient (SAC): L(alpha_ent) = -log(alpha_ent) * E[log pi(a|s) + H_target]
-        ent_coef, ent_coef_loss = self._entropy_coefficient(log_prob, metrics)
+        ent_coef, ent_coef_loss, logged = self._entropy_coefficient(log_prob)
 
         # Bellman target: y = r + gamma * (1 - done) * min_i Q'_i(s', a'), a' ~ pi(.|s')
         target_q = self._bellman_target(batch, mean[n_obs:].detach(), log_std[n_obs:].detach(), ent_coef)
 
         # critics (Eq. 2): sum_i E[(Q_i(s, a) - y)^2] + conservative term (see _conservative_loss)
-        q_data, conservative_loss, cql_alpha_loss = self._conservative_loss(
-            obs, actions, mean.detach(), log_std.detach(), batch, metrics
-        )
+        conservative = self._conservative_loss(obs, actions, mean.detach(), log_std.detach(), batch)
+        q_data, conservative_loss, cql_alpha_loss = conservative.q_data, conservative.loss, conservative.multiplier_loss
         bellman_loss = functools.reduce(operator.add, [F.mse_loss(q_i, target_q) for q_i in q_data])  # un-halved
         critic_loss = bellman_loss if conservative_loss is None else bellman_loss + conservative_loss
-        metrics.update({"train/bellman_loss": bellman_loss, "train/q_data": q_data.mean()})
-        metrics["train/critic_loss"] = critic_loss
+        logged |= conservative.logged
+        logged |= {"train/bellman_loss": bellman_loss, "train/q_data": q_data.mean(), "train/critic_loss": critic_loss}
 
         # every loss of this stage checked before any optimiser steps (one host sync)
         self._check_finite(
@@ -305,10 +317,11 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         # actor (SAC, Eq. 6 without the boundary term): E[alpha_ent * log pi(a|s) - min_i Q_i(s, a)]
         min_q_pi = self.forwards.q_values(obs, actions_pi).min(dim=0).values.unsqueeze(1)
         actor_loss = (ent_coef * log_prob - min_q_pi).mean()
-        extra = self._actor_regularizer(batch, metrics)  # BCQL's boundary entropy
+        extra, extra_logged = self._actor_regularizer(batch)  # BCQL's boundary entropy
         if extra is not None:
             actor_loss = actor_loss + extra
-        metrics.update({"train/actor_loss": actor_loss, "train/entropy": -log_prob.mean()})
+        logged |= extra_logged
+        logged |= {"train/actor_loss": actor_loss, "train/entropy": -log_prob.mean()}
         self._check_finite(actor_loss=actor_loss)
         # into the actor's parameters only: the critics' gradients of this loss would go unused
         self._optimize(self.actor.optimizer, actor_loss, inputs=stepped_parameters(self.actor.optimizer))
@@ -317,21 +330,15 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         if self._n_updates % self.target_update_interval == 0:
             polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-        self._accumulate(metrics)
+        return logged
 
-    def _entropy_coefficient(
-        self, log_prob: th.Tensor, metrics: dict[str, th.Tensor]
-    ) -> tuple[th.Tensor, th.Tensor | None]:
-        """SAC's entropy coefficient of this step (detached) and its loss (``None`` when it is fixed)."""
-        loss = None
+    def _entropy_coefficient(self, log_prob: th.Tensor) -> tuple[th.Tensor, th.Tensor | None, dict[str, th.Tensor]]:
+        """SAC's entropy coefficient of this step (detached), its loss (``None`` when it is fixed) and what to log."""
         if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
             ent_coef = th.exp(self.log_ent_coef.detach())
             loss = -(self.log_ent_coef * (log_prob + float(self.target_entropy)).detach()).mean()
-            metrics["train/ent_coef_loss"] = loss
-        else:
-            ent_coef = self.ent_coef_tensor
-        metrics["train/ent_coef"] = ent_coef
-        return ent_coef, loss
+            return ent_coef, loss, {"train/ent_coef_loss": loss, "train/ent_coef": ent_coef}
+        return self.ent_coef_tensor, None, {"train/ent_coef": self.ent_coef_tensor}
 
     @th.no_grad()
     def _bellman_target(
@@ -360,18 +367,17 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         mean: th.Tensor,
         log_std: th.Tensor,
         batch: OfflineSamples,
-        metrics: dict[str, th.Tensor],
-    ) -> tuple[th.Tensor, th.Tensor | None, th.Tensor | None]:
+    ) -> ConservativeLoss:
         """The critics' values of the data actions ``(n_critics, B)``, CQL(H)'s conservative loss and the
-        Lagrange multiplier's loss (``None`` where off), from one evaluation of the critics:
+        Lagrange multiplier's loss (``None`` where off), from one evaluation of the critics, and what to log:
 
         ``alpha * sum_i E_s[T * logsumexp_j (Q_i(s, a_j) / T) - Q_i(s, a_data)]`` over the ``3N`` sampled actions
         (density-corrected; the policy actions' values by :meth:`_policy_values`), each state's gap clipped to
         ``[cql_clip_diff_min, cql_clip_diff_max]``; with ``cql_lagrange``, ``alpha * alpha' * (gap - tau)`` and
         dual ascent on ``alpha'``, which grows while the gap exceeds ``tau``."""
         if not (self._alpha_now > 0 or self.cql_lagrange):
-            return self.forwards.q_values(obs, actions), None, None
-        q_data, q_sampled = self._q_data_and_sampled(obs, actions, mean, log_std, batch, metrics)
+            return ConservativeLoss(self.forwards.q_values(obs, actions), None, None, {})
+        q_data, q_sampled, logged = self._q_data_and_sampled(obs, actions, mean, log_std, batch)
         logsumexp_q = self.cql_temperature * th.logsumexp(q_sampled / self.cql_temperature, dim=1)
         gap = logsumexp_q - q_data
         if self._clips_gap:
@@ -384,19 +390,17 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
             multiplier_loss = -(multiplier * (action_gap.detach() - self.cql_target_action_gap)).mean()
             alpha = self._alpha_now * multiplier.detach()
             loss = (alpha * (action_gap - self.cql_target_action_gap)).sum()
-            metrics["train/cql_alpha_loss"] = multiplier_loss
+            logged["train/cql_alpha_loss"] = multiplier_loss
         else:
             alpha = self._cql_alpha_tensor
             loss = alpha * action_gap.sum()
-        metrics.update(
-            {
-                "train/cql_loss": loss,
-                "train/cql_alpha": alpha.reshape(()),
-                "train/cql_action_gap": action_gap.mean(),
-                "train/q_sampled_logsumexp": logsumexp_q.mean(),
-            }
-        )
-        return q_data, loss, multiplier_loss
+        logged |= {
+            "train/cql_loss": loss,
+            "train/cql_alpha": alpha.reshape(()),
+            "train/cql_action_gap": action_gap.mean(),
+            "train/q_sampled_logsumexp": logsumexp_q.mean(),
+        }
+        return ConservativeLoss(q_data, loss, multiplier_loss, logged)
 
     def _q_data_and_sampled(
         self,
@@ -405,11 +409,10 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         mean: th.Tensor,
         log_std: th.Tensor,
         batch: OfflineSamples | None = None,
-        metrics: dict[str, th.Tensor] | None = None,
-    ) -> tuple[th.Tensor, th.Tensor]:
+    ) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
         """Q on the data actions ``(n_critics, B)`` and the density-corrected Q of the 3N sampled
         actions ``(n_critics, 3N, B)``: uniform, ``pi(.|s)`` and ``pi(.|s')``, all at ``s``, the policy actions'
-        values as :meth:`_policy_values` gives them (for ``batch``; unchanged without one).
+        values as :meth:`_policy_values` gives them (for ``batch``; unchanged without one), and what to log.
         """
         n_obs, n = obs.shape[0], self.cql_n_actions
         action_dim = actions.shape[-1]
@@ -420,8 +423,9 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         all_actions = th.cat([actions.unsqueeze(0), uniform, policy_actions])  # (1 + 3N, B, A)
         q = self.forwards.q_values_many(obs, all_actions)
         q_policy = q[:, n + 1 :]
+        logged: dict[str, th.Tensor] = {}
         if batch is not None:
-            q_policy = self._policy_values(q_policy, batch, {} if metrics is None else metrics)
+            q_policy, logged = self._policy_values(q_policy, batch)
         uniform_log_density = action_dim * math.log(0.5)
         q_sampled = th.cat(
             [
@@ -430,7 +434,7 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
             ],
             dim=1,
         )
-        return q[:, 0], q_sampled
+        return q[:, 0], q_sampled, logged
 
     @property
     def _clips_gap(self) -> bool:
@@ -448,12 +452,12 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
         super()._set_phase(phase)
         self._cql_alpha_tensor.fill_(self._alpha_now)
 
-    def _policy_values(self, q_policy: th.Tensor, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor:
+    def _policy_values(self, q_policy: th.Tensor, batch: OfflineSamples) -> tuple[th.Tensor, dict[str, th.Tensor]]:
         """The critics' values of the ``2N`` policy actions ``(n_critics, 2N, B)`` (``pi(.|s)``'s, then
-        ``pi(.|s')``'s, at ``s``) as the conservative term pushes them down, before the density correction: as
-        they are in CQL (Cal-QL bounds them below, :class:`~sb3_bcql.calql.calql.CalQL`)."""
-        return q_policy
+        ``pi(.|s')``'s, at ``s``) as the conservative term pushes them down, before the density correction, and what
+        to log: as they are in CQL (Cal-QL bounds them below, :class:`~sb3_bcql.calql.calql.CalQL`)."""
+        return q_policy, {}
 
-    def _actor_regularizer(self, batch: OfflineSamples, metrics: dict[str, th.Tensor]) -> th.Tensor | None:
-        """Extra term of the actor loss (none in CQL; BCQL adds the boundary entropy here)."""
-        return None
+    def _actor_regularizer(self, batch: OfflineSamples) -> tuple[th.Tensor | None, dict[str, th.Tensor]]:
+        """Extra term of the actor loss (none in CQL; BCQL adds the boundary entropy here), and what to log."""
+        return None, {}

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
@@ -15,7 +15,15 @@ from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.finetuning import FinetuningMixin
 from sb3_bcql.common.offline import OfflineAlgorithm
-from sb3_bcql.common.validation import check_flag, check_integer, check_number, check_rate
+from sb3_bcql.common.settings import (
+    Flag,
+    NonNegative,
+    Number,
+    OptionalRate,
+    Positive,
+    PositiveInt,
+    check_own_settings,
+)
 from sb3_bcql.iql.policies import GaussianActor, IQLPolicy, StateValue
 
 SelfIQL = TypeVar("SelfIQL", bound="IQL")
@@ -101,15 +109,15 @@ class IQL(FinetuningMixin, OfflineAlgorithm):
         *,
         download: bool = False,
         learning_rate: float | Schedule = 3e-4,
-        actor_learning_rate: float | Schedule | None = None,
-        cosine_actor_schedule: bool = True,
+        actor_learning_rate: OptionalRate = None,
+        cosine_actor_schedule: Flag = True,
         batch_size: int = 256,
         tau: float = 0.005,
         gamma: float = 0.99,
-        expectile: float = 0.7,
-        beta: float = 3.0,
-        max_weight: float = 100.0,
-        target_update_interval: int = 1,
+        expectile: Annotated[float, Number(low=0.0, high=1.0, low_open=True, high_open=True)] = 0.7,
+        beta: NonNegative = 3.0,
+        max_weight: Positive = 100.0,
+        target_update_interval: PositiveInt = 1,
         normalize_observations: bool = True,
         reward_scale: float = 1.0,
         reward_bias: float = 0.0,
@@ -122,12 +130,7 @@ class IQL(FinetuningMixin, OfflineAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        check_rate("actor_learning_rate", actor_learning_rate, allow_none=True)
-        check_flag("cosine_actor_schedule", cosine_actor_schedule)
-        check_number("expectile", expectile, low=0.0, high=1.0, low_open=True, high_open=True)
-        check_number("beta", beta, low=0.0)
-        check_number("max_weight", max_weight, low=0.0, low_open=True)
-        check_integer("target_update_interval", target_update_interval)
+        check_own_settings(IQL, locals())  # each against the range its annotation declares
         super().__init__(policy, env, dataset, **self.base_arguments(locals()))
         self.actor_learning_rate = actor_learning_rate
         self.cosine_actor_schedule = cosine_actor_schedule

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
 
 import torch as th
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
@@ -14,7 +14,7 @@ from torch.nn import functional as F
 from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.offline import OfflineAlgorithm
-from sb3_bcql.common.validation import check_integer, check_number, check_rate
+from sb3_bcql.common.settings import NonNegative, OneOf, OptionalRate, PositiveInt, check_own_settings
 from sb3_bcql.td3bc.policies import TD3BCPolicy
 
 SelfTD3BC = TypeVar("SelfTD3BC", bound="TD3BC")
@@ -95,17 +95,17 @@ class TD3BC(OfflineAlgorithm):
         *,
         download: bool = False,
         learning_rate: float | Schedule = 3e-4,
-        actor_learning_rate: float | Schedule | None = None,
+        actor_learning_rate: OptionalRate = None,
         batch_size: int = 256,
         tau: float = 0.005,
         gamma: float = 0.99,
-        alpha: float = 2.5,
-        actor_bc_weight: float = 1.0,
-        critic_bc_weight: float = 0.0,
-        actor_q: str = "first",
-        policy_delay: int = 2,
-        target_policy_noise: float = 0.2,
-        target_noise_clip: float = 0.5,
+        alpha: NonNegative = 2.5,
+        actor_bc_weight: NonNegative = 1.0,
+        critic_bc_weight: NonNegative = 0.0,
+        actor_q: Annotated[str, OneOf(("first", "min"))] = "first",
+        policy_delay: PositiveInt = 2,
+        target_policy_noise: NonNegative = 0.2,
+        target_noise_clip: NonNegative = 0.5,
         normalize_observations: bool = True,
         reward_scale: float = 1.0,
         reward_bias: float = 0.0,
@@ -118,15 +118,7 @@ class TD3BC(OfflineAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        check_rate("actor_learning_rate", actor_learning_rate, allow_none=True)
-        check_number("alpha", alpha, low=0.0)
-        check_number("actor_bc_weight", actor_bc_weight, low=0.0)
-        check_number("critic_bc_weight", critic_bc_weight, low=0.0)
-        if actor_q not in ("first", "min"):
-            raise ValueError(f"`actor_q` must be 'first' (TD3's Q_1) or 'min' (the smallest critic), got {actor_q!r}.")
-        check_integer("policy_delay", policy_delay)
-        check_number("target_policy_noise", target_policy_noise, low=0.0)
-        check_number("target_noise_clip", target_noise_clip, low=0.0)
+        check_own_settings(TD3BC, locals())  # each against the range its annotation declares
         super().__init__(policy, env, dataset, **self.base_arguments(locals()))
         self.actor_learning_rate = actor_learning_rate
         self.alpha = alpha

@@ -12,7 +12,7 @@ import dataclasses
 import math
 import os
 import pathlib
-from typing import Any, ClassVar, TypeVar
+from typing import Annotated, Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
@@ -34,7 +34,8 @@ from sb3_bcql.common.data import (
 from sb3_bcql.common.loading import load_model
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.common.policies import constructor_arguments
-from sb3_bcql.common.validation import check_flag, check_integer, check_number
+from sb3_bcql.common.settings import Flag, Number, PositiveInt, check_own_settings
+from sb3_bcql.common.validation import check_integer, check_number
 from sb3_bcql.evaluation.ope.policies import FQEPolicy
 
 SelfFQE = TypeVar("SelfFQE", bound="FQE")
@@ -182,11 +183,11 @@ class FQE(OfflineAlgorithm):
         dataset: DatasetLike | None = None,
         *,
         env: GymEnv | str | None = None,
-        deterministic: bool = True,
-        held_out_fraction: float = 0.1,
-        bootstrap: bool = False,
-        clip_target: bool = True,
-        target_update_interval: int = 10,
+        deterministic: Flag = True,
+        held_out_fraction: Annotated[float, Number(low=0.0, high=1.0, high_open=True)] = 0.1,
+        bootstrap: Flag = False,
+        clip_target: Flag = True,
+        target_update_interval: PositiveInt = 10,
         tau: float = 1.0,
         learning_rate: float | Schedule = 1e-3,
         batch_size: int = 256,
@@ -204,11 +205,7 @@ class FQE(OfflineAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        check_flag("deterministic", deterministic)
-        check_flag("clip_target", clip_target)
-        check_flag("bootstrap", bootstrap)
-        check_number("held_out_fraction", held_out_fraction, low=0.0, high=1.0, high_open=True)
-        check_integer("target_update_interval", target_update_interval)
+        check_own_settings(FQE, locals())  # each against the range its annotation declares
         evaluated = None if isinstance(policy, type) and issubclass(policy, FQEPolicy) else evaluated_policy(policy)
         super().__init__(FQEPolicy, env, dataset, **{**self.base_arguments(locals()), "_init_setup_model": False})
         self.deterministic = deterministic
