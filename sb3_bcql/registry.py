@@ -69,6 +69,7 @@ ALGORITHMS: tuple[RegisteredAlgorithm, ...] = (
         "BCQL", "sb3_bcql.bcql", "squashed_gaussian", True, "Boundary data augmentation on CQL (the seed paper)"
     ),
     RegisteredAlgorithm("IQL", "sb3_bcql.iql", "gaussian", True, "Implicit Q-Learning (Kostrikov et al., 2021)"),
+    RegisteredAlgorithm("BIQL", "sb3_bcql.biql", "gaussian", True, "Boundary data augmentation on IQL"),
     RegisteredAlgorithm("TD3BC", "sb3_bcql.td3bc", "deterministic", False, "TD3+BC (Fujimoto and Gu, 2021)"),
 )
 

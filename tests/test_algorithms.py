@@ -33,6 +33,7 @@ CHEAP = {
     "BCQL": dict(
         cql_n_actions=2, reference_policy="bc", reference_steps=20, generator_steps=10, generator_batch_size=8
     ),  # fmt: skip
+    "BIQL": dict(reference_policy="bc", reference_steps=20, generator_steps=10, generator_batch_size=8),
 }
 
 
@@ -183,6 +184,10 @@ LEARNING = {
     "BCQL": (
         dict(learning_rate=1e-3, actor_learning_rate=1e-3, batch_size=128, cql_n_actions=4, reference_policy="bc")
         | dict(reference_steps=500, generator_steps=100),
+        1500,
+    ),
+    "BIQL": (
+        dict(learning_rate=1e-3, batch_size=128, reference_policy="bc", reference_steps=500, generator_steps=100),
         1500,
     ),
 }

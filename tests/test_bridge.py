@@ -14,7 +14,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
 
-from sb3_bcql import BCQL, CQL, IQL, TD3BC
+from sb3_bcql import BCQL, BIQL, CQL, IQL, TD3BC, CalQL
 from sb3_bcql.common.data import load_transitions
 from sb3_bcql.datasets import record_dataset, replay_buffer_to_dataset
 from sb3_bcql.datasets.__main__ import main as datasets_main
@@ -260,16 +260,19 @@ def pendulum_models(pendulum_random):
     """A few steps of each exportable algorithm on the Pendulum data (the export is exact at any step)."""
     models = {}
     settings = dict(dataset=pendulum_random, batch_size=64, seed=0, policy_kwargs=dict(net_arch=[32, 32]))
-    for cls in (CQL, IQL, TD3BC):
+    for cls in (CQL, CalQL, IQL, TD3BC):
         models[cls.__name__] = cls("MlpPolicy", None, **settings).learn(50)
     models["CQL-raw"] = CQL("MlpPolicy", None, normalize_observations=False, **settings).learn(50)
     bcql = BCQL("MlpPolicy", None, reference_policy=models["CQL"], generator_steps=10, **settings)
     models["BCQL"] = bcql.learn(20)
+    biql = BIQL("MlpPolicy", None, reference_policy="bc", reference_steps=20, generator_steps=10, **settings)
+    models["BIQL"] = biql.learn(20)  # IQL's Gaussian with a state-dependent spread
     return models
 
 
 @pytest.mark.parametrize(
-    ("name", "exported_class"), [("CQL", SAC), ("CQL-raw", SAC), ("BCQL", SAC), ("IQL", SAC), ("TD3BC", TD3)]
+    ("name", "exported_class"),
+    [("CQL", SAC), ("CQL-raw", SAC), ("CalQL", SAC), ("BCQL", SAC), ("IQL", SAC), ("BIQL", SAC), ("TD3BC", TD3)],
 )
 def test_export_plays_the_models_deterministic_actions(
     pendulum_models, pendulum_random, tmp_path, name, exported_class

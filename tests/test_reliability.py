@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 from minari.data_collector import EpisodeBuffer
 from stable_baselines3 import SAC
 
-from sb3_bcql import BCQL, CQL
+from sb3_bcql import BCQL, BIQL, CQL
 from sb3_bcql.common.data import DatasetError, check_new_dataset_id
 from sb3_bcql.common.loading import ModelFileError, load_model
 from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
@@ -890,6 +890,15 @@ def test_a_loaded_zip_is_checked_as_the_constructor_checks(handmade, tmp_path, c
     assert cls.load(tmp_path / "model").gamma == model.gamma  # an unmodified save loads
     with pytest.raises(ValueError, match=name):
         cls.load(tampered_copy(tmp_path / "model.zip", tmp_path, **changes))
+
+
+@pytest.mark.parametrize("cls", [BCQL, BIQL])
+def test_a_loaded_zip_has_its_boundary_settings_checked_too(handmade, tmp_path, cls):
+    """The boundary term's settings are declared by a mixin (BoundaryTermMixin), not by the algorithm's class."""
+    kwargs = dict(reference_policy="bc", reference_steps=1, generator_steps=1)
+    cls("MlpPolicy", None, dataset=handmade, policy_kwargs=dict(net_arch=[8]), seed=0, **kwargs).save(tmp_path / "m")
+    with pytest.raises(ValueError, match="boundary_weight"):
+        cls.load(tampered_copy(tmp_path / "m.zip", tmp_path, boundary_weight=-1.0))
 
 
 def test_loading_a_missing_file_names_the_paths_tried(tmp_path):

@@ -28,9 +28,15 @@ UNRANGED = {
 }  # fmt: skip
 
 
+def declaring(cls: type) -> type:
+    """The class whose constructor ``cls`` runs first: itself, or a mixin that declares the settings it adds
+    (BCQL's boundary settings are :class:`~sb3_bcql.bcql.boundary.BoundaryTermMixin`'s)."""
+    return next(klass for klass in cls.__mro__ if "__init__" in klass.__dict__)
+
+
 def own_parameters(cls: type) -> list[str]:
     """The parameters ``cls``'s constructor adds to its parents' (all of them for the base)."""
-    names = list(inspect.signature(cls.__dict__["__init__"]).parameters)
+    names = list(inspect.signature(declaring(cls).__dict__["__init__"]).parameters)
     inherited = set() if cls is OfflineAlgorithm else set(_base_keywords())
     return [name for name in names if name not in UNRANGED and name not in inherited]
 
@@ -39,8 +45,8 @@ def own_parameters(cls: type) -> list[str]:
 def test_every_own_setting_is_declared_with_its_range_and_documented(cls):
     own = own_parameters(cls)
     assert own, cls
-    assert list(declared_checks(cls)) == own  # each with a range, none declared elsewhere
-    documented = re.findall(r":param (\w+):", cls.__doc__)
+    assert list(declared_checks(declaring(cls))) == own  # each with a range, none declared elsewhere
+    documented = re.findall(r":param (\w+):", declaring(cls).__doc__)
     assert set(own) <= set(documented), set(own) - set(documented)
     # and every documented parameter is one of the class's (or, for a subclass that passes the rest on, its base's)
     parameters = {name for klass in cls.__mro__ if "__init__" in klass.__dict__ for name in own_or_all(klass)}
@@ -56,8 +62,8 @@ def test_every_declared_setting_is_stored_and_refuses_a_value_of_no_kind(cls):
     model = (
         FQE(FQEPolicy, None, _init_setup_model=False) if cls is FQE else cls("MlpPolicy", None, _init_setup_model=False)
     )
-    for name, check in declared_checks(cls).items():
-        default = inspect.signature(cls.__dict__["__init__"]).parameters[name].default
+    for name, check in declared_checks(declaring(cls)).items():
+        default = inspect.signature(declaring(cls).__dict__["__init__"]).parameters[name].default
         # stored under its own name, as given (keyword dicts as a dict of their own)
         assert getattr(model, name) == ({} if default is None and name.endswith("_kwargs") else default), name
         with pytest.raises((ValueError, TypeError), match=re.escape(name)):

@@ -1,80 +1,22 @@
-"""Boundary Conservative Q-Learning (Shen, Jiang, Tan, 2023), on top of CQL."""
+"""Boundary Conservative Q-Learning (Shen, Jiang, Tan, 2023): the boundary term on CQL."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar, TypeVar
+from typing import ClassVar, TypeVar
 
-import numpy as np
 import torch as th
-from stable_baselines3 import SAC
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import get_flattened_obs_dim
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
-from stable_baselines3.common.utils import ConstantSchedule, configure_logger
-from stable_baselines3.sac.policies import SACPolicy
 
-from sb3_bcql.bcql.generators import (
-    BOUNDARY_TERMS,
-    BaseBoundaryGenerator,
-    BoundaryStateGenerator,
-    check_entropy_weight,
-    gaussian_kl,
-    matched_entropy_gap,
-    policy_entropy,
-    squashed_entropy,
-)
-from sb3_bcql.bcql.reference import (
-    check_reference_spaces,
-    check_reference_spec,
-    cql_settings,
-    given_policy,
-    train_cql,
-)
-from sb3_bcql.common.behaviour_cloning import train_bc
-from sb3_bcql.common.buffers import OfflineReplayBuffer, OfflineSamples
-from sb3_bcql.common.data import DatasetLike
-from sb3_bcql.common.policies import NormalizedObservationMixin, constructor_arguments
-from sb3_bcql.common.rng import preserved_rng
-from sb3_bcql.common.settings import (
-    Integer,
-    NonNegative,
-    OneOf,
-    OptionalNonNegative,
-    Positive,
-    PositiveInt,
-    Real,
-    Satisfies,
-    check_own_settings,
-)
+from sb3_bcql.bcql.boundary import BoundaryTermMixin
+from sb3_bcql.bcql.generators import policy_entropy, squashed_entropy
+from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.cql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
-from sb3_bcql.registry import algorithm_classes
 
 SelfBCQL = TypeVar("SelfBCQL", bound="BCQL")
 
 
-def check_kwargs(name: str, value: Any) -> None:
-    """Refuse keyword arguments that are not a dict (or ``None``)."""
-    if value is not None and not isinstance(value, dict):
-        raise TypeError(f"`{name}` must be a dict of keyword arguments or None, got {type(value).__name__}.")
-
-
-def check_generator_kwargs(name: str, value: Any) -> None:
-    """Keyword arguments of the generator, with beta_G in its range where given."""
-    check_kwargs(name, value)
-    if value and "entropy_weight" in value:
-        check_entropy_weight(f"{name}['entropy_weight'] (beta_G)", value["entropy_weight"])
-
-
-def check_generator_class(name: str, value: Any) -> None:
-    """Refuse a generator class that is not a :class:`~sb3_bcql.bcql.generators.BaseBoundaryGenerator`."""
-    if not (isinstance(value, type) and issubclass(value, BaseBoundaryGenerator)):
-        raise TypeError(f"`{name}` must subclass BaseBoundaryGenerator, got {value!r}.")
-
-
-class BCQL(CQL):
+class BCQL(BoundaryTermMixin, CQL):
     """Boundary-CQL: CQL whose policy is trained to stay uncertain at generated boundary states.
 
     Paper: Shen, Jiang, Tan, "Boundary Data Augmentation for Offline Reinforcement Learning",
@@ -91,314 +33,33 @@ class BCQL(CQL):
 
     Steps 1 and 2 run at the start of the first ``learn()`` and use their own RNG streams, so that
     ``boundary_weight=0`` reproduces CQL with the same seed exactly. Takes every parameter of
-    :class:`~sb3_bcql.cql.cql.CQL`, plus:
-
-    :param reference_policy: ``pi_pre``: ``"cql"`` (train a CQL on the dataset first for
-        ``reference_steps`` steps, the paper's choice), ``"bc"`` (the empirical behaviour policy,
-        fitted by maximum likelihood for ``reference_steps`` steps), a trained CQL, BCQL or SAC model, or a path
-        to a saved one. Its spaces must be the dataset's
-    :param reference_steps: training steps of a ``"cql"`` or ``"bc"`` reference
-    :param reference_learning_rate: learning rate of the ``"bc"`` reference
-    :param reference_kwargs: overrides for the ``"cql"`` reference, which otherwise takes every CQL
-        setting of this model (each parameter of :class:`~sb3_bcql.cql.cql.CQL`, its speed options
-        included), the seed ``seed + 1`` and this model's device. The reference logs to this model's
-        logger under ``reference/`` (``reference/train/critic_loss``, ...)
-    :param boundary_weight: ``lambda`` of Eq. 6, the weight of the new policy's entropy at boundary
-        states (paper default 1.0; 0 is plain CQL, paper Table 3)
-    :param finetune_boundary_weight: ``lambda`` during online fine-tuning (:meth:`finetune`); ``None``
-        (default) keeps ``boundary_weight``. The generator stays frozen while fine-tuning. The paper is about
-        offline learning only and says nothing about fine-tuning
-    :param boundary_entropy_estimator: the form of the boundary term of Eq. 6 (the generator's own estimator of
-        Eq. 4 is ``generator_kwargs["entropy_estimator"]``, the squashed entropy by quadrature by default, whatever
-        this is). ``"sampled"`` (default): ``-lambda * H``, ``H = -mean_m log pi(a_m|s_hat)`` over reparameterised
-        actions, the paper's term read literally; maximised without a target, it pulls the policy's mean toward 0
-        and its entropy at the boundary states past the reference's. ``"matched"``: the hinge
-        ``lambda * relu(H_ref(s_hat) + boundary_entropy_margin - H_pi(s_hat))`` on the squashed entropies by
-        quadrature (:func:`~sb3_bcql.bcql.generators.matched_entropy_gap`), its gradient reaching the policy's mean
-        and spread: the policy is made as uncertain as the frozen reference at the same boundary state, and no
-        more. ``"quadrature"``: ``-lambda * H`` with the squashed entropy by quadrature (no sampling noise).
-        ``"spread"``, ``"squashed"``: the sampled and quadrature estimates with the mean tensor held fixed (SB3's
-        actor shares its trunk between the mean and the log std, so the mean still moves). ``"gaussian"``: the
-        pre-tanh entropy, unbounded, for comparison only. See :func:`~sb3_bcql.bcql.generators.policy_entropy`
-    :param boundary_entropy_samples: actions per boundary state of the sampled estimators
-    :param boundary_entropy_margin: ``margin`` of the ``"matched"`` term, in nats (0: exactly the reference's
-        entropy; ignored by the other forms)
-    :param generator_class: the boundary-state generator (a
-        :class:`~sb3_bcql.bcql.generators.BaseBoundaryGenerator`); ``GaussianNoiseGenerator`` is the
-        "is the GAN needed?" ablation
-    :param generator_kwargs: arguments of ``generator_class`` (for ``BoundaryStateGenerator``:
-        ``entropy_weight`` = ``beta_G`` of Eq. 4, ``net_arch``, ``learning_rate``, ...)
-    :param generator_steps: ``K``, training steps of the generator before the RL loop (paper: 5000)
-    :param generator_batch_size: origin states per generator step
+    :class:`~sb3_bcql.cql.cql.CQL` and every boundary setting of
+    :class:`~sb3_bcql.bcql.boundary.BoundaryTermMixin` (where each is documented): ``reference_policy``
+    (default ``"cql"``: a CQL trained first, the paper's choice; ``"bc"``; a CQL, CalQL, BCQL or SAC model or a
+    path to one), ``reference_steps``, ``reference_learning_rate``, ``reference_kwargs``, ``boundary_weight``
+    (``lambda``), ``finetune_boundary_weight``, ``boundary_entropy_estimator``, ``boundary_entropy_samples``,
+    ``boundary_entropy_margin``, ``generator_class``, ``generator_kwargs`` (``entropy_weight`` = ``beta_G``),
+    ``generator_steps`` (``K``) and ``generator_batch_size``. Its entropies are those of the tanh-squashed
+    Gaussian the actor samples, by quadrature (:func:`~sb3_bcql.bcql.generators.squashed_entropy`).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
-    _file_marker: ClassVar[str | None] = "boundary_weight"
+    _file_marker: ClassVar[str | tuple[str, ...] | None] = ("boundary_weight", "cql_alpha")
     _saved_state_dicts: ClassVar[tuple[str, ...]] = (*CQL._saved_state_dicts, "generator", "reference_network")
     _unsaved: ClassVar[tuple[str, ...]] = (*CQL._unsaved, "reference_policy_spec", "_fit_progress")
-    #: show progress bars while the reference and the generator are fitted (set by each fit)
-    _fit_progress: bool = False
+    _backbone: ClassVar[type[OfflineAlgorithm]] = CQL
+    _actor_kind: ClassVar[str] = "squashed_gaussian"
+    _bc_policy_class: ClassVar[type[BasePolicy]] = CQLPolicy
 
-    def __init__(
-        self,
-        policy: str | type[CQLPolicy],
-        env: GymEnv | str | None,
-        dataset: DatasetLike | None = None,
-        *,
-        reference_policy: str | BaseAlgorithm = "cql",
-        reference_steps: PositiveInt = 100_000,
-        reference_learning_rate: Positive = 1e-4,
-        reference_kwargs: Annotated[dict[str, Any] | None, Satisfies(check_kwargs)] = None,
-        boundary_weight: NonNegative = 1.0,
-        finetune_boundary_weight: OptionalNonNegative = None,
-        boundary_entropy_estimator: Annotated[str, OneOf(BOUNDARY_TERMS)] = "sampled",
-        boundary_entropy_samples: PositiveInt = 1,
-        boundary_entropy_margin: Real = 0.0,
-        generator_class: Annotated[type[BaseBoundaryGenerator], Satisfies(check_generator_class)] = (
-            BoundaryStateGenerator
-        ),
-        generator_kwargs: Annotated[dict[str, Any] | None, Satisfies(check_generator_kwargs)] = None,
-        generator_steps: Annotated[int, Integer(low=0)] = 5000,
-        generator_batch_size: PositiveInt = 256,
-        _init_setup_model: bool = True,
-        **kwargs: Any,
-    ):
-        check_own_settings(BCQL, locals())  # each against the range its annotation declares
-        if _init_setup_model:
-            check_reference_spec(reference_policy)
-        self.reference_policy_spec = reference_policy
-        self.reference_policy_name = (
-            reference_policy if isinstance(reference_policy, str) else type(reference_policy).__name__
-        )
-        self.reference_steps = reference_steps
-        self.reference_learning_rate = reference_learning_rate
-        self.reference_kwargs = dict(reference_kwargs or {})
-        self.boundary_weight = boundary_weight
-        self.finetune_boundary_weight = finetune_boundary_weight
-        self.boundary_entropy_estimator = boundary_entropy_estimator
-        self.boundary_entropy_samples = boundary_entropy_samples
-        self.boundary_entropy_margin = boundary_entropy_margin
-        self.generator_class = generator_class
-        self.generator_kwargs = dict(generator_kwargs or {})
-        self.generator_steps = generator_steps
-        self.generator_batch_size = generator_batch_size
-        self.reference_network: BasePolicy | None = None
-        #: the final entropy coefficient of a reference CQL trained here (``None``: another reference)
-        self.reference_ent_coef: float | None = None
-        self._reference_arch: tuple[type[BasePolicy], dict[str, Any]] | None = None
-        super().__init__(policy, env, dataset, _init_setup_model=_init_setup_model, **kwargs)
-        if _init_setup_model and isinstance(reference_policy, BaseAlgorithm):
-            self._set_reference(self._obtain_reference())  # a given model: check its spaces now
+    # ------------------------------------------------------------------ the squashed actor's entropies
+    def _boundary_actor_params(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        return self.forwards.actor_params(states)
 
-    # ------------------------------------------------------------------ setup
-    def _setup_model(self) -> None:
-        super()._setup_model()
-        obs_dim = get_flattened_obs_dim(self.observation_space)
-        seed = None if self.seed is None else self.seed + 2
-        kwargs = {"seed": seed, **self.generator_kwargs}
-        with preserved_rng():
-            self.generator = self.generator_class(obs_dim, **kwargs).to(self.device)
-            if self._reference_arch is not None:  # loading: rebuild the architecture, the weights follow
-                policy_class, policy_kwargs = self._reference_arch
-                reference = policy_class(
-                    self.observation_space, self.action_space, ConstantSchedule(0.0), **policy_kwargs
-                )
-                self._set_reference(reference.to(self.device))
+    def _entropy(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+        return squashed_entropy(mean, log_std)
 
-    def _set_reference(self, policy: BasePolicy) -> None:
-        policy.set_training_mode(False)
-        for parameter in policy.parameters():
-            parameter.requires_grad_(False)
-        self.reference_network = policy
-        self._reference_arch = (type(policy), constructor_arguments(policy))
+    def _entropy_estimate(self, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
+        return policy_entropy(mean, log_std, self.boundary_entropy_samples, self.boundary_entropy_estimator)
 
-    def _setup_learn(
-        self,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        reset_num_timesteps: bool = True,
-        tb_log_name: str = "run",
-        progress_bar: bool = False,
-    ) -> tuple[int, BaseCallback]:
-        total_timesteps, callback = super()._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
-        if not bool(self.generator.fitted):
-            self.fit_boundary_generator(progress=progress_bar or self.verbose >= 1)
-        return total_timesteps, callback
-
-    def fit_boundary_generator(self, progress: bool | None = None) -> dict[str, Any]:
-        """Algorithm 1 before the loop: obtain ``pi_pre`` (if needed), then train ``G`` for ``K`` steps.
-
-        Runs on its own RNG streams; called by the first ``learn()``, with progress bars of the reference's and the
-        generator's training where ``learn(progress_bar=True)`` or ``verbose >= 1``.
-
-        :param progress: show progress bars (default: where ``verbose >= 1``)
-        """
-        self._fit_progress = self.verbose >= 1 if progress is None else progress
-        buffer = self.replay_buffer
-        if not isinstance(buffer, OfflineReplayBuffer):
-            raise RuntimeError("Fitting the boundary generator needs the dataset: attach one with set_dataset().")
-        if not hasattr(self, "_logger"):  # called before any learn(): SB3's default logger
-            self._logger = configure_logger(self.verbose, self.tensorboard_log, type(self).__name__)
-        with preserved_rng():
-            # seeded here, so that the fit does not depend on what ran before it in the process
-            th.manual_seed(
-                np.random.SeedSequence(self.seed).generate_state(1)[0] if self.seed is not None else th.seed()
-            )
-            if self.reference_network is None:
-                if self._fit_progress:
-                    print(f"BCQL: obtaining the reference policy ({self.reference_policy_name})")
-                self._set_reference(self._obtain_reference())
-            if self._fit_progress:
-                print(f"BCQL: training the boundary generator for {self.generator_steps} steps")
-            stats = self.generator.fit(
-                buffer.all_observations(),
-                self._reference_distribution,
-                self.generator_steps,
-                batch_size=self.generator_batch_size,
-                logger=self.logger,
-                progress=self._fit_progress,
-            )
-        self.generator.requires_grad_(False)
-        return stats
-
-    # ------------------------------------------------------------------ the reference policy
-    def _obtain_reference(self) -> BasePolicy:
-        """``pi_pre`` from ``reference_policy`` (:meth:`_set_reference` freezes it)."""
-        spec = self.reference_policy_spec
-        kind = None if isinstance(spec, BaseAlgorithm) else str(spec)
-        progress = self._fit_progress
-        seed = None if self.seed is None else self.seed + 1
-        policy: BasePolicy
-        if kind == "bc":
-            assert isinstance(self.replay_buffer, OfflineReplayBuffer)
-            lr_schedule = ConstantSchedule(self.reference_learning_rate)
-            policy = CQLPolicy(self.observation_space, self.action_space, lr_schedule, **self.policy_kwargs)
-            policy = policy.to(self.device)
-            policy.obs_normalizer.load_state_dict(self.policy.obs_normalizer.state_dict())
-            steps, batch_size = self.reference_steps, self.batch_size
-            bc_seed = 0 if seed is None else seed
-            policy = train_bc(policy, self.replay_buffer, steps, batch_size, bc_seed, self.logger, progress)
-        elif kind == "cql":
-            assert self.dataset is not None
-            # every CQL setting of this model, then the overrides
-            settings = {**cql_settings(self), "policy": self.policy_class, "seed": seed, "device": self.device}
-            settings.update(self.reference_kwargs)
-            policy, self.reference_ent_coef = train_cql(
-                self.dataset, self.reference_steps, settings, self.logger, progress
-            )
-        else:
-            classes: list[type[BaseAlgorithm]] = [*algorithm_classes(actors=("squashed_gaussian",)), SAC]
-            policy, self.reference_ent_coef = given_policy(spec, self.device, classes)
-        check_reference_spaces(policy, self.observation_space, self.action_space)
-        return policy
-
-    def _reference_distribution(self, states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """``pi_pre``'s pre-tanh (mean, log std) at states given as this model's policy sees them."""
-        assert self.reference_network is not None
-        normalizer = self.obs_normalizer
-        raw = states * normalizer.std + normalizer.mean
-        reference = self.reference_network
-        assert isinstance(reference, SACPolicy)  # a CQL, BCQL or SAC policy (checked when it was obtained)
-        inputs = reference.obs_normalizer(raw) if isinstance(reference, NormalizedObservationMixin) else raw
-        mean, log_std, _ = reference.actor.get_action_dist_params(inputs)
-        return mean, log_std
-
-    # ------------------------------------------------------------------ the boundary term of Eq. 6
-    def _actor_regularizer(self, batch: OfflineSamples) -> tuple[th.Tensor | None, dict[str, th.Tensor]]:
-        """The boundary term of Eq. 6 at ``s_hat = G(z, s)`` for the batch's states: ``-lambda * H[pi(.|s_hat)]``, or
-        ``lambda * relu(H_ref(s_hat) + margin - H_pi(s_hat))`` for ``"matched"``; and what to log."""
-        if self._boundary_weight_now == 0:
-            return None, {}
-        boundary_states = self.generator.sample(batch.observations)
-        mean, log_std = self.forwards.actor_params(boundary_states)
-        if self.boundary_entropy_estimator == "matched":
-            with th.no_grad():
-                reference_entropy = squashed_entropy(*self._reference_distribution(boundary_states))
-            gap, entropy = matched_entropy_gap(mean, log_std, reference_entropy, self.boundary_entropy_margin)
-            logged = {
-                "train/boundary_entropy": entropy.mean(),
-                "train/boundary_ref_entropy": reference_entropy.mean(),
-                "train/boundary_entropy_gap": gap.mean(),
-            }
-            return self._boundary_weight_now * gap.mean(), logged
-        entropy = policy_entropy(mean, log_std, self.boundary_entropy_samples, self.boundary_entropy_estimator).mean()
-        return -self._boundary_weight_now * entropy, {"train/boundary_entropy": entropy}
-
-    @property
-    def _boundary_weight_now(self) -> float:
-        """lambda of the phase: ``finetune_boundary_weight`` (when given) while fine-tuning, else
-        ``boundary_weight``."""
-        if self.phase == "finetune" and self.finetune_boundary_weight is not None:
-            return float(self.finetune_boundary_weight)
-        return float(self.boundary_weight)
-
-    # ------------------------------------------------------------------ diagnostics (paper Sec. 5.3-5.4)
-    @th.no_grad()
-    def boundary_diagnostics(self, n_states: int = 2048, seed: int = 0) -> dict[str, float]:
-        """What the generator does, on ``n_states`` data states and their boundary states.
-
-        Entropies are those of the squashed (tanh) distributions the policies sample, by quadrature
-        (:func:`~sb3_bcql.bcql.generators.squashed_entropy`: exact, whatever the estimator of the training terms).
-
-        :return: ``kl`` (Gaussian KL between generated and data states, paper Table 2),
-            ``ref_entropy_generated`` / ``ref_entropy_data`` (``pi_pre``'s entropy, paper Fig. 5),
-            ``policy_entropy_generated`` / ``policy_entropy_data`` (the new policy's),
-            ``policy_entropy_gap_generated`` (the mean of ``relu(H_ref - H_pi)`` at the boundary states: 0 when the
-            policy is at least as uncertain as the reference at every one), ``policy_entropy_excess_generated``
-            (the mean of ``H_pi - H_ref`` there: above 0, the policy is less certain than the reference),
-            ``entropy_weight`` (the beta_G the generator was fitted with, where it records one), ``mean_distance``
-            (of the boundary states to their data states), ``policy_abs_action_data`` / ``policy_abs_action_generated``
-            (the new policy's mean absolute deterministic action, scaled to [-1, 1]: an entropy term that pulls the
-            mean toward 0 shrinks them), ``discriminator_accuracy`` when the generator has a
-            discriminator, and ``ref_ent_coef``, the entropy coefficient of the reference at the end of its
-            training, where the reference is a CQL trained here or a given model (its uncertainty is partly SAC's
-            entropy bonus: the larger, the more)
-        """
-        buffer = self.replay_buffer
-        if not isinstance(buffer, OfflineReplayBuffer):
-            raise RuntimeError("Diagnostics need the dataset: attach one with set_dataset().")
-        if self.reference_network is None:
-            raise RuntimeError("The reference policy is not there yet: call learn() or fit_boundary_generator().")
-        with preserved_rng():
-            th.manual_seed(seed)
-            rows = buffer.obs_index[th.randint(buffer.size(), (n_states,), device=self.device)]
-            data = buffer.observations[rows]
-            generated = self.generator.sample(data)
-
-            def entropy(params: tuple[th.Tensor, th.Tensor]) -> float:
-                return float(squashed_entropy(*params).mean())
-
-            def policy_params(states: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-                mean, log_std, _ = self.actor.get_action_dist_params(states)
-                return mean, log_std
-
-            on_generated, on_data = policy_params(generated), policy_params(data)
-            reference_generated = squashed_entropy(*self._reference_distribution(generated))
-            policy_generated = squashed_entropy(*on_generated)
-            result = {
-                "kl": gaussian_kl(generated, data),
-                "ref_entropy_generated": entropy(self._reference_distribution(generated)),
-                "ref_entropy_data": entropy(self._reference_distribution(data)),
-                "policy_entropy_generated": entropy(on_generated),
-                "policy_entropy_data": entropy(on_data),
-                "policy_entropy_gap_generated": float((reference_generated - policy_generated).clamp(min=0).mean()),
-                "policy_entropy_excess_generated": float((policy_generated - reference_generated).mean()),
-                "mean_distance": float((generated - data).norm(dim=1).mean()),
-                "policy_abs_action_data": float(th.tanh(on_data[0]).abs().mean()),
-                "policy_abs_action_generated": float(th.tanh(on_generated[0]).abs().mean()),
-            }
-            if self.reference_ent_coef is not None:
-                result["ref_ent_coef"] = self.reference_ent_coef
-            chosen = getattr(self.generator, "chosen_entropy_weight", None)
-            if chosen is not None:
-                result["entropy_weight"] = float(chosen)
-            discriminator = getattr(self.generator, "discriminator_logits", None)  # a generator with a critic of states
-            if discriminator is not None:
-                real = (discriminator(data) > 0).float().mean()
-                fake = (discriminator(generated) < 0).float().mean()
-                result["discriminator_accuracy"] = float(0.5 * (real + fake))
-        return result
-
-    # ------------------------------------------------------------------ SB3 plumbing
+    def _mean_action(self, mean: th.Tensor) -> th.Tensor:
+        return th.tanh(mean)

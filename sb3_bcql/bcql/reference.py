@@ -23,6 +23,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
 
 from sb3_bcql.common.loading import load_model
+from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.cql import CQL
 from sb3_bcql.cql.policies import CQLPolicy
 
@@ -36,17 +37,27 @@ NOT_CQL_SETTINGS = frozenset(
 )
 
 
-def cql_setting_names() -> list[str]:
-    """The names of CQL's settings, its speed options included, read from its constructor's signature."""
-    parameters = inspect.signature(CQL.__init__).parameters.values()
+def backbone_setting_names(backbone: type[BaseAlgorithm]) -> list[str]:
+    """The names of ``backbone``'s settings (its speed options included), read from its constructor's signature."""
+    parameters = inspect.signature(backbone.__init__).parameters.values()
     return [
         p.name for p in parameters if p.name not in NOT_CQL_SETTINGS and p.kind is not inspect.Parameter.VAR_KEYWORD
     ]
 
 
+def cql_setting_names() -> list[str]:
+    """The names of CQL's settings, its speed options included, read from its constructor's signature."""
+    return backbone_setting_names(CQL)
+
+
+def backbone_settings(model: BaseAlgorithm, backbone: type[BaseAlgorithm]) -> dict[str, Any]:
+    """Every ``backbone`` setting of ``model``, as keyword arguments of ``backbone``."""
+    return {name: copy.deepcopy(getattr(model, name)) for name in backbone_setting_names(backbone)}
+
+
 def cql_settings(model: CQL) -> dict[str, Any]:
     """Every CQL setting of ``model``, as keyword arguments of :class:`CQL`."""
-    return {name: copy.deepcopy(getattr(model, name)) for name in cql_setting_names()}
+    return backbone_settings(model, CQL)
 
 
 def has_squashed_gaussian_actor(policy: BasePolicy) -> bool:
@@ -56,30 +67,59 @@ def has_squashed_gaussian_actor(policy: BasePolicy) -> bool:
     return isinstance(getattr(actor, "action_dist", None), SquashedDiagGaussianDistribution)
 
 
-def _refuse_actor(model: BaseAlgorithm) -> None:
-    if not has_squashed_gaussian_actor(model.policy):
+def has_actor_of_kind(policy: BasePolicy, actor_kind: str) -> bool:
+    """Whether ``policy``'s actor is of the registry's ``actor_kind``: a SAC-style squashed Gaussian, or IQL's
+    Gaussian with a state-dependent spread (one of the same spread everywhere has the same entropy at every state:
+    no boundary state can raise it)."""
+    if actor_kind == "squashed_gaussian":
+        return has_squashed_gaussian_actor(policy)
+    from sb3_bcql.iql.policies import GaussianActor
+
+    actor = getattr(policy, "actor", None)
+    return isinstance(actor, GaussianActor) and actor.state_dependent_std
+
+
+#: what each kind of reference actor is, for the error that refuses another
+ACTOR_KIND_TEXT = {
+    "squashed_gaussian": "a SAC-style actor, a tanh-squashed Gaussian (CQL, CalQL, BCQL, SAC, without gSDE)",
+    "gaussian": "IQL's Gaussian actor with a state-dependent spread (an IQL or BIQL trained with "
+    "policy_kwargs=dict(state_dependent_std=True))",
+}
+
+
+def _refuse_actor(model: BaseAlgorithm, actor_kind: str = "squashed_gaussian") -> None:
+    if not has_actor_of_kind(model.policy, actor_kind):
         raise ValueError(
-            "The reference policy must have a SAC-style actor, a tanh-squashed Gaussian (CQL, BCQL, SAC, without "
-            f"gSDE), whose entropy the generator climbs; a {type(model).__name__}'s is not."
+            f"The reference policy must have {ACTOR_KIND_TEXT[actor_kind]}, whose entropy the generator climbs and "
+            f"the boundary term compares; the given {type(model).__name__}'s is not."
         )
 
 
-def check_reference_spec(spec: Any) -> None:
-    """Refuse a reference policy spec that cannot work, before any training."""
+def check_reference_spec(
+    spec: Any, kinds: tuple[str, ...] = REFERENCE_KINDS, actor_kind: str = "squashed_gaussian"
+) -> None:
+    """Refuse a reference policy spec that cannot work, before any training.
+
+    :param kinds: the names of the references trained here
+    :param actor_kind: the kind a given model's actor must be of
+    """
+    names = " nor ".join(map(repr, kinds))
     if isinstance(spec, BaseAlgorithm):
-        _refuse_actor(spec)
+        _refuse_actor(spec, actor_kind)
         return
     if isinstance(spec, (str, os.PathLike)):
-        if str(spec) in REFERENCE_KINDS:
+        if str(spec) in kinds:
             return
         path = pathlib.Path(spec)
         if not path.exists() and not path.with_suffix(".zip").exists():
             raise FileNotFoundError(
-                f"reference_policy={str(spec)!r} is neither {' nor '.join(map(repr, REFERENCE_KINDS))} nor a saved "
-                f"model: no file at {path}. Pass a trained CQL, BCQL or SAC model, a path to one, 'bc' or 'cql'."
+                f"reference_policy={str(spec)!r} is neither {names} nor a saved model: no file at {path}. Pass a "
+                f"trained model with {ACTOR_KIND_TEXT[actor_kind]}, a path to one, or one of {', '.join(kinds)}."
             )
         return
-    raise TypeError(f"reference_policy must be a model, a path, 'bc' or 'cql', not {type(spec).__name__}.")
+    raise TypeError(
+        f"reference_policy must be a model, a path or one of {', '.join(kinds)}, not {type(spec).__name__}."
+    )
 
 
 def check_reference_spaces(policy: BasePolicy, observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -94,36 +134,53 @@ def check_reference_spaces(policy: BasePolicy, observation_space: spaces.Space, 
 
 
 def given_policy(
-    spec: str | os.PathLike | BaseAlgorithm, device: th.device, classes: Sequence[type[BaseAlgorithm]] = (CQL, SAC)
+    spec: str | os.PathLike | BaseAlgorithm,
+    device: th.device,
+    classes: Sequence[type[BaseAlgorithm]] = (CQL, SAC),
+    actor_kind: str = "squashed_gaussian",
 ) -> tuple[BasePolicy, float | None]:
-    """The policy of a given model, or of a model saved by one of ``classes`` (a copy, on ``device``), and the
-    model's entropy coefficient (:func:`final_ent_coef`)."""
+    """The policy of a given model, or of a model saved by one of ``classes`` (a copy, on ``device``), its actor
+    of ``actor_kind``, and the model's entropy coefficient (:func:`final_ent_coef`)."""
     if isinstance(spec, BaseAlgorithm):
-        _refuse_actor(spec)
+        _refuse_actor(spec, actor_kind)
         return copy.deepcopy(spec.policy).to(device), final_ent_coef(spec)
     model = load_model(spec, classes)
-    _refuse_actor(model)
+    _refuse_actor(model, actor_kind)
     return model.policy.to(device), final_ent_coef(model)
+
+
+def train_reference(
+    backbone: type[OfflineAlgorithm],
+    dataset: MinariDataset,
+    n_steps: int,
+    settings: dict[str, Any],
+    logger: Logger,
+    progress: bool = False,
+) -> tuple[BasePolicy, float | None]:
+    """A ``backbone`` model trained first on ``dataset`` for ``n_steps`` steps with ``settings`` (the paper's choice,
+    with CQL).
+
+    :param settings: keyword arguments of ``backbone`` (``policy`` among them, default ``"MlpPolicy"``)
+    :param logger: where the reference logs, every key under ``reference/``
+    :return: its policy, and its final entropy coefficient where it has one (how much of a SAC-style reference's
+        uncertainty is SAC's entropy bonus rather than the data's: it starts at 1 and falls as the temperature is
+        learned)
+    """
+    settings = dict(settings)
+    policy = settings.pop("policy", "MlpPolicy")
+    reference = backbone(policy, None, dataset=dataset, **settings)
+    reference.set_logger(PrefixedLogger(logger, "reference"))
+    reference.learn(n_steps, progress_bar=progress, log_interval=1000, tb_log_name="reference")
+    return reference.policy, final_ent_coef(reference)
 
 
 def train_cql(
     dataset: MinariDataset, n_steps: int, settings: dict[str, Any], logger: Logger, progress: bool = False
 ) -> tuple[CQLPolicy, float]:
-    """A CQL trained first on ``dataset`` for ``n_steps`` steps with ``settings`` (the paper's choice).
-
-    :param settings: keyword arguments of :class:`CQL` (``policy`` among them, default ``"MlpPolicy"``)
-    :param logger: where the reference logs, every key under ``reference/``
-    :return: its policy, and its final entropy coefficient (how much of the reference's uncertainty is SAC's
-        entropy bonus rather than the data's: it starts at 1 and falls as the temperature is learned)
-    """
-    settings = dict(settings)
-    policy = settings.pop("policy", "MlpPolicy")
-    reference = CQL(policy, None, dataset=dataset, **settings)
-    reference.set_logger(PrefixedLogger(logger, "reference"))
-    reference.learn(n_steps, progress_bar=progress, log_interval=1000, tb_log_name="reference")
-    ent_coef = final_ent_coef(reference)
-    assert ent_coef is not None, "a CQL has a learned or a fixed entropy coefficient"
-    return reference.policy, ent_coef
+    """A CQL trained first on ``dataset`` (:func:`train_reference` of :class:`CQL`)."""
+    policy, ent_coef = train_reference(CQL, dataset, n_steps, settings, logger, progress)
+    assert isinstance(policy, CQLPolicy) and ent_coef is not None, "a CQL has a learned or a fixed coefficient"
+    return policy, ent_coef
 
 
 def final_ent_coef(model: Any) -> float | None:

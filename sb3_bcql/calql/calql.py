@@ -40,7 +40,7 @@ class CalQL(CQL):
         paper's equation
     """
 
-    _file_marker: ClassVar[str | None] = "calql_bound_next_actions"
+    _file_marker: ClassVar[str | tuple[str, ...] | None] = "calql_bound_next_actions"
 
     def __init__(
         self,

@@ -1,5 +1,6 @@
 """Behaviour cloning by maximum likelihood: the dataset's behaviour policy as a tanh-squashed Gaussian actor (BCQL's
-``"bc"`` reference, the main job's BC, the behaviour policy of importance sampling)."""
+``"bc"`` reference, the main job's BC, the behaviour policy of importance sampling) or as IQL's Gaussian (BIQL's
+``"bc"`` reference)."""
 
 from __future__ import annotations
 
@@ -25,24 +26,34 @@ def train_bc(
     logger: Logger,
     progress: bool = False,
 ) -> PolicyT:
-    """Fit ``policy``'s actor (SAC's, CQL's: a tanh-squashed Gaussian) by maximum likelihood to the data
-    actions: the empirical behaviour policy.
+    """Fit ``policy``'s actor (SAC's, CQL's: a tanh-squashed Gaussian; or IQL's Gaussian) by maximum likelihood to
+    the data actions: the empirical behaviour policy.
 
-    ``L_BC = -E_{(s, a) ~ D}[log pi(a|s)]`` for the tanh-squashed Gaussian actor. Samples ``buffer`` with
-    an index generator of its own (seeded with ``seed``), so the model's sampling stream is left untouched.
+    ``L_BC = -E_{(s, a) ~ D}[log pi(a|s)]`` for the tanh-squashed Gaussian actor, or for IQL's Gaussian by its own
+    ``log_prob``. Samples ``buffer`` with an index generator of its own (seeded with ``seed``), so the model's
+    sampling stream is left untouched.
     """
     device = buffer.observations.device
     rng = th.Generator(device=device)
     rng.manual_seed(seed)
     optimizer = policy.actor.optimizer
-    squashed = policy.actor.action_dist
-    assert isinstance(squashed, SquashedDiagGaussianDistribution), "BC fits a squashed Gaussian actor (no gSDE)"
+    from sb3_bcql.iql.policies import GaussianActor
+
+    gaussian = isinstance(policy.actor, GaussianActor)  # IQL's: the density of its own (unsquashed) actions
+    squashed = getattr(policy.actor, "action_dist", None)
+    assert gaussian or isinstance(squashed, SquashedDiagGaussianDistribution), (
+        "BC fits a squashed Gaussian actor (no gSDE) or IQL's Gaussian"
+    )
     for step in tqdm(range(1, n_steps + 1), desc="reference policy (BC)", disable=not progress, mininterval=1.0):
         batch = buffer._get_samples(th.randint(buffer.size(), (batch_size,), generator=rng, device=device))
-        actions = batch.actions.clamp(-1 + 1e-6, 1 - 1e-6)
-        mean, log_std, _ = policy.actor.get_action_dist_params(batch.observations)
-        distribution = squashed.proba_distribution(mean, log_std)
-        loss = -distribution.log_prob(actions, th.atanh(actions)).mean()
+        if gaussian:
+            loss = -policy.actor.log_prob(batch.observations, batch.actions).mean()
+        else:
+            actions = batch.actions.clamp(-1 + 1e-6, 1 - 1e-6)
+            mean, log_std, _ = policy.actor.get_action_dist_params(batch.observations)
+            assert squashed is not None
+            distribution = squashed.proba_distribution(mean, log_std)
+            loss = -distribution.log_prob(actions, th.atanh(actions)).mean()
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

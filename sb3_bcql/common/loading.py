@@ -70,8 +70,18 @@ def _subclasses(cls: type) -> list[type]:
     return found
 
 
-def _declared_marker(cls: type) -> str | None:
+def _declared_marker(cls: type) -> str | tuple[str, ...] | None:
     return cls.__dict__.get("_file_marker")
+
+
+def _holds_marker(data: dict[str, Any], cls: type) -> bool:
+    """Whether ``data`` holds ``cls``'s marker: the attribute it names, or every attribute of a tuple of them (an
+    algorithm that shares one saved attribute with another, BIQL's ``boundary_weight`` with BCQL's, is told by
+    the pair with its backbone's)."""
+    marker = _declared_marker(cls)
+    if marker is None:
+        return False
+    return all(name in data for name in ((marker,) if isinstance(marker, str) else marker))
 
 
 def marked_class(cls: type) -> type:
@@ -93,7 +103,7 @@ def saved_algorithm(data: dict[str, Any], family: type[BaseAlgorithm]) -> str | 
         files hold): the most derived subclass whose marker is in ``data`` names it. Otherwise an SB3
         algorithm is told by its policy's module
     """
-    marked = [cls for cls in [family, *_subclasses(family)] if _declared_marker(cls) in data]
+    marked = [cls for cls in [family, *_subclasses(family)] if _holds_marker(data, cls)]
     if marked:
         most_derived = [c for c in marked if not any(o is not c and issubclass(o, c) for o in marked)]
         return most_derived[0].__name__

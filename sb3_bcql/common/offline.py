@@ -144,9 +144,10 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {}
-    #: a saved attribute that only this algorithm's files (and its subclasses') hold: how ``load()`` tells
-    #: the algorithm of a file (SB3's zips do not record it) and refuses another one's with a clear error
-    _file_marker: ClassVar[str | None] = None
+    #: a saved attribute that only this algorithm's files (and its subclasses') hold, or a tuple of attributes that
+    #: only they hold all of: how ``load()`` tells the algorithm of a file (SB3's zips do not record it) and
+    #: refuses another one's with a clear error
+    _file_marker: ClassVar[str | tuple[str, ...] | None] = None
     #: RNG states saved with the model, so that a loaded model continues a run exactly
     _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state")
     # narrower than SB3's declarations: the offline algorithms take Box spaces and hold the dataset's buffer

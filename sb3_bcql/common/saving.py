@@ -8,7 +8,6 @@ as the constructor checks them, a dataset attached on request).
 
 from __future__ import annotations
 
-import inspect
 import io
 import os
 import pathlib
@@ -59,6 +58,8 @@ class SavingMixin(_Host):
 
         @classmethod
         def check_settings(cls, policy: Any = "MlpPolicy", **settings: Any) -> None: ...
+        @classmethod
+        def setting_names(cls) -> set[str]: ...
         def set_dataset(self, dataset: DatasetLike, download: bool = False) -> None: ...
 
     @classmethod
@@ -150,11 +151,7 @@ class SavingMixin(_Host):
 
         :param skip: settings the caller replaced (``custom_objects``: rl_zoo3's ``enjoy`` gives
             ``learning_rate=0.0``), which are not the file's"""
-        family = self._algorithm_family()
-        names: set[str] = set()
-        for klass in type(self).__mro__:
-            if issubclass(klass, family):
-                names.update(inspect.signature(klass.__init__).parameters)
+        names = type(self).setting_names()  # the constructors' up the MRO, a mixin's (BCQL's boundary term) included
         settings = {
             name: getattr(self, name)
             for name in sorted(names - self._NOT_CHECKED_ON_LOAD - skip)

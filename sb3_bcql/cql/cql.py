@@ -141,7 +141,7 @@ class CQL(FinetuningMixin, OfflineAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": CQLPolicy}
-    _file_marker: ClassVar[str | None] = "cql_alpha"
+    _file_marker: ClassVar[str | tuple[str, ...] | None] = "cql_alpha"
     # saved: the optimisers' states, and the learned (or fixed) temperature and multiplier (see SavingMixin)
     _saved_state_dicts: ClassVar[tuple[str, ...]] = (
         "policy", "actor.optimizer", "critic.optimizer", "ent_coef_optimizer", "cql_alpha_optimizer",

@@ -90,7 +90,7 @@ class IQL(FinetuningMixin, OfflineAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": IQLPolicy}
-    _file_marker: ClassVar[str | None] = "expectile"
+    _file_marker: ClassVar[str | tuple[str, ...] | None] = "expectile"
     _saved_state_dicts: ClassVar[tuple[str, ...]] = (
         "policy", "actor.optimizer", "critic.optimizer", "value.optimizer",
     )  # fmt: skip
@@ -185,6 +185,9 @@ class IQL(FinetuningMixin, OfflineAlgorithm):
         weights = th.exp(self.beta * advantage.detach()).clamp(max=self.max_weight)
         log_prob = self.actor.log_prob(obs, actions)
         actor_loss = -(weights * log_prob).mean()
+        extra, extra_logged = self._actor_regularizer(batch)  # BIQL's boundary entropy
+        if extra is not None:
+            actor_loss = actor_loss + extra
 
         assert isinstance(critic_loss, th.Tensor)
         self._check_finite(value_loss=value_loss, critic_loss=critic_loss, actor_loss=actor_loss)
@@ -203,4 +206,9 @@ class IQL(FinetuningMixin, OfflineAlgorithm):
             "train/q_data": th.stack(q_data).detach().mean(),
             "train/advantage_weight": weights.mean(),
             "train/log_prob": log_prob.detach().mean(),
+            **extra_logged,
         }
+
+    def _actor_regularizer(self, batch: OfflineSamples) -> tuple[th.Tensor | None, dict[str, th.Tensor]]:
+        """Extra term of the actor loss (none in IQL; BIQL adds the boundary entropy here), and what to log."""
+        return None, {}

@@ -76,7 +76,7 @@ class TD3BC(OfflineAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": TD3BCPolicy}
-    _file_marker: ClassVar[str | None] = "actor_bc_weight"
+    _file_marker: ClassVar[str | tuple[str, ...] | None] = "actor_bc_weight"
     _saved_state_dicts: ClassVar[tuple[str, ...]] = ("policy", "actor.optimizer", "critic.optimizer")
     _unsaved: ClassVar[tuple[str, ...]] = (
         *OfflineAlgorithm._unsaved, "actor", "actor_target", "critic", "critic_target",

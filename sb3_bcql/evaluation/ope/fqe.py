@@ -172,7 +172,7 @@ class FQE(OfflineAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"FQEPolicy": FQEPolicy}
-    _file_marker: ClassVar[str | None] = "held_out_fraction"
+    _file_marker: ClassVar[str | tuple[str, ...] | None] = "held_out_fraction"
     _saved_state_dicts: ClassVar[tuple[str, ...]] = ("policy", "policy.q_net.optimizer")
     _unsaved: ClassVar[tuple[str, ...]] = (*OfflineAlgorithm._unsaved, "_estimation_data", "_evaluated_source")
     policy: FQEPolicy
