@@ -44,7 +44,7 @@ def main() -> None:
     dataset = minari.load_dataset(dataset_id)
     random_return = float(np.mean(dataset.storage.metadata["ref_min_score"]))
     kept: dict[str, str] = {}
-    kept_from = ""
+    sources: dict[str, str] = {}
     if args.algorithms is not None:  # the other algorithms' rows of the last run, as they were
         import json
 
@@ -53,7 +53,8 @@ def main() -> None:
             sys.exit(f"error: the last run used seeds {last['seeds']}; run every algorithm with --seeds {args.seeds}")
         rows_by_name = {row.split("|")[1].strip(): row for row in last["rows"]}
         kept = {name: row for name, row in rows_by_name.items() if name not in args.algorithms}
-        kept_from = f"`{last['command']}`, {last['when']}"
+        last_run = f"`{last['command']}`, {last['when']}"
+        sources = {name: last.get("row_sources", {}).get(name, last_run) for name in kept}
     rows = []
     for entry in ALGORITHMS:
         if args.algorithms is not None and entry.name not in args.algorithms:
@@ -75,14 +76,23 @@ def main() -> None:
         [
             f"The random policy returns {random_return:.1f} an episode; the bar is 3x that. Each algorithm with the "
             f"test's settings, seeds {args.seeds}, 10 evaluation episodes from seed 100, 1 torch thread.",
-            *([f"The rows of {', '.join(kept)} are kept from {kept_from}."] if kept else []),
+            *[f"The row of {name} is kept from {source}." for name, source in sources.items()],
             "",
             "| algorithm | returns per seed | the least over the bar |",
             "|---|---|---|",
             *rows,
         ]
     )
-    path = write_results("tiny_task", table, {"rows": rows, "random_return": random_return, "seeds": args.seeds})
+    command = "python " + " ".join([os.path.relpath(sys.argv[0]), *sys.argv[1:]])
+    import datetime
+
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    row_sources = {
+        entry.name: sources.get(entry.name, f"`{command}`, {now}") for entry in ALGORITHMS
+        if entry.name in sources or args.algorithms is None or entry.name in args.algorithms
+    }  # fmt: skip
+    data = {"rows": rows, "random_return": random_return, "seeds": args.seeds, "row_sources": row_sources}
+    path = write_results("tiny_task", table, data)
     print(path.read_text())
 
 

@@ -114,12 +114,10 @@ def add_scale_arguments(
 def bench_scale(args: Any, experiment: str, **fields: Any) -> Any:
     """The cpu scale of ``sb3_bcql.reproduce`` with the benchmark's options, running ``experiment`` only, with BCQL's
     default entropy estimator and no per-task settings."""
-    import inspect
-
     from sb3_bcql.bcql import BCQL
     from sb3_bcql.reproduce import SCALES
 
-    estimator = inspect.signature(BCQL).parameters["boundary_entropy_estimator"].default
+    estimator = BCQL._default_boundary_term
     settings = dict(
         name=f"bench-{experiment}", tasks=tuple(tuple(task.split(":")) for task in args.tasks),
         seeds=tuple(args.seeds), steps=args.steps, reference_steps=args.steps, generator_steps=args.generator_steps,

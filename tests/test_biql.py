@@ -33,7 +33,9 @@ def test_lambda_zero_is_iql_with_the_same_seed(pendulum_random):
 def test_the_term_raises_the_policys_entropy_at_boundary_states(pendulum_random):
     terms = {}
     for weight in (0.0, 5.0):
-        model = BIQL("MlpPolicy", None, pendulum_random, boundary_weight=weight, **SMALL).learn(200)
+        model = BIQL(
+            "MlpPolicy", None, pendulum_random, boundary_weight=weight, boundary_entropy_estimator="sampled", **SMALL
+        ).learn(200)
         terms[weight] = model.boundary_diagnostics(256)["policy_entropy_generated"]
     assert terms[5.0] > terms[0.0] + 0.5, terms  # the literal term widens the policy where G puts its states
 

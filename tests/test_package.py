@@ -37,7 +37,8 @@ GRAPH = {name: imported_modules(path) - {name} for name, path in MODULES.items()
 
 
 def test_the_graph_is_read():
-    assert "sb3_bcql.bcql.reference" in GRAPH["sb3_bcql.bcql.bcql"]
+    assert "sb3_bcql.bcql.boundary" in GRAPH["sb3_bcql.bcql.bcql"]
+    assert "sb3_bcql.bcql.reference" in GRAPH["sb3_bcql.bcql.boundary"]
     assert "sb3_bcql.common.finite_checks" in GRAPH["sb3_bcql.common.offline"]
 
 

@@ -64,8 +64,12 @@ def test_every_declared_setting_is_stored_and_refuses_a_value_of_no_kind(cls):
     )
     for name, check in declared_checks(declaring(cls)).items():
         default = inspect.signature(declaring(cls).__dict__["__init__"]).parameters[name].default
-        # stored under its own name, as given (keyword dicts as a dict of their own)
-        assert getattr(model, name) == ({} if default is None and name.endswith("_kwargs") else default), name
+        # stored under its own name, as given (keyword dicts as a dict of their own, the boundary term's form as
+        # the backbone's default form)
+        expected = {} if default is None and name.endswith("_kwargs") else default
+        if name == "boundary_entropy_estimator":
+            expected = cls._default_boundary_term
+        assert getattr(model, name) == expected, name
         with pytest.raises((ValueError, TypeError), match=re.escape(name)):
             cls.check_settings(**{name: object()})
         if isinstance(check, Number) and not check.allow_infinite:

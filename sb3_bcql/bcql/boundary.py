@@ -10,6 +10,7 @@ first, the actors a given reference may have) is a small set of methods and clas
 
 from __future__ import annotations
 
+import inspect
 from typing import TYPE_CHECKING, Annotated, Any, ClassVar
 
 import numpy as np
@@ -107,7 +108,8 @@ class BoundaryTermMixin(_Host):
         only and says nothing about fine-tuning
     :param boundary_entropy_estimator: the form of the boundary term of Eq. 6 (the generator's own estimator of
         Eq. 4 is ``generator_kwargs["entropy_estimator"]``, the reference's true entropy by default, whatever this
-        is). ``"sampled"`` (default): ``-lambda * H``, ``H = -mean_m log pi(a_m|s_hat)`` over reparameterised
+        is); ``None`` (default): the backbone's default, ``"sampled"`` for BCQL, ``"matched"`` for BIQL.
+        ``"sampled"``: ``-lambda * H``, ``H = -mean_m log pi(a_m|s_hat)`` over reparameterised
         actions, the paper's term read literally; maximised without a target, it pulls a squashed policy's mean
         toward 0 and its entropy at the boundary states past the reference's. ``"matched"``: the hinge
         ``lambda * relu(H_ref(s_hat) + boundary_entropy_margin - H_pi(s_hat))`` on the exact entropies
@@ -139,6 +141,8 @@ class BoundaryTermMixin(_Host):
     _bc_policy_class: ClassVar[type[BasePolicy]]
     #: the forms of the boundary term the backbone's actor takes
     _boundary_terms: ClassVar[tuple[str, ...]] = BOUNDARY_TERMS
+    #: the form ``boundary_entropy_estimator=None`` takes (set by the figures of each backbone)
+    _default_boundary_term: ClassVar[str] = "sampled"
     #: defaults of ``generator_kwargs`` for the generators that take them (the estimator of the reference's entropy)
     _generator_defaults: ClassVar[dict[str, Any]] = {}
     #: show progress bars while the reference and the generator are fitted (set by each fit)
@@ -159,7 +163,7 @@ class BoundaryTermMixin(_Host):
         reference_kwargs: Annotated[dict[str, Any] | None, Satisfies(check_kwargs)] = None,
         boundary_weight: NonNegative = 1.0,
         finetune_boundary_weight: OptionalNonNegative = None,
-        boundary_entropy_estimator: Annotated[str, OneOf(BOUNDARY_TERMS)] = "sampled",
+        boundary_entropy_estimator: Annotated[str | None, OneOf((None, *BOUNDARY_TERMS))] = None,
         boundary_entropy_samples: PositiveInt = 1,
         boundary_entropy_margin: Real = 0.0,
         generator_class: Annotated[type[BaseBoundaryGenerator], Satisfies(check_generator_class)] = (
@@ -172,12 +176,16 @@ class BoundaryTermMixin(_Host):
         **kwargs: Any,
     ):
         check_own_settings(BoundaryTermMixin, locals())  # each against the range its annotation declares
+        if boundary_entropy_estimator is None:
+            boundary_entropy_estimator = self._default_boundary_term
         if boundary_entropy_estimator not in self._boundary_terms:
             raise ValueError(
                 f"`boundary_entropy_estimator={boundary_entropy_estimator!r}` is not a form the actor of "
                 f"{type(self).__name__} takes; use one of {', '.join(map(repr, self._boundary_terms))}."
             )
-        self._check_actor_settings(kwargs.get("policy_kwargs") or {})
+        policy_kwargs = kwargs.get("policy_kwargs")
+        if isinstance(policy_kwargs, dict):  # anything else is refused by the base, with its own message
+            self._check_actor_settings(policy_kwargs)
         if reference_policy is None:
             reference_policy = self._backbone.__name__.lower()
         if _init_setup_model:
@@ -263,7 +271,7 @@ class BoundaryTermMixin(_Host):
         super()._setup_model()
         obs_dim = get_flattened_obs_dim(self.observation_space)
         seed = None if self.seed is None else self.seed + 2
-        accepted = self.generator_class.__init__.__code__.co_varnames
+        accepted = inspect.signature(self.generator_class).parameters
         defaults = {key: value for key, value in self._generator_defaults.items() if key in accepted}
         kwargs = {"seed": seed, **defaults, **self.generator_kwargs}
         with preserved_rng():

@@ -22,7 +22,7 @@ def _sample_states(model: Any, n_states: int, seed: int) -> tuple[th.Tensor, th.
 def boundary_states(
     model: Any, n_states: int = 1000, seed: int = 0, raw: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(data_states, generated_states)`` for ``n_states`` origin states of a fitted BCQL model.
+    """``(data_states, generated_states)`` for ``n_states`` origin states of a fitted BCQL or BIQL model.
 
     :param raw: in the env's observation units (``True``), or as the policy sees them, normalised if the model
         normalises observations (``False``)
@@ -37,17 +37,15 @@ def boundary_states(
 def boundary_entropies(model: Any, n_states: int = 1000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The reference policy's entropy at each of ``n_states`` data states and at their boundary states (Fig. 5).
 
-    :return: ``(entropy_on_data, entropy_on_generated)``, one value per state (the squashed distribution's entropy,
-        by quadrature)
+    :return: ``(entropy_on_data, entropy_on_generated)``, one value per state (the exact entropy of the distribution
+        the model's actors sample: the squashed Gaussian's by quadrature for BCQL, the Gaussian's for BIQL)
     """
-    from sb3_bcql.bcql.generators import squashed_entropy
-
     data, generated = _sample_states(model, n_states, seed)
     with th.no_grad():
         entropies = []
         for states in (data, generated):
             mean, log_std = model._reference_distribution(states)
-            entropies.append(squashed_entropy(mean, log_std).cpu().numpy())
+            entropies.append(model._entropy(mean, log_std).cpu().numpy())
     return entropies[0], entropies[1]
 
 

@@ -30,21 +30,23 @@ class BIQL(BoundaryTermMixin, IQL):
 
     ``L_pi = -E[min(exp(beta A(s, a)), w_max) log pi(a|s)] + lambda * E[relu(H_ref(s_hat) + margin - H_pi(s_hat))]``
 
-    (``boundary_entropy_estimator="matched"``), or ``- lambda * H[pi(.|s_hat)]`` (``"sampled"``, the paper's term
-    read literally; ``"gaussian"``, the same in closed form). The entropies are those of IQL's Gaussian, in closed
-    form (the actions the actor samples are clipped to the bounds; IQL's likelihood, and these entropies, are the
-    Gaussian's). The Gaussian's entropy depends only on its spread, so the term acts through the log std: the
-    policy is :class:`~sb3_bcql.biql.policies.BIQLPolicy`, IQL's with a state-dependent log std; a reference must
-    have one too. The critics and the value function are IQL's, unchanged.
+    (``boundary_entropy_estimator="matched"``, the default), or ``- lambda * H[pi(.|s_hat)]`` (``"sampled"``, the
+    paper's term read literally; ``"gaussian"``, the same in closed form), which drives the Gaussian's entropy,
+    unbounded but for the clamp of its log std, far past the reference's. The entropies are those of IQL's
+    Gaussian, in closed form (the actions the actor samples are clipped to the bounds; IQL's likelihood, and these
+    entropies, are the Gaussian's). The Gaussian's entropy depends only on its spread, so the term acts through the
+    log std: the policy is :class:`~sb3_bcql.biql.policies.BIQLPolicy`, IQL's with a state-dependent log std; a
+    reference must have one too. The critics and the value function are IQL's, unchanged; ``boundary_weight=0``
+    is IQL (with BIQL's policy) with the same seed, exactly.
 
     Takes every parameter of :class:`~sb3_bcql.iql.iql.IQL` and every boundary setting of
     :class:`~sb3_bcql.bcql.boundary.BoundaryTermMixin` (where each is documented): ``reference_policy`` (default
     ``"iql"``: an IQL trained first; ``"bc"``: IQL's Gaussian fitted by maximum likelihood; an IQL or BIQL model
     with a state-dependent spread, or a path to one), ``reference_steps``, ``reference_learning_rate``,
     ``reference_kwargs``, ``boundary_weight``, ``finetune_boundary_weight``, ``boundary_entropy_estimator``
-    (``"sampled"``, ``"matched"`` or ``"gaussian"``), ``boundary_entropy_samples``, ``boundary_entropy_margin``,
-    ``generator_class``, ``generator_kwargs`` (the generator's ``entropy_estimator`` defaults to ``"gaussian"``,
-    this actor's entropy), ``generator_steps`` and ``generator_batch_size``.
+    (``"matched"``, the default, ``"sampled"`` or ``"gaussian"``), ``boundary_entropy_samples``,
+    ``boundary_entropy_margin``, ``generator_class``, ``generator_kwargs`` (the generator's ``entropy_estimator``
+    defaults to ``"gaussian"``, this actor's entropy), ``generator_steps`` and ``generator_batch_size``.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": BIQLPolicy}
@@ -55,6 +57,9 @@ class BIQL(BoundaryTermMixin, IQL):
     _actor_kind: ClassVar[str] = "gaussian"
     _bc_policy_class: ClassVar[type[BasePolicy]] = BIQLPolicy
     _boundary_terms: ClassVar[tuple[str, ...]] = ("sampled", "matched", "gaussian")
+    #: the Gaussian's entropy is unbounded but for the log std's clamp: the literal term drives it there
+    #: (benchmarks/results/boundary_backbones_*.md), the hinge stops at the reference's
+    _default_boundary_term: ClassVar[str] = "matched"
     _generator_defaults: ClassVar[dict[str, str]] = {"entropy_estimator": "gaussian"}
 
     @classmethod

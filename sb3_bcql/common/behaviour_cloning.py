@@ -37,10 +37,11 @@ def train_bc(
     rng = th.Generator(device=device)
     rng.manual_seed(seed)
     optimizer = policy.actor.optimizer
-    from sb3_bcql.iql.policies import GaussianActor
-
-    gaussian = isinstance(policy.actor, GaussianActor)  # IQL's: the density of its own (unsquashed) actions
     squashed = getattr(policy.actor, "action_dist", None)
+    # an actor with a density of its own actions, log_prob(obs, actions) (IQL's Gaussian; SAC's actor has none)
+    gaussian = not isinstance(squashed, SquashedDiagGaussianDistribution) and callable(
+        getattr(policy.actor, "log_prob", None)
+    )
     assert gaussian or isinstance(squashed, SquashedDiagGaussianDistribution), (
         "BC fits a squashed Gaussian actor (no gSDE) or IQL's Gaussian"
     )

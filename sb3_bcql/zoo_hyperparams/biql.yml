@@ -21,7 +21,7 @@ _locomotion: &biql_locomotion
   reference_policy: iql           # pi_pre: an IQL trained first with these settings, or a saved model's path
   reference_steps: 100000
   boundary_weight: 1.0            # lambda of Eq. 6, the paper's default
-  boundary_entropy_estimator: sampled
+  boundary_entropy_estimator: matched   # the hinge at the reference's entropy (the literal 'sampled' overshoots)
   generator_steps: 5000           # K of Algorithm 1, the paper's value
   generator_kwargs: {entropy_weight: 1.0}   # beta_G of Eq. 4
 
