@@ -15,7 +15,11 @@ the dataset alone three ways:
 
 Per estimator: the Spearman rank correlation with the true discounted return and with the true score, regret@1
 (the best policy's true score minus that of the policy the estimator ranks first; beside it the expected regret
-of a uniformly random choice), and the mean absolute error of the value.
+of a uniformly random choice), and the mean absolute error of the value, each with a 95% bootstrap interval over
+the policies (the candidates resampled with replacement, as the Deep OPE benchmark reports them).
+
+``--report-from results/ope_<tag>.json`` writes the report of an earlier run again from its records (nothing is
+trained), with the intervals.
 
 Run: ``python benchmarks/bench_ope.py [--tasks InvertedPendulum-v5:medium Pendulum-v1:medium]``.
 """
@@ -51,7 +55,16 @@ def main() -> None:
     parser.add_argument("--gamma", type=float, default=0.99)
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--tag", default="", help="suffix of the results files")
-    run_tasks(parser.parse_args(), run_task, report)
+    parser.add_argument("--report-from", default=None, help="an earlier run's results JSON: write its report again")
+    args = parser.parse_args()
+    if args.report_from is not None:
+        import json
+
+        earlier = json.loads(pathlib.Path(args.report_from).read_text())
+        run = earlier.get("run") or {key: earlier[key] for key in ("command", "when", "machine")}  # the measurement
+        report(earlier["results"], argparse.Namespace(**earlier["args"]), run)
+        return
+    run_tasks(args, run_task, report)
 
 
 def candidates(env_id: str, dataset: str, args: argparse.Namespace) -> dict:
@@ -222,8 +235,41 @@ def metrics(rows: dict, estimator: str, guarded: bool = False) -> dict:
     }
 
 
-def report(results: dict, args: argparse.Namespace) -> None:
+#: bootstrap resamples of the candidates behind each interval
+BOOTSTRAP = 2000
+
+
+def bootstrap_intervals(rows: dict, estimator: str, guarded: bool = False) -> dict:
+    """95% percentile intervals of :func:`metrics`' Spearman (discounted), regret@1 and value error over the
+    candidates resampled with replacement (a resample whose values or truths are all equal counts no Spearman)."""
+    rng = np.random.default_rng(0)
+    names = list(rows)
+    drawn: dict[str, list[float]] = {"spearman_discounted": [], "regret": [], "value_mae": []}
+    for _ in range(BOOTSTRAP):
+        picked = rng.choice(len(names), size=len(names), replace=True)
+        sample = {f"{names[i]}#{k}": rows[names[i]] for k, i in enumerate(picked)}
+        m = metrics(sample, estimator, guarded)
+        for key, values in drawn.items():
+            if np.isfinite(m[key]):
+                values.append(m[key])
+    return {
+        key: tuple(np.percentile(values, [2.5, 97.5])) if values else (np.nan, np.nan) for key, values in drawn.items()
+    }
+
+
+def report(results: dict, args: argparse.Namespace, run: dict | None = None) -> None:
+    """The report of ``results``; ``run``: the command, time and machine of the run that measured them, where this
+    is a report written again from its records."""
+    measured = []
+    if run is not None:
+        machine = run["machine"]
+        measured = [
+            f"Its figures were measured {run['when']} with `{run['command']}` ({machine['cpu']}, "
+            f"{machine['cores']} cores); this report is written again from that run's records, with the intervals.",
+            "",
+        ]
     lines = [
+        *measured,
         f"FQE: {args.fqe_steps} gradient steps per policy (nets 256x256, batch 256, the target network copied every "
         f"given number of steps, 10% of the episodes held out), gamma {args.gamma}; truth: {args.episodes} "
         "deterministic rollouts per "
@@ -247,26 +293,30 @@ def report(results: dict, args: argparse.Namespace) -> None:
         random_regret = float(np.mean(scores.max() - scores))
         lines += [
             "",
+            "Each figure with its 95% bootstrap interval over the policies:",
+            "",
             "| estimator | Spearman (discounted) | Spearman (score) | regret@1 (score) | chosen | value MAE |",
         ]
         lines += ["|---|---|---|---|---|---|"]
         summary[task] = {}
         for estimator, guarded in [*((name, False) for name in columns), *((name, True) for name in fqe_names)]:
             m = metrics(rows, estimator, guarded)
+            ci = bootstrap_intervals(rows, estimator, guarded)
             label = f"{estimator}, as select_policy chooses" if guarded else estimator
-            summary[task][label] = m
+            summary[task][label] = {**m, "intervals": ci}
             chosen = m["chosen"] or "(no ranking: one value for all)"
-            lines.append(
-                f"| {label} | {m['spearman_discounted']:.2f} | {m['spearman_score']:.2f} | {m['regret']:.1f} | "
-                f"{chosen} | {m['value_mae']:.2f} |"
+            rho, regret, mae = (
+                f"{m[key]:.{digits}f} [{ci[key][0]:.{digits}f}, {ci[key][1]:.{digits}f}]"
+                for key, digits in (("spearman_discounted", 2), ("regret", 1), ("value_mae", 2))
             )
+            lines.append(f"| {label} | {rho} | {m['spearman_score']:.2f} | {regret} | {chosen} | {mae} |")
         lines.append(f"| uniformly random choice | | | {random_regret:.1f} (expected) | | |")
         seconds = np.mean([row[f"{fqe_names[0]} seconds"] for row in rows.values()])
         lines += ["", f"One FQE fit: {seconds:.0f} s; training the candidates: {result['train_seconds']:.0f} s.", ""]
     write_results(
         "ope" + (f"_{args.tag}" if args.tag else ""),
         "\n".join(lines),
-        {"results": results, "summary": summary, "args": vars(args)},
+        {"results": results, "summary": summary, "args": vars(args), **({"run": run} if run else {})},
     )
     print("\n".join(lines))
 
