@@ -7,8 +7,7 @@ import pytest
 import torch as th
 
 from sb3_bcql import BIQL, CQL, IQL
-from sb3_bcql.bcql.generators import BoundaryStateGenerator
-from sb3_bcql.biql.biql import gaussian_entropy
+from sb3_bcql.bcql.generators import BoundaryStateGenerator, gaussian_entropy
 
 #: small networks, a BC reference and a short generator fit
 SMALL = dict(

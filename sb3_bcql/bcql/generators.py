@@ -71,6 +71,12 @@ def squashed_entropy(mean: th.Tensor, log_std: th.Tensor, n_nodes: int = QUADRAT
     return (gaussian + (log_jacobian * w).sum(-1)).sum(-1)
 
 
+def gaussian_entropy(log_std: th.Tensor) -> th.Tensor:
+    """The entropy of a diagonal Gaussian at each row, ``(batch,)``: ``sum(log_std) + dim/2 * log(2 pi e)`` (IQL's
+    actor's, and the pre-tanh entropy of a squashed one)."""
+    return log_std.sum(-1) + 0.5 * log_std.shape[-1] * (1.0 + math.log(2.0 * math.pi))
+
+
 def policy_entropy(mean: th.Tensor, log_std: th.Tensor, n_samples: int = 1, estimator: str = "quadrature") -> th.Tensor:
     """Entropy of a tanh-squashed diagonal Gaussian policy at each state, ``(batch,)``.
 
@@ -91,7 +97,7 @@ def policy_entropy(mean: th.Tensor, log_std: th.Tensor, n_samples: int = 1, esti
         one whose entropy falls): kept for comparison with earlier runs only
     """
     if estimator == "gaussian":
-        return log_std.sum(-1) + 0.5 * log_std.shape[-1] * (1.0 + math.log(2.0 * math.pi))
+        return gaussian_entropy(log_std)
     if estimator not in ENTROPY_ESTIMATORS:
         raise ValueError(f"Unknown entropy estimator {estimator!r}; use one of {ENTROPY_ESTIMATORS}.")
     if estimator in SPREAD_ESTIMATORS:

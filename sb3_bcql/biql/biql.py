@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any, ClassVar
 
 import torch as th
@@ -10,14 +9,10 @@ from stable_baselines3.common.policies import BasePolicy
 from torch.distributions import Normal
 
 from sb3_bcql.bcql.boundary import BoundaryTermMixin
+from sb3_bcql.bcql.generators import gaussian_entropy
 from sb3_bcql.biql.policies import BIQLPolicy
 from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.iql.iql import IQL
-
-
-def gaussian_entropy(log_std: th.Tensor) -> th.Tensor:
-    """The entropy of a diagonal Gaussian at each row, ``(batch,)``: ``sum(log_std) + dim/2 * log(2 pi e)``."""
-    return log_std.sum(-1) + 0.5 * log_std.shape[-1] * (1.0 + math.log(2.0 * math.pi))
 
 
 class BIQL(BoundaryTermMixin, IQL):
