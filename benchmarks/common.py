@@ -183,7 +183,11 @@ def run_experiment(name: str, scale: Any, intro: list[str]) -> pathlib.Path:
 
 #: the tasks of the two-task benchmarks (fine-tuning, attacks, off-policy evaluation): env id → (dataset steps,
 #: SAC steps of the behaviour learner) of its locally built data
-TASK_DATA = {"InvertedPendulum-v5": (10_000, 10_000), "Hopper-v5": (20_000, 20_000), "Pendulum-v1": (20_000, 10_000)}
+TASK_DATA = {
+    "InvertedPendulum-v5": (10_000, 10_000), "Hopper-v5": (20_000, 20_000), "Pendulum-v1": (20_000, 10_000),
+    # Discrete actions: the DQN behaviour learner's steps are rl-zoo's for each env
+    "CartPole-v1": (20_000, 50_000), "Acrobot-v1": (20_000, 100_000), "LunarLander-v3": (50_000, 100_000),
+}  # fmt: skip
 DEFAULT_TASKS = ["InvertedPendulum-v5:medium", "Hopper-v5:medium"]
 
 

@@ -15,6 +15,11 @@ can also continue training online in SB3's own loop.
   exported (SAC has none).
 - TD3+BC: SB3's TD3 actor and critics; with ReBRAC's LayerNorm critics (``critic_layer_norm``), which SB3's
   critics cannot hold, only the actor is exported and the critics are freshly initialised (a warning says so).
+- DiscreteCQL: SB3's ``DQN`` (sb3-contrib's ``QRDQN`` for the quantile policy), its Q-network and target weight
+  for weight, with the model's target interval, ``tau`` and gradient clipping. The export explores with epsilon
+  0.05 from its first online step (DQN's default decays from 1.0, which would throw the offline policy away at
+  the start of an online run). DiscreteBCQ's actions are restricted by its imitation network, which DQN cannot
+  hold, and DiscreteBC has no Q-network: neither is exported.
 """
 
 from __future__ import annotations
@@ -81,6 +86,11 @@ def export_sb3(
     assert isinstance(model, OffPolicyAlgorithm)  # every registered algorithm is
     if env is not None:
         _check_env(model, env)
+    if entry.discrete:
+        exported = _exported_discrete(model)
+        with atomic_write(target) as file:
+            exported.save(file)  # type: ignore[arg-type]  # a binary file object
+        return target
     policy: Any = model.policy
     extractor = getattr(policy.actor, "features_extractor", None)
     if not isinstance(policy, NormalizedObservationMixin) or not isinstance(extractor, FlattenExtractor):
@@ -99,6 +109,13 @@ def _check_env(model: OffPolicyAlgorithm, env: str | gym.Env | VecEnv) -> None:
     made = gym.make(env) if isinstance(env, str) else env
     for name, ours in (("action", model.action_space), ("observation", model.observation_space)):
         theirs = getattr(made, f"{name}_space")
+        if isinstance(ours, gym.spaces.Discrete):
+            if theirs != ours:
+                raise ValueError(
+                    f"The env's {name} space {theirs} does not match the model's {ours}: give the env the model was "
+                    "trained for."
+                )
+            continue
         if not isinstance(theirs, gym.spaces.Box):
             raise ValueError(
                 f"The env has a {type(theirs).__name__} {name} space; the exported model acts on Box spaces "
@@ -109,6 +126,58 @@ def _check_env(model: OffPolicyAlgorithm, env: str | gym.Env | VecEnv) -> None:
                 f"The env's {name} space {theirs} does not match the model's {ours}: give the env the model was "
                 "trained for."
             )
+
+
+def _exported_discrete(model: OffPolicyAlgorithm) -> OffPolicyAlgorithm:
+    """DiscreteCQL as SB3's ``DQN`` (``QRDQN`` for the quantile policy), its observation normalisation folded into
+    the first layer of the Q-network and of its target."""
+    from sb3_contrib import QRDQN
+    from stable_baselines3 import DQN
+
+    from sb3_bcql.discrete_cql import DiscreteCQL, QuantileQPolicy
+
+    if type(model) is not DiscreteCQL:
+        why = (
+            "its actions are restricted by its imitation network, which SB3's DQN cannot hold"
+            if type(model).__name__ == "DiscreteBCQ"
+            else "it has no Q-network for SB3's DQN to hold"
+        )
+        raise ValueError(f"A {type(model).__name__} is not exported as an SB3 DQN: {why}. Export a DiscreteCQL.")
+    quantile = isinstance(model.policy, QuantileQPolicy)
+    network = model.policy.quantile_net if isinstance(model.policy, QuantileQPolicy) else model.policy.q_net
+    if not isinstance(network.features_extractor, FlattenExtractor):
+        raise ValueError(
+            "Only MlpPolicy models (SB3's FlattenExtractor) are exported: a custom features extractor sits before "
+            "the first layer that the observation normalisation is folded into."
+        )
+    arguments = constructor_arguments(model.policy)
+    arguments["optimizer_kwargs"] = {k: v for k, v in (arguments.get("optimizer_kwargs") or {}).items() if k != "fused"}
+    exported_class = QRDQN if quantile else DQN
+    no_env: Any = None  # the spaces are set below: an export needs no env
+    exported = exported_class(
+        "MlpPolicy", no_env, buffer_size=1, _init_setup_model=False, device="cpu",
+        learning_rate=model.learning_rate, batch_size=model.batch_size, tau=model.tau, gamma=model.gamma,
+        target_update_interval=model.target_update_interval, max_grad_norm=model.max_grad_norm,
+        exploration_initial_eps=0.05, exploration_final_eps=0.05, policy_kwargs=arguments,
+    )  # fmt: skip
+    exported.observation_space, exported.action_space, exported.n_envs = model.observation_space, model.action_space, 1
+    exported._setup_model()
+    exported.buffer_size = EXPORTED_BUFFER_SIZE
+    exported.replay_buffer = None
+    policy: Any = model.policy
+    mean = policy.obs_normalizer.mean.detach().cpu().flatten().double()
+    std = policy.obs_normalizer.std.detach().cpu().flatten().double()
+    state = {k: v.detach().cpu().clone() for k, v in policy.state_dict().items() if not k.startswith("obs_normalizer.")}
+    nets = ("quantile_net", "quantile_net_target") if quantile else ("q_net", "q_net_target")
+    inner = "quantile_net" if quantile else "q_net"
+    for net in nets:
+        name = f"{net}.{inner}.0"
+        assert isinstance(exported.policy.get_submodule(name), nn.Linear), name
+        weight, bias = state[f"{name}.weight"].double(), state[f"{name}.bias"].double()
+        state[f"{name}.weight"] = (weight / std).float()
+        state[f"{name}.bias"] = (bias - weight @ (mean / std)).float()
+    exported.policy.load_state_dict(state)
+    return exported
 
 
 def _policy_arguments(model: OffPolicyAlgorithm, actor: str) -> dict[str, Any]:

@@ -20,9 +20,12 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from sb3_bcql.common.offline import OfflineAlgorithm
 
-#: the kinds of actor: a tanh-squashed Gaussian of state-dependent spread (SAC's), a Gaussian of tanh mean (IQL's),
-#: a deterministic tanh actor (TD3's)
-ACTOR_KINDS = ("squashed_gaussian", "gaussian", "deterministic")
+#: the kinds of actor: for Box actions a tanh-squashed Gaussian of state-dependent spread (SAC's), a Gaussian of tanh
+#: mean (IQL's), a deterministic tanh actor (TD3's); for Discrete actions the greedy action of a Q-network (DQN's,
+#: possibly restricted to some actions) or a categorical distribution (a classifier's)
+ACTOR_KINDS = ("squashed_gaussian", "gaussian", "deterministic", "greedy", "categorical")
+#: the kinds of actor of the algorithms that take Discrete actions
+DISCRETE_ACTORS = ("greedy", "categorical")
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,11 @@ class RegisteredAlgorithm:
     actor: str
     finetunes: bool
     title: str
+
+    @property
+    def discrete(self) -> bool:
+        """Whether it takes Discrete actions (its actor is of :data:`DISCRETE_ACTORS`); else Box actions."""
+        return self.actor in DISCRETE_ACTORS
 
     @property
     def zoo_name(self) -> str:
@@ -71,6 +79,13 @@ ALGORITHMS: tuple[RegisteredAlgorithm, ...] = (
     RegisteredAlgorithm("IQL", "sb3_bcql.iql", "gaussian", True, "Implicit Q-Learning (Kostrikov et al., 2021)"),
     RegisteredAlgorithm("BIQL", "sb3_bcql.biql", "gaussian", True, "Boundary data augmentation on IQL"),
     RegisteredAlgorithm("TD3BC", "sb3_bcql.td3bc", "deterministic", False, "TD3+BC (Fujimoto and Gu, 2021)"),
+    RegisteredAlgorithm(
+        "DiscreteCQL", "sb3_bcql.discrete_cql", "greedy", False, "CQL for discrete actions, on DQN or QR-DQN"
+    ),
+    RegisteredAlgorithm(
+        "DiscreteBCQ", "sb3_bcql.discrete_bcq", "greedy", False, "Discrete BCQ (Fujimoto et al., 2019)"
+    ),
+    RegisteredAlgorithm("DiscreteBC", "sb3_bcql.discrete_bc", "categorical", False, "Behaviour cloning, discrete"),
 )
 
 

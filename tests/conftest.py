@@ -98,3 +98,25 @@ def handmade(minari_root):
         author_email="tests@localhost",
         code_permalink="tests",
     )
+
+
+@pytest.fixture(scope="session")
+def cartpole_random(minari_root):
+    """3000 uniform-random steps on CartPole-v1 (Discrete actions), built by the package's builder."""
+    return build_datasets("CartPole-v1", ["random"], n_steps=3000, progress=False)["random"]
+
+
+def cartpole_controller(obs: np.ndarray) -> np.ndarray:
+    """A hand-made CartPole controller that balances for the full 500 steps: push towards the pole's fall."""
+    return (obs[:, 2] + 0.5 * obs[:, 3] > 0).astype(np.int64)
+
+
+@pytest.fixture(scope="session")
+def cartpole_noisy(minari_root):
+    """5000 steps of :func:`cartpole_controller` with a uniform random action half the time (its episodes return
+    about 146 of a possible 500): the discrete learning tests' task."""
+    from sb3_bcql.datasets import record_dataset
+
+    return record_dataset(
+        cartpole_controller, "CartPole-v1", 5000, "learn/cartpole/noisy-v0", epsilon=0.5, seed=0, progress=False
+    )

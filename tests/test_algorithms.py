@@ -1,6 +1,7 @@
 """The contract every registered algorithm keeps (as SB3's tests run over its ``MODEL_LIST``): it learns, saves and
 loads, resumes from a checkpoint as the straight run, refuses bad settings before any work, runs from the zoo,
-is evaluated by FQE and attacked, fine-tunes where its entry says so, and learns a tiny task."""
+is evaluated by FQE and attacked, fine-tunes where its entry says so, and learns a tiny task. These are the
+algorithms for Box actions; ``test_discrete.py`` holds the Discrete ones' contract."""
 
 from __future__ import annotations
 
@@ -23,7 +24,9 @@ from sb3_bcql.common.offline import OfflineAlgorithm
 from sb3_bcql.evaluation.attacks import AdversarialObservation
 from sb3_bcql.registry import ALGORITHMS
 
-ENTRIES = pytest.mark.parametrize("entry", ALGORITHMS, ids=[entry.name for entry in ALGORITHMS])
+#: the algorithms for Box actions (the discrete ones keep the same contract in test_discrete.py)
+CONTINUOUS = [entry for entry in ALGORITHMS if not entry.discrete]
+ENTRIES = pytest.mark.parametrize("entry", CONTINUOUS, ids=[entry.name for entry in CONTINUOUS])
 #: small networks and batches for every algorithm
 SMALL = dict(policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, seed=0)
 #: what makes an algorithm's own defaults small (none for those whose defaults are cheap)

@@ -152,7 +152,7 @@ def test_discrete_actions_are_refused(minari_root):
     minari.create_dataset_from_buffers(
         "test/cartpole/tiny-v0", [episode], env=env, author="t", author_email="t@t", code_permalink="t"
     )
-    with pytest.raises(DatasetError, match="Discrete action space"):
+    with pytest.raises(DatasetError, match=r"CQL takes Box actions.*Discrete\(2\).*`discrete` is True"):
         CQL("MlpPolicy", None, dataset="test/cartpole/tiny-v0", **SMALL)
 
 

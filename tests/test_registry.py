@@ -31,9 +31,12 @@ def test_each_entry_is_a_folder_with_its_class_and_search_space(entry):
 def test_the_zoo_files_are_the_registry():
     files = sorted(path.stem for path in (REPO / "zoo_hyperparams").glob("*.yml"))
     assert files == sorted(entry.zoo_name for entry in ALGORITHMS) == sorted(ZOO_NAMES)
-    for name in files:
-        table = load_table(REPO / "zoo_hyperparams" / f"{name}.yml")
-        assert {"Pendulum-v1", "Hopper-v5", "InvertedPendulum-v5"} <= set(table), name
+    for entry in ALGORITHMS:
+        table = load_table(REPO / "zoo_hyperparams" / f"{entry.zoo_name}.yml")
+        if entry.discrete:
+            assert {"CartPole-v1", "Acrobot-v1", "LunarLander-v3", "CartPole-v1@random"} <= set(table), entry.name
+        else:
+            assert {"Pendulum-v1", "Hopper-v5", "InvertedPendulum-v5"} <= set(table), entry.name
 
 
 def test_the_zoo_registers_every_algorithm():

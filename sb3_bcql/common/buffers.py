@@ -114,7 +114,8 @@ class OfflineReplayBuffer(BaseBuffer):
 
     :param transitions: the dataset's transitions; its arrays are adopted, not copied, on CPU
     :param observation_space: the model's observation space
-    :param action_space: the model's action space; actions are stored scaled to ``[-1, 1]``
+    :param action_space: the model's action space; Box actions are stored scaled to ``[-1, 1]``, Discrete ones as
+        ``(n, 1)`` int64 indices (SB3's layout)
     :param device: where the tensors live and batches are drawn
     :param obs_mean: subtract this from every observation (observation normalisation)
     :param obs_std: divide every observation by this after subtracting ``obs_mean``
@@ -131,7 +132,7 @@ class OfflineReplayBuffer(BaseBuffer):
         self,
         transitions: TransitionArrays,
         observation_space: spaces.Box,
-        action_space: spaces.Box,
+        action_space: spaces.Box | spaces.Discrete,
         device: th.device | str = "auto",
         obs_mean: np.ndarray | None = None,
         obs_std: np.ndarray | None = None,
@@ -158,7 +159,10 @@ class OfflineReplayBuffer(BaseBuffer):
         if reward_scale != 1.0 or reward_bias != 0.0:
             rewards *= reward_scale
             rewards += reward_bias
-        actions = scale_actions(transitions.actions, action_space)
+        if isinstance(action_space, spaces.Discrete):  # indices, (n, 1) int64: what SB3's DQN gathers Q-values by
+            actions = transitions.actions.astype(np.int64).reshape(-1, 1)
+        else:
+            actions = scale_actions(transitions.actions, action_space)
 
         def to_device(array: np.ndarray) -> th.Tensor:
             return th.from_numpy(array).to(self.device)

@@ -48,7 +48,8 @@ class TransitionArrays:
     :param obs_index: row in ``observations`` of the observation of each step, ``(n_steps,)``, int32
         (int64 beyond 2**31 rows);
         the next observation of step ``i`` is ``observations[obs_index[i] + 1]``
-    :param actions: ``(n_steps, *action_shape)``, float32, in the dataset's (unscaled) action units
+    :param actions: ``(n_steps, *action_shape)``, float32, in the dataset's (unscaled) action units; a Discrete
+        space's actions are ``(n_steps,)``, the action indices as float32 (exact up to 2**24 actions)
     :param rewards: ``(n_steps,)``, float32
     :param terminations: ``(n_steps,)``, float32 (1.0 where the episode ended in a terminal state)
     :param truncations: ``(n_steps,)``, float32 (1.0 where the episode was cut by a time limit)
@@ -430,7 +431,8 @@ def _check_recorded_spaces(dataset: MinariDataset, spec: gym.envs.registration.E
     try:
         for name in ("observation", "action"):
             mine, theirs = getattr(dataset, f"{name}_space"), getattr(env, f"{name}_space")
-            differs = box_mismatch(mine, theirs) if isinstance(mine, spaces.Box) else (mine != theirs and "space")
+            differs = box_mismatch(mine, theirs) if isinstance(mine, spaces.Box | spaces.Discrete) else None
+            differs = differs or (mine != theirs and "space")
             if differs:
                 raise DatasetError(
                     f"The {name} space of dataset '{dataset.id}' is {mine}, but the env it records, '{spec.id}', has "
@@ -471,19 +473,25 @@ def make_dataset_env(dataset: MinariDataset, **env_kwargs: Any) -> gym.Env:
     return gym.make(spec.id, max_episode_steps=spec.max_episode_steps, **env_kwargs)
 
 
-def box_mismatch(mine: spaces.Box, theirs: gym.Space) -> str | None:
-    """How the Box space ``theirs`` differs from ``mine``: ``"shape"`` (also where it is no Box), ``"bounds"``,
-    or ``None`` where they match (bounds compared with ``np.allclose``)."""
+def box_mismatch(mine: gym.Space, theirs: gym.Space) -> str | None:
+    """How the space ``theirs`` differs from ``mine``: ``"shape"`` (also where it is of another kind), ``"bounds"``
+    (of a Box, compared with ``np.allclose``), ``"number of actions"`` (of a Discrete), or ``None`` where they
+    match."""
+    if isinstance(mine, spaces.Discrete):
+        if not isinstance(theirs, spaces.Discrete):
+            return "shape"
+        return None if (mine.n, mine.start) == (theirs.n, theirs.start) else "number of actions"
     if not isinstance(theirs, spaces.Box) or mine.shape != theirs.shape:
         return "shape"
+    assert isinstance(mine, spaces.Box)
     if not (np.allclose(mine.low, theirs.low) and np.allclose(mine.high, theirs.high)):
         return "bounds"
     return None
 
 
 def mismatched_space(
-    observation_space: spaces.Box, action_space: spaces.Box, other: Any
-) -> tuple[str, spaces.Box, gym.Space] | None:
+    observation_space: spaces.Box, action_space: gym.Space, other: Any
+) -> tuple[str, gym.Space, gym.Space] | None:
     """The first of ``other``'s observation and action spaces that differs from these (:func:`box_mismatch`), as
     ``(name, ours, theirs)``, or ``None`` where both match. ``other``: an env, a VecEnv or a policy."""
     for name, ours in (("observation", observation_space), ("action", action_space)):
@@ -493,7 +501,7 @@ def mismatched_space(
     return None
 
 
-def refuse_mismatched_space(observation_space: spaces.Box, action_space: spaces.Box, other: Any, message: str) -> None:
+def refuse_mismatched_space(observation_space: spaces.Box, action_space: gym.Space, other: Any, message: str) -> None:
     """Raise :class:`DatasetError` with ``message`` (its ``{space}``, ``{ours}`` and ``{theirs}`` filled in) where one
     of ``other``'s spaces differs from these (:func:`mismatched_space`)."""
     mismatch = mismatched_space(observation_space, action_space, other)
@@ -506,16 +514,25 @@ def refuse_mismatched_space(observation_space: spaces.Box, action_space: spaces.
 
 
 def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_space: gym.Space) -> None:
-    """Refuse a dataset whose spaces the model cannot use, or that differ from the env's."""
-    for name, space in (
-        ("observation", dataset.observation_space),
-        ("action", dataset.action_space),
-    ):
-        if not isinstance(space, spaces.Box):
-            raise DatasetError(
-                f"Dataset '{dataset.id}' has a {type(space).__name__} {name} space; only Box {name} spaces "
-                "are supported (flatten Dict observations and use continuous actions)."
-            )
+    """Refuse a dataset whose spaces the models cannot use (Box observations; Box or Discrete actions, a Discrete
+    counted from 0), or that differ from the env's."""
+    if not isinstance(dataset.observation_space, spaces.Box):
+        raise DatasetError(
+            f"Dataset '{dataset.id}' has a {type(dataset.observation_space).__name__} observation space; only Box "
+            "observation spaces are supported (flatten Dict observations, e.g. with gymnasium's FlattenObservation, "
+            "when the data is recorded)."
+        )
+    if not isinstance(dataset.action_space, spaces.Box | spaces.Discrete):
+        raise DatasetError(
+            f"Dataset '{dataset.id}' has a {type(dataset.action_space).__name__} action space; only Box (continuous) "
+            "and Discrete action spaces are supported."
+        )
+    if isinstance(dataset.action_space, spaces.Discrete) and dataset.action_space.start != 0:
+        raise DatasetError(
+            f"Dataset '{dataset.id}' has the action space {dataset.action_space}, whose actions start at "
+            f"{dataset.action_space.start}: SB3's discrete policies act with 0 to n - 1. Record the data on an env "
+            "whose Discrete space starts at 0."
+        )
     for name, mine, theirs in (
         ("observation", dataset.observation_space, observation_space),
         ("action", dataset.action_space, action_space),
@@ -527,16 +544,32 @@ def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_sp
                 f"their shapes differ. Use the env the dataset was recorded on "
                 f"({dataset_env_id(dataset) or 'unknown'}) or pass env=None to take it from the dataset."
             )
-        if mismatch == "bounds":
+        if mismatch is not None:
             raise DatasetError(
-                f"The {name} space bounds of dataset '{dataset.id}' ({mine}) differ from the env's ({theirs}). "
-                f"Use the env the dataset was recorded on ({dataset_env_id(dataset) or 'unknown'})."
+                f"The {name} space of dataset '{dataset.id}' ({mine}) differs from the env's ({theirs}) in its "
+                f"{mismatch}. Use the env the dataset was recorded on ({dataset_env_id(dataset) or 'unknown'})."
             )
 
 
 #: how far outside its bounds a dataset action may lie and still count as on the bound (float rounding of
 #: actions recorded at the bound), relative to the width of the bounds (at least 1)
 ACTION_BOUND_TOLERANCE = 1e-5
+
+
+def check_discrete_actions(transitions: TransitionArrays, action_space: spaces.Discrete, dataset_id: str) -> None:
+    """Refuse a dataset whose actions are not the indices ``0`` to ``n - 1`` of ``action_space`` (a Q-network has one
+    output per index: any other value would index past it, or be rounded to a neighbour).
+
+    :raises DatasetError: naming how many actions are off, the first and the space
+    """
+    actions = transitions.actions.reshape(-1)
+    bad = np.flatnonzero((actions != np.round(actions)) | (actions < 0) | (actions >= action_space.n))
+    if bad.size:
+        raise DatasetError(
+            f"{bad.size} of the {transitions.n_steps} actions of dataset '{dataset_id}' are not indices of its action "
+            f"space {action_space} (the first, at step {int(bad[0])}: {float(actions[bad[0]]):g}); each must be an "
+            f"integer from 0 to {action_space.n - 1}. Check that the data was recorded on this env."
+        )
 
 
 def check_action_bounds(

@@ -35,6 +35,7 @@ from sb3_bcql.common.data import (
     DatasetLike,
     TransitionArrays,
     check_action_bounds,
+    check_discrete_actions,
     check_spaces,
     dataset_env_id,
     dataset_env_spec,
@@ -150,7 +151,10 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
     _file_marker: ClassVar[str | tuple[str, ...] | None] = None
     #: RNG states saved with the model, so that a loaded model continues a run exactly
     _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state")
-    # narrower than SB3's declarations: the offline algorithms take Box spaces and hold the dataset's buffer
+    #: the action spaces the algorithm takes (SB3's ``supported_action_spaces``): Box, or Discrete for the
+    #: algorithms of :class:`~sb3_bcql.common.discrete.DiscreteOfflineAlgorithm`
+    action_space_kind: ClassVar[type[spaces.Space]] = spaces.Box
+    # narrower than SB3's declarations: the offline algorithms take Box observations and hold the dataset's buffer
     observation_space: spaces.Box
     action_space: spaces.Box
     replay_buffer: OfflineReplayBuffer | None  # type: ignore[assignment]  # SB3: ReplayBuffer, ours subclasses it
@@ -184,6 +188,9 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
                 "folder or a MinariDataset). Only `load()` builds a model without one."
             )
         check_own_settings(OfflineAlgorithm, locals())  # each against the range its annotation declares
+        if dataset is not None:
+            dataset = resolve_dataset(dataset, download=download)
+            self._check_action_kind(dataset)
         self.dataset: MinariDataset | None = None
         self.dataset_id: str | None = None
         self.eval_env_id: str | None = None
@@ -214,7 +221,7 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
             device=device,
             seed=seed,
             sde_support=False,
-            supported_action_spaces=(spaces.Box,),
+            supported_action_spaces=(self.action_space_kind,),
         )
         if self.dataset is not None:
             if self.env is None:
@@ -258,10 +265,28 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
         assert isinstance(self.policy, NormalizedObservationMixin), "offline policies normalise observations"
         return self.policy.obs_normalizer
 
+    @classmethod
+    def _check_action_kind(cls, dataset: MinariDataset) -> None:
+        """Refuse, before any work, a dataset whose actions are not of the kind this algorithm takes, saying where
+        the algorithms that take them are listed."""
+        if isinstance(dataset.action_space, cls.action_space_kind):
+            return
+        discrete = isinstance(dataset.action_space, spaces.Discrete)
+        raise DatasetError(
+            f"{cls.__name__} takes {cls.action_space_kind.__name__} actions, but dataset '{dataset.id}' has the "
+            f"action space {dataset.action_space}. Train an algorithm for {'Discrete' if discrete else 'Box'} actions "
+            f"on it: those of sb3_bcql.registry.ALGORITHMS whose `discrete` is {discrete} (each algorithm's docs "
+            "page says which actions it takes)."
+        )
+
     def _read_transitions(self, dataset: MinariDataset) -> TransitionArrays:
-        """Read and check every transition of ``dataset`` (its values, its actions against the bounds)."""
+        """Read and check every transition of ``dataset`` (its values, its actions against the bounds or, for
+        Discrete actions, that each is an index of the space)."""
         transitions = load_transitions(dataset)
-        check_action_bounds(transitions, self.action_space, dataset.id, clip=self.clip_actions)
+        if isinstance(self.action_space, spaces.Discrete):
+            check_discrete_actions(transitions, self.action_space, dataset.id)
+        else:
+            check_action_bounds(transitions, self.action_space, dataset.id, clip=self.clip_actions)
         return transitions
 
     def _fill_buffer(
@@ -372,6 +397,7 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
         """
         check_flag("download", download)
         resolved = resolve_dataset(dataset, download=download)
+        self._check_action_kind(resolved)
         dataset_env_spec(resolved)  # a stored env that differs from the registry's is refused first
         check_spaces(resolved, self.observation_space, self.action_space)
         transitions = self._read_transitions(resolved)

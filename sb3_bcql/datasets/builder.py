@@ -1,6 +1,7 @@
 """Build D4RL-style Minari datasets locally (random, medium, medium-replay, full-replay, expert, medium-expert).
 
-The recipes follow D4RL's MuJoCo datasets, with SB3's SAC as the behaviour learner:
+The recipes follow D4RL's MuJoCo datasets, with SB3's SAC as the behaviour learner (SB3's DQN for Discrete actions,
+with rl-zoo's tuned settings where it has them, :data:`DQN_SETTINGS`):
 
 - ``random``: uniform random actions;
 - ``expert``: the fully trained SAC agent (or a saved SB3 agent you give), stochastic actions;
@@ -10,12 +11,13 @@ The recipes follow D4RL's MuJoCo datasets, with SB3's SAC as the behaviour learn
 - ``medium-expert``: medium and expert episodes, half of the steps each;
 - ``noisy-expert``: the expert's deterministic actions with heavy noise, the "imperfect demonstrations" of
   Fujimoto, Meger and Precup (BCQ, ICML 2019): Gaussian noise of std 0.3 on the actions scaled to [-1, 1] and,
-  with probability 0.3, a uniform random action instead. A good policy is hidden in data that scores poorly.
+  with probability 0.3, a uniform random action instead (Discrete actions: the random action only). A good
+  policy is hidden in data that scores poorly.
 
 The normalised score's references are the same for every level of an env: 0 is the mean return of uniform
 random actions, 100 a converged policy's return. That is D4RL's expert return for the robots D4RL has, the
-env's known maximum where a policy reaches it (InvertedPendulum: 1000), else the return the SAC expert measured
-at the end of its training (trained ``sac_timesteps`` steps: only as converged as that; the builder warns where
+env's known maximum where a policy reaches it (InvertedPendulum: 1000, CartPole: 500), else the return the expert
+measured at the end of its training (trained ``sac_timesteps`` steps: only as converged as that; the builder warns where
 the expert was still improving). The dataset's metadata says which (``ref_source``).
 """
 
@@ -31,17 +33,19 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import minari
 import numpy as np
+import torch as th
 from minari import MinariDataset
 from minari.data_collector import EpisodeBuffer
-from stable_baselines3 import SAC
+from stable_baselines3 import DQN, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.dqn.policies import DQNPolicy
 from stable_baselines3.sac.policies import SACPolicy
 from tqdm.auto import tqdm
 
@@ -68,9 +72,33 @@ DEFAULT_SAC_TIMESTEPS = 1_000_000
 
 #: returns known exactly without training an expert: the maximum return of the env, which a trained
 #: policy reaches (InvertedPendulum pays 1 per step for at most 1000 steps)
-KNOWN_MAX_RETURNS = {"invertedpendulum": 1000.0}
+KNOWN_MAX_RETURNS = {"invertedpendulum": 1000.0, "cartpole": 500.0}
 #: where each known maximum comes from (the dataset's ``ref_source`` says it)
-KNOWN_MAX_SOURCES = {"invertedpendulum": "InvertedPendulum's maximum return, 1 a step for 1000 steps"}
+KNOWN_MAX_SOURCES = {
+    "invertedpendulum": "InvertedPendulum's maximum return, 1 a step for 1000 steps",
+    "cartpole": "CartPole-v1's maximum return, 1 a step for 500 steps",
+}
+
+#: the DQN behaviour learner's settings for Discrete-action envs: rl-zoo's tuned DQN hyperparameters
+#: (``rl_zoo3/hyperparams/dqn.yml``), less its buffer size (the builder keeps every step, for the replay levels);
+#: other envs get SB3's defaults with a 256-256 network. ``sac_kwargs`` override them
+DQN_SETTINGS: dict[str, dict[str, Any]] = {
+    "cartpole": dict(
+        learning_rate=2.3e-3, batch_size=64, learning_starts=1000, gamma=0.99, target_update_interval=10,
+        train_freq=256, gradient_steps=128, exploration_fraction=0.16, exploration_final_eps=0.04,
+        policy_kwargs=dict(net_arch=[256, 256]),
+    ),
+    "acrobot": dict(
+        learning_rate=6.3e-4, batch_size=128, learning_starts=0, gamma=0.99, target_update_interval=250,
+        train_freq=4, gradient_steps=-1, exploration_fraction=0.12, exploration_final_eps=0.1,
+        policy_kwargs=dict(net_arch=[256, 256]),
+    ),
+    "lunarlander": dict(
+        learning_rate=6.3e-4, batch_size=128, learning_starts=0, gamma=0.99, target_update_interval=250,
+        train_freq=4, gradient_steps=-1, exploration_fraction=0.12, exploration_final_eps=0.1,
+        policy_kwargs=dict(net_arch=[256, 256]),
+    ),
+}  # fmt: skip
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -82,7 +110,7 @@ REPLAY_SLACK = 10_000
 BEHAVIOR_CACHE = ".sb3_bcql_behavior"
 #: written into each kept behaviour learner's folder
 CACHE_NOTICE = (
-    "A SAC behaviour learner kept by sb3_bcql's dataset builder, reused by later builds of the same recipe.\n"
+    "A SAC (or DQN) behaviour learner kept by sb3_bcql's dataset builder, reused by later builds of the same recipe.\n"
     "expert.zip and medium.zip are SB3 model files and replay.pkl is a pickle: loading them runs the Python\n"
     "code they name. Keep only files this builder wrote here; never copy another's cache into this folder.\n"
 )
@@ -186,11 +214,25 @@ def agent_policy(agent: BaseAlgorithm, deterministic: bool = False) -> PolicyFn:
 
 
 def noisy_policy(
-    agent: BaseAlgorithm, action_space: gym.spaces.Box, noise_std: float, random_prob: float, seed: int
+    agent: BaseAlgorithm,
+    action_space: gym.spaces.Box | gym.spaces.Discrete,
+    noise_std: float,
+    random_prob: float,
+    seed: int,
 ) -> PolicyFn:
     """``agent``'s deterministic action, scaled to [-1, 1], plus Gaussian noise of std ``noise_std`` and clipped;
-    with probability ``random_prob`` a uniform random action instead (the ``noisy-expert`` level)."""
+    with probability ``random_prob`` a uniform random action instead (the ``noisy-expert`` level). For Discrete
+    actions: the agent's deterministic action, or with probability ``random_prob`` a uniform random one."""  # fmt: skip
     rng = np.random.default_rng(seed)
+    if isinstance(action_space, gym.spaces.Discrete):
+        n = int(action_space.n)
+
+        def epsilon_greedy(obs: np.ndarray) -> np.ndarray:
+            if rng.random() < random_prob:
+                return np.asarray(rng.integers(n))
+            return np.asarray(agent.predict(obs, deterministic=True)[0])
+
+        return epsilon_greedy
     low, high = action_space.low, action_space.high
 
     def policy(obs: np.ndarray) -> np.ndarray:
@@ -206,7 +248,8 @@ def noisy_policy(
 
 
 class _CheckpointReturns(BaseCallback):
-    """Evaluates SAC every ``eval_freq`` steps and keeps a copy of the actor's weights.
+    """Evaluates the behaviour learner every ``eval_freq`` steps and keeps a copy of the weights that act (SAC's
+    actor, DQN's Q-network).
 
     :param report: print a line at each evaluation (the step, the return, the time so far and left), so
         that a long training says how far it is also where no progress bar shows (output to a file)
@@ -241,34 +284,59 @@ class _CheckpointReturns(BaseCallback):
                 self.n_episodes,
                 seed=self.seed + self.n_calls,
             )
-            policy = self.model.policy
-            assert isinstance(policy, SACPolicy), "the behaviour learner is SAC"
-            state = {k: v.detach().clone() for k, v in policy.actor.state_dict().items()}
-            self.checkpoints.append((self.num_timesteps, ret, state))
+            self.checkpoints.append((self.num_timesteps, ret, _acting_state(self.model)))
             if self.report:
                 elapsed = time.perf_counter() - self._start
                 total = self.locals.get("total_timesteps", self.num_timesteps)
                 left = elapsed / self.num_timesteps * max(total - self.num_timesteps, 0)
                 print(
-                    f"SAC step {self.num_timesteps:,} of {total:,}: return {ret:.1f}; "
+                    f"{type(self.model).__name__} step {self.num_timesteps:,} of {total:,}: return {ret:.1f}; "
                     f"{elapsed / 60:.1f} min so far, about {left / 60:.1f} min left",
                     flush=True,
                 )
             if self.stop_return is not None and ret >= self.stop_return:
                 if self.report:
-                    print(f"SAC reached the return {self.stop_return:g}, the env's maximum: stopping", flush=True)
+                    name = type(self.model).__name__
+                    print(f"{name} reached the return {self.stop_return:g}, the env's maximum: stopping", flush=True)
                 return False
         return True
 
 
+def _acting_network(agent: BaseAlgorithm) -> th.nn.Module:
+    """The network that chooses ``agent``'s actions: SAC's actor, DQN's Q-network."""
+    policy = agent.policy
+    return policy.actor if isinstance(policy, SACPolicy) else cast(DQNPolicy, policy).q_net
+
+
+def _acting_state(agent: BaseAlgorithm) -> dict:
+    """A copy of the weights of :func:`_acting_network`."""
+    return {k: v.detach().clone() for k, v in _acting_network(agent).state_dict().items()}
+
+
+def _load_acting_state(agent: BaseAlgorithm, state: dict) -> None:
+    _acting_network(agent).load_state_dict(state)
+
+
+def behavior_learner(action_space: gym.Space) -> type[SAC] | type[DQN]:
+    """The behaviour learner of an env's actions: SB3's SAC for Box actions, its DQN for Discrete ones."""
+    return DQN if isinstance(action_space, gym.spaces.Discrete) else SAC
+
+
+def learner_settings(env_id: str, learner: type[BaseAlgorithm]) -> dict[str, Any]:
+    """The behaviour learner's own settings on ``env_id`` before the user's (:data:`DQN_SETTINGS` for DQN)."""
+    if learner is DQN:
+        return copy.deepcopy(DQN_SETTINGS.get(env_short_name(env_id), dict(policy_kwargs=dict(net_arch=[256, 256]))))
+    return {}
+
+
 @dataclass
 class BehaviorAgents:
-    """What training the SAC behaviour learner gives the recipes."""
+    """What training the behaviour learner (SB3's SAC, or its DQN for Discrete actions) gives the recipes."""
 
-    expert: SAC
+    expert: SAC | DQN
     random_return: float
     expert_return: float
-    medium: SAC | None = None
+    medium: SAC | DQN | None = None
     medium_return: float | None = None
     medium_step: int | None = None
     replay: ReplayBuffer | None = None
@@ -286,8 +354,8 @@ def train_behavior(
     max_return: float | None = None,
     medium_return: float | None = None,
 ) -> BehaviorAgents:
-    """Train SB3 SAC online; the final agent is the expert, the checkpoint nearest one third of the
-    way from random to expert return is the medium agent, its replay buffer up to then medium-replay.
+    """Train SB3 SAC (DQN for Discrete actions) online; the final agent is the expert, the checkpoint nearest one
+    third of the way from random to expert return is the medium agent, its replay buffer up to then medium-replay.
 
     :param max_return: the env's known maximum return: the training stops at the first evaluation that
         reaches it (the expert has converged), and the medium checkpoint is the one nearest a third of the
@@ -295,13 +363,14 @@ def train_behavior(
     :param medium_return: the return the medium checkpoint is chosen nearest instead of that third"""
     env = gym.make(env_id)
     eval_env = gym.make(env_id)
+    learner = behavior_learner(env.action_space)
     random_ret = random_return(eval_env, seed, eval_episodes)
     eval_freq = eval_freq or max(sac_timesteps // 20, 1)
-    kwargs: dict[str, Any] = dict(
-        buffer_size=sac_timesteps + REPLAY_SLACK, learning_starts=min(1000, sac_timesteps // 10)
-    )
-    kwargs.update(copy.deepcopy(sac_kwargs or {}))  # SAC adds keys to policy_kwargs: keep the caller's intact
-    agent = SAC("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
+    kwargs: dict[str, Any] = dict(learning_starts=min(1000, sac_timesteps // 10))
+    kwargs.update(learner_settings(env_id, learner))
+    kwargs["buffer_size"] = sac_timesteps + REPLAY_SLACK
+    kwargs.update(copy.deepcopy(sac_kwargs or {}))  # SB3 adds keys to policy_kwargs: keep the caller's intact
+    agent = learner("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
     checkpoints = _CheckpointReturns(
         eval_env, eval_freq, eval_episodes, seed + 20_000, report=progress, stop_return=max_return
     )
@@ -310,8 +379,10 @@ def train_behavior(
     top = expert_ret if max_return is None else max_return
     target = random_ret + (top - random_ret) / 3.0 if medium_return is None else medium_return
     step, medium_ret, state = min(checkpoints.checkpoints, key=lambda c: abs(c[1] - target))
-    medium = SAC("MlpPolicy", env, seed=seed, verbose=0, **{**kwargs, "buffer_size": 1, "learning_starts": 0})
-    medium.policy.actor.load_state_dict(state)
+    medium = learner("MlpPolicy", env, seed=seed, verbose=0, **{**kwargs, "buffer_size": 1, "learning_starts": 0})
+    _load_acting_state(medium, state)
+    if isinstance(medium, DQN) and isinstance(agent, DQN):  # explores as the trained expert does (its final epsilon)
+        medium.exploration_rate = agent.exploration_rate
     return BehaviorAgents(
         expert=agent,
         random_return=random_ret,
@@ -332,17 +403,19 @@ def behavior_cache_dir(
     sac_kwargs: dict | None,
     max_return: float | None = None,
     medium_return: float | None = None,
+    learner: type[BaseAlgorithm] = SAC,
 ) -> pathlib.Path:
-    """The folder that keeps the behaviour learner of one recipe, under ``MINARI_DATASETS_PATH``: its
-    name holds everything that changes the training or the kept medium checkpoint (a hash of ``sac_kwargs``,
-    ``eval_episodes``, the return that stops it early and the medium checkpoint's target return)."""
+    """The folder that keeps the behaviour learner (``learner``, SAC or DQN) of one recipe, under
+    ``MINARI_DATASETS_PATH``: its name holds everything that changes the training or the kept medium checkpoint (a
+    hash of ``sac_kwargs``, ``eval_episodes``, the return that stops it early and the medium checkpoint's target
+    return)."""
     recipe = repr((eval_episodes, sorted((sac_kwargs or {}).items())))
     if max_return is not None:
         recipe += f" stop at {max_return!r}"
     if medium_return is not None:
         recipe += f" medium near {medium_return!r}"
     digest = hashlib.sha256(recipe.encode()).hexdigest()[:12]
-    name = f"{env_id}-sac{sac_timesteps}-seed{seed}-{digest}"
+    name = f"{env_id}-{learner.__name__.lower()}{sac_timesteps}-seed{seed}-{digest}"
     return pathlib.Path(minari.storage.get_dataset_path()) / BEHAVIOR_CACHE / name
 
 
@@ -365,15 +438,16 @@ def save_behavior(behavior: BehaviorAgents, folder: pathlib.Path) -> None:
         (partial / "README.txt").write_text(CACHE_NOTICE)
 
 
-def load_behavior(folder: pathlib.Path) -> BehaviorAgents | None:
-    """The behaviour learner :func:`save_behavior` kept in ``folder``, or ``None`` if there is none."""
+def load_behavior(folder: pathlib.Path, learner: type[SAC] | type[DQN] = SAC) -> BehaviorAgents | None:
+    """The behaviour learner (of class ``learner``) :func:`save_behavior` kept in ``folder``, or ``None`` if there is
+    none."""
     if not (folder / "returns.json").exists():
         return None
     try:
         returns = json.loads((folder / "returns.json").read_text())
-        expert = SAC.load(folder / "expert", device="cpu")
+        expert = learner.load(folder / "expert", device="cpu")
         expert.load_replay_buffer(folder / "replay")
-        medium = SAC.load(folder / "medium", device="cpu")
+        medium = learner.load(folder / "medium", device="cpu")
         returns["log"] = [(step, ret) for step, ret in returns["log"]]  # JSON gave lists
         return BehaviorAgents(expert=expert, medium=medium, replay=expert.replay_buffer, **returns)
     except Exception as error:  # noqa: BLE001 - a damaged or incompatible save: train again
@@ -388,7 +462,7 @@ def load_agent(path: str | pathlib.Path) -> BaseAlgorithm:
 
     from sb3_bcql.registry import algorithm_classes
 
-    return load_model(path, (SAC, sb3.TD3, sb3.DDPG, sb3.PPO, sb3.A2C, *algorithm_classes()))
+    return load_model(path, (SAC, sb3.TD3, sb3.DDPG, sb3.PPO, sb3.A2C, DQN, *algorithm_classes()))
 
 
 def build_datasets(
@@ -408,9 +482,11 @@ def build_datasets(
     progress: bool = True,
     medium_score: float | None = None,
 ) -> dict[str, MinariDataset]:
-    """Build D4RL-style Minari datasets for a Box-action Gymnasium env, under ``MINARI_DATASETS_PATH``.
+    """Build D4RL-style Minari datasets for a Gymnasium env, under ``MINARI_DATASETS_PATH``.
 
-    :param env_id: a registered Gymnasium env id with Box observation and action spaces
+    :param env_id: a registered Gymnasium env id with a Box observation space and a Box or Discrete action space
+        (Discrete: the behaviour learner is SB3's DQN; ``sac_timesteps`` and ``sac_kwargs`` are its steps and
+        settings)
     :param levels: any of :data:`LEVELS`
     :param n_steps: steps per dataset (``medium-replay`` holds what SAC collected up to the
         medium checkpoint instead, ``full-replay`` all it collected; ``medium-expert`` holds ``n_steps`` of each half)
@@ -428,7 +504,8 @@ def build_datasets(
     :param ref_scores: ``(random return, expert return)`` for the normalised score; default:
         D4RL's for halfcheetah/hopper/walker2d/ant, the measured random return and the maximum
         return for InvertedPendulum, measured random and expert (SAC) returns otherwise
-    :param sac_kwargs: extra arguments for SB3's ``SAC``
+    :param sac_kwargs: extra arguments for the behaviour learner, SB3's ``SAC`` (``DQN`` for Discrete actions,
+        over :data:`DQN_SETTINGS`)
     :param eval_episodes: episodes per return measurement
     :param overwrite: replace datasets that already exist (otherwise they are an error); a kept
         behaviour learner is still reused (see ``reuse_behavior``)
@@ -461,14 +538,17 @@ def build_datasets(
     ids = {level: default_dataset_id(env_id, level, namespace, version) for level in levels}
     folders = {level: check_new_dataset_id(dataset_id) for level, dataset_id in ids.items()}
     env = gym.make(env_id)
-    for name, space in (
-        ("action", env.action_space),
-        ("observation", env.observation_space),
-    ):
-        if not isinstance(space, gym.spaces.Box):
-            raise ValueError(f"{env_id} has a {type(space).__name__} {name} space; the builder needs Box spaces.")
+    if not isinstance(env.observation_space, gym.spaces.Box):
+        raise ValueError(
+            f"{env_id} has a {type(env.observation_space).__name__} observation space; the builder needs Box "
+            "observations (record a wrapped env, e.g. gymnasium's FlattenObservation, with record_dataset)."
+        )
     action_space = env.action_space
-    assert isinstance(action_space, gym.spaces.Box)
+    if not isinstance(action_space, gym.spaces.Box | gym.spaces.Discrete):
+        raise ValueError(
+            f"{env_id} has a {type(action_space).__name__} action space; the builder needs Box or Discrete actions."
+        )
+    learner = behavior_learner(action_space)
     root = pathlib.Path(minari.storage.get_dataset_path())
     existing = [ids[level] for level, folder in folders.items() if folder.exists()]
     if existing and not overwrite:
@@ -495,15 +575,17 @@ def build_datasets(
         why = f"the behaviour learner of {', '.join(needed_by)}" if needed_by else ""
         if for_reference:
             why += (" and " if why else "") + f"the expert return of the normalised score ({env_id} has none known)"
-        cache = behavior_cache_dir(env_id, sac_timesteps, seed, eval_episodes, sac_kwargs, max_return, medium_return)
-        behavior = load_behavior(cache) if reuse_behavior else None
+        cache = behavior_cache_dir(
+            env_id, sac_timesteps, seed, eval_episodes, sac_kwargs, max_return, medium_return, learner
+        )
+        behavior = load_behavior(cache, learner) if reuse_behavior else None
         if behavior is not None and progress:
-            print(f"Reusing the SAC behaviour learner kept in {cache}")
+            print(f"Reusing the {learner.__name__} behaviour learner kept in {cache}")
         if behavior is None:
             if progress:
                 print(
-                    f"Training SB3 SAC online on {env_id} for {sac_timesteps:,} steps: {why}. Its progress is "
-                    "printed at each of its 20 evaluations.",
+                    f"Training SB3 {learner.__name__} online on {env_id} for {sac_timesteps:,} steps: {why}. Its "
+                    "progress is printed at each of its 20 evaluations.",
                     flush=True,
                 )
             behavior = train_behavior(
@@ -540,7 +622,7 @@ def build_datasets(
             assert expert is not None
             if behavior is not None and expert is behavior.expert:
                 high = behavior.expert_return
-                trained = f"the SB3 SAC expert after {sac_timesteps:,} steps"
+                trained = f"the SB3 {learner.__name__} expert after {sac_timesteps:,} steps"
                 _warn_if_still_improving(env_id, behavior)
             else:
                 high = mean_return(env, agent_policy(expert), eval_episodes, seed=seed + 30_000)
@@ -552,7 +634,8 @@ def build_datasets(
     if behavior is not None and expert is behavior.expert and max_return is not None:
         if behavior.expert_return < 0.95 * max_return:
             warnings.warn(
-                f"The SAC expert of {env_id} returned {behavior.expert_return:.1f} after {sac_timesteps:,} steps, "
+                f"The {learner.__name__} expert of {env_id} returned {behavior.expert_return:.1f} after "
+                f"{sac_timesteps:,} steps, "
                 f"short of the env's maximum {max_return:g} that scores 100: the expert and medium levels are "
                 "weaker than their names say. Train it longer (--sac-steps, sac_timesteps=).",
                 stacklevel=2,
@@ -602,11 +685,17 @@ def build_datasets(
                 buffer=episodes,
                 env=env_id,
                 eval_env=env_id,
-                algorithm_name=f"sb3_bcql D4RL-style {level} (SB3 SAC behaviour learner)",
+                algorithm_name=f"sb3_bcql D4RL-style {level} (SB3 {learner.__name__} behaviour learner)",
                 ref_min_score=float(ref_scores[0]),
                 ref_max_score=float(ref_scores[1]),
                 description=_description(
-                    env_id, level, sum(len(e.rewards) for e in episodes), sac_timesteps, seed, behavior
+                    env_id,
+                    level,
+                    sum(len(e.rewards) for e in episodes),
+                    sac_timesteps,
+                    seed,
+                    behavior,
+                    discrete=isinstance(action_space, gym.spaces.Discrete),
                 ),
                 data_format="hdf5",
             )
@@ -653,18 +742,28 @@ def _create(**kwargs) -> MinariDataset:
 
 
 def _description(
-    env_id: str, level: str, n_steps: int, sac_timesteps: int | None, seed: int, behavior: BehaviorAgents | None
+    env_id: str,
+    level: str,
+    n_steps: int,
+    sac_timesteps: int | None,
+    seed: int,
+    behavior: BehaviorAgents | None,
+    discrete: bool = False,
 ) -> str:
     text = f"D4RL-style '{level}' data on {env_id}, {n_steps} steps, seed {seed}, built by sb3_bcql."
     if level == "noisy-expert":
         noise_std, random_prob = NOISY_EXPERT_NOISE
-        text += (
-            f" The expert's deterministic actions with Gaussian noise of std {noise_std} (actions scaled to [-1, 1]) "
-            f"and, with probability {random_prob}, a uniform random action."
-        )
+        if discrete:
+            text += f" The expert's deterministic actions or, with probability {random_prob}, a uniform random action."
+        else:
+            text += (
+                f" The expert's deterministic actions with Gaussian noise of std {noise_std} (actions scaled to "
+                f"[-1, 1]) and, with probability {random_prob}, a uniform random action."
+            )
     if behavior is not None:
         text += (
-            f" Behaviour learner: SB3 SAC, {sac_timesteps} steps; random return {behavior.random_return:.1f}, "
+            f" Behaviour learner: SB3 {type(behavior.expert).__name__}, {sac_timesteps} steps; random return "
+            f"{behavior.random_return:.1f}, "
             f"expert return {behavior.expert_return:.1f}, medium checkpoint at step {behavior.medium_step} "
             f"with return {behavior.medium_return:.1f}."
         )

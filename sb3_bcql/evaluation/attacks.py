@@ -38,12 +38,17 @@ DEFAULT_EPSILONS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3)
 
 
 def _networks(model: Any, need_critic: bool) -> Any:
+    from sb3_bcql.registry import ALGORITHMS
+
+    if isinstance(getattr(model, "action_space", None), spaces.Discrete):
+        raise ValueError(
+            f"The attacks are for continuous (Box) actions: they move observations along the gradient of an actor's "
+            f"action or a critic's value of it, and this {type(model).__name__} acts on {model.action_space}."
+        )
     policy = getattr(model, "policy", None)
     if policy is None or not hasattr(policy, "actor") or (need_critic and not hasattr(policy, "critic")):
         what = "an actor and a critic" if need_critic else "an actor"
-        from sb3_bcql.registry import ALGORITHMS
-
-        names = ", ".join(entry.name for entry in ALGORITHMS)
+        names = ", ".join(entry.name for entry in ALGORITHMS if not entry.discrete)
         raise TypeError(
             f"The attack needs a model whose policy has {what} ({names}, SAC, TD3), got {type(model).__name__}."
         )

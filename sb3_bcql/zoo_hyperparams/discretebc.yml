@@ -1,0 +1,88 @@
+# DiscreteBC in rl-zoo format: python -m sb3_bcql.train --algo discretebc --env CartPole-v1 [--dataset random]
+#
+# The keys and --dataset work as in cql.yml (its header says how). The datasets are built locally on the
+# Discrete-action envs, their behaviour learner SB3's DQN with rl-zoo's settings:
+# python -m sb3_bcql.datasets build --env CartPole-v1 --levels random medium noisy-expert --sac-steps 50000
+# Settings: lr 1e-3, batch 256, 2x256 nets, state normalisation.
+# One timestep is one gradient step.
+
+# Shared settings (keys starting with "_" are templates, never selected).
+_classic: &discretebc_classic
+  n_timesteps: !!float 2e4
+  policy: MlpPolicy
+  learning_rate: !!float 1e-3
+  batch_size: 256
+  normalize_observations: true
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+CartPole-v1:
+  <<: *discretebc_classic
+  dataset: local/cartpole/medium-v0
+
+CartPole-v1@random:
+  <<: *discretebc_classic
+  dataset: local/cartpole/random-v0
+
+CartPole-v1@medium:
+  <<: *discretebc_classic
+  dataset: local/cartpole/medium-v0
+
+CartPole-v1@medium-replay:
+  <<: *discretebc_classic
+  dataset: local/cartpole/medium-replay-v0
+
+CartPole-v1@expert:
+  <<: *discretebc_classic
+  dataset: local/cartpole/expert-v0
+
+CartPole-v1@noisy-expert:
+  <<: *discretebc_classic
+  dataset: local/cartpole/noisy-expert-v0
+
+Acrobot-v1:
+  <<: *discretebc_classic
+  dataset: local/acrobot/medium-v0
+
+Acrobot-v1@random:
+  <<: *discretebc_classic
+  dataset: local/acrobot/random-v0
+
+Acrobot-v1@medium:
+  <<: *discretebc_classic
+  dataset: local/acrobot/medium-v0
+
+Acrobot-v1@medium-replay:
+  <<: *discretebc_classic
+  dataset: local/acrobot/medium-replay-v0
+
+Acrobot-v1@expert:
+  <<: *discretebc_classic
+  dataset: local/acrobot/expert-v0
+
+Acrobot-v1@noisy-expert:
+  <<: *discretebc_classic
+  dataset: local/acrobot/noisy-expert-v0
+
+LunarLander-v3:
+  <<: *discretebc_classic
+  dataset: local/lunarlander/medium-v0
+
+LunarLander-v3@random:
+  <<: *discretebc_classic
+  dataset: local/lunarlander/random-v0
+
+LunarLander-v3@medium:
+  <<: *discretebc_classic
+  dataset: local/lunarlander/medium-v0
+
+LunarLander-v3@medium-replay:
+  <<: *discretebc_classic
+  dataset: local/lunarlander/medium-replay-v0
+
+LunarLander-v3@expert:
+  <<: *discretebc_classic
+  dataset: local/lunarlander/expert-v0
+
+LunarLander-v3@noisy-expert:
+  <<: *discretebc_classic
+  dataset: local/lunarlander/noisy-expert-v0
