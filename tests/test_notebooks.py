@@ -11,9 +11,10 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
-def test_the_four_tutorials_are_there():
+def test_the_five_tutorials_are_there():
     assert [path.name for path in NOTEBOOKS] == [
-        "01_quickstart.ipynb", "02_boundary_states.ipynb", "03_rl_zoo.ipynb", "04_sb3_bridge.ipynb"
+        "01_quickstart.ipynb", "02_boundary_states.ipynb", "03_rl_zoo.ipynb", "04_sb3_bridge.ipynb",
+        "05_discrete.ipynb",
     ]  # fmt: skip
 
 
@@ -52,3 +53,9 @@ def test_notebook_executes(path, minari_root, tmp_path, monkeypatch):
         gap = float(text.split("differ from CQL's by at most ")[1].split()[0])
         assert gap < 1e-4
         assert (tmp_path / "logs" / "sac" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+    if path.stem == "05_discrete":
+        assert "DiscreteBC: normalized score" in text and "DiscreteCQL: normalized score" in text
+        agree = float(text.split("greedy actions agree with DiscreteCQL's on ")[1].split("%")[0])
+        assert agree == 100.0
+        assert "online steps: normalized score" in text
+        assert (tmp_path / "logs" / "dqn" / "CartPole-v1_1" / "CartPole-v1.zip").is_file()
