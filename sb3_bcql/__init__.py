@@ -2,6 +2,7 @@
 
 from typing import Any
 
+import sb3_bcql.envs  # noqa: F401 - registers the package's envs with Gymnasium (MiniGrid tasks as images)
 from sb3_bcql.bcql import BCQL, BoundaryStateGenerator, GaussianNoiseGenerator
 from sb3_bcql.common.data import DatasetError, resolve_dataset, returns_reward_scale
 from sb3_bcql.common.finite_checks import NonFiniteLossError

@@ -302,3 +302,88 @@ def test_bc_and_bcq_are_not_exported_as_dqn(cartpole_random, tmp_path):
         with pytest.raises(ValueError, match=cls.__name__):
             export_sb3(model, tmp_path / cls.__name__)
         assert not (tmp_path / f"{cls.__name__}.zip").exists()
+
+
+# ------------------------------------------------------------------ off-policy evaluation
+def test_fqe_values_a_saved_discrete_model_and_sb3s_dqn(cartpole_random, tmp_path):
+    from sb3_bcql import FQE
+
+    model = DiscreteCQL("MlpPolicy", None, dataset=cartpole_random, **SMALL).learn(10)
+    model.save(tmp_path / "model")
+    dqn = DQN("MlpPolicy", gym.make("CartPole-v1"), policy_kwargs=dict(net_arch=[8]), seed=0)
+    dqn.save(tmp_path / "dqn")
+    for source, policy_class in (
+        (tmp_path / "model.zip", type(model.policy)),
+        (tmp_path / "dqn.zip", type(dqn.policy)),
+    ):
+        fqe = FQE(source, cartpole_random, policy_kwargs=dict(net_arch=[16, 16]), batch_size=16, seed=0)
+        assert type(fqe.policy.evaluated) is policy_class
+        assert fqe.replay_buffer.actions.dtype == th.int64
+        estimate = fqe.learn(20).estimate(n_bootstrap=20)
+        assert math.isfinite(estimate.initial_value) and math.isfinite(estimate.bellman_error)
+    obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
+    np.testing.assert_array_equal(fqe.predict(obs, deterministic=True)[0], dqn.predict(obs, deterministic=True)[0])
+    by_action = [fqe.q_values(obs, np.full(5, a)) for a in (0, 1)]
+    assert not np.allclose(by_action[0], by_action[1])  # the critic reads which action
+
+
+def test_select_policy_ranks_a_balancing_policy_above_a_random_one(cartpole_noisy, cartpole_random):
+    """FQE on the controller's noisy data: a policy that balances (500 a return; discounted about 99) is valued
+    above one cloned from uniform random data (about 22 a return)."""
+    from sb3_bcql import select_policy
+
+    good = DiscreteBC("MlpPolicy", None, dataset=cartpole_noisy, seed=0).learn(1000)
+    bad = DiscreteBC("MlpPolicy", None, dataset=cartpole_random, seed=0).learn(1000)
+    ranking = select_policy(
+        {"balancing": good, "random": bad}, cartpole_noisy, 3000, seed=0, policy_kwargs=dict(net_arch=[64, 64])
+    )
+    assert ranking.best == "balancing", ranking
+
+
+def test_importance_sampling_refuses_discrete_data_pointing_to_fqe(cartpole_random):
+    from sb3_bcql.evaluation.ope.importance import importance_estimate
+
+    model = DiscreteBC("MlpPolicy", None, dataset=cartpole_random, **SMALL)
+    with pytest.raises(DatasetError, match="Value Discrete-action policies with FQE"):
+        importance_estimate(model, cartpole_random)
+
+
+# ------------------------------------------------------------------ MiniGrid
+@pytest.fixture(scope="module")
+def babyai_expert(minari_root):
+    """2000 steps of the BabyAI bot on GoToRedBallGrey, image observations (about 350 short episodes)."""
+    pytest.importorskip("minigrid", reason="MiniGrid datasets need minigrid (in the tests extra)")
+    from sb3_bcql.datasets.minigrid import build_minigrid_datasets
+
+    return build_minigrid_datasets("BabyAI-GoToRedBallGrey-v0", ["expert", "random"], n_steps=2000, namespace="grid")
+
+
+def test_a_minigrid_dataset_is_the_bots_with_image_observations(babyai_expert):
+    expert, random = babyai_expert["expert"], babyai_expert["random"]
+    assert expert.observation_space == gym.spaces.Box(0, 255, (7, 7, 3), np.uint8)
+    assert expert.action_space == gym.spaces.Discrete(7) and expert.total_steps == 2000
+    low, high = expert.storage.metadata["ref_min_score"], expert.storage.metadata["ref_max_score"]
+    assert 0 <= low < 0.3 < 0.8 < high <= 1  # random actions rarely reach the ball in 64 steps; the bot does fast
+    episodes = list(expert.iterate_episodes())
+    assert all(len(e.observations) == len(e.actions) + 1 for e in episodes)
+    assert sum(bool(e.terminations[-1]) for e in episodes[:-1]) == len(episodes) - 1  # the bot reaches the ball
+    env = gym.make(expert.env_spec.id)  # the registered image task, made again from the dataset's id
+    assert env.observation_space == expert.observation_space
+    assert evaluate_dataset_score(random) < evaluate_dataset_score(expert)
+
+
+def evaluate_dataset_score(dataset) -> float:
+    from sb3_bcql import evaluate_dataset
+
+    return float(evaluate_dataset(dataset).mean_normalized)
+
+
+def test_discrete_cql_learns_from_the_bots_data(babyai_expert):
+    """From 2000 of the bot's steps, 3000 gradient steps: 62, 67 and 54 normalised (seeds 0-2; behaviour cloning of
+    the same data with the same steps: 10-16, the bot planning on the full grid where the policy sees 7x7 cells)."""
+    model = DiscreteCQL(
+        "MlpPolicy", None, dataset=babyai_expert["expert"], learning_rate=1e-3, batch_size=64, seed=0,
+        target_update_interval=100, policy_kwargs=dict(net_arch=[64, 64]),
+    )  # fmt: skip
+    model.learn(3000)
+    assert evaluate_normalized(model, n_eval_episodes=20, seed=0).mean_normalized > 30

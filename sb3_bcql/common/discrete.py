@@ -20,7 +20,7 @@ class DiscreteOfflineAlgorithm(OfflineAlgorithm):
     indices. Everything else is :class:`~sb3_bcql.common.offline.OfflineAlgorithm`'s: ``learn()`` counts gradient
     steps, callbacks, loggers, ``save``/``load``."""
 
-    action_space_kind: ClassVar[type[spaces.Space]] = spaces.Discrete
+    action_space_kinds: ClassVar[tuple[type[spaces.Space], ...]] = (spaces.Discrete,)
     action_space: spaces.Discrete  # type: ignore[assignment]  # the base declares Box, its default kind
 
     @property

@@ -151,9 +151,9 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
     _file_marker: ClassVar[str | tuple[str, ...] | None] = None
     #: RNG states saved with the model, so that a loaded model continues a run exactly
     _rng_variables: ClassVar[tuple[str, ...]] = ("rng_state", "sampler_rng_state")
-    #: the action spaces the algorithm takes (SB3's ``supported_action_spaces``): Box, or Discrete for the
-    #: algorithms of :class:`~sb3_bcql.common.discrete.DiscreteOfflineAlgorithm`
-    action_space_kind: ClassVar[type[spaces.Space]] = spaces.Box
+    #: the kinds of action space the algorithm takes (SB3's ``supported_action_spaces``): Box, or Discrete for the
+    #: algorithms of :class:`~sb3_bcql.common.discrete.DiscreteOfflineAlgorithm` (FQE takes both)
+    action_space_kinds: ClassVar[tuple[type[spaces.Space], ...]] = (spaces.Box,)
     # narrower than SB3's declarations: the offline algorithms take Box observations and hold the dataset's buffer
     observation_space: spaces.Box
     action_space: spaces.Box
@@ -221,7 +221,7 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
             device=device,
             seed=seed,
             sde_support=False,
-            supported_action_spaces=(self.action_space_kind,),
+            supported_action_spaces=self.action_space_kinds,
         )
         if self.dataset is not None:
             if self.env is None:
@@ -269,11 +269,12 @@ class OfflineAlgorithm(SavingMixin, OffPolicyAlgorithm):
     def _check_action_kind(cls, dataset: MinariDataset) -> None:
         """Refuse, before any work, a dataset whose actions are not of the kind this algorithm takes, saying where
         the algorithms that take them are listed."""
-        if isinstance(dataset.action_space, cls.action_space_kind):
+        if isinstance(dataset.action_space, cls.action_space_kinds):
             return
         discrete = isinstance(dataset.action_space, spaces.Discrete)
+        kinds = " or ".join(kind.__name__ for kind in cls.action_space_kinds)
         raise DatasetError(
-            f"{cls.__name__} takes {cls.action_space_kind.__name__} actions, but dataset '{dataset.id}' has the "
+            f"{cls.__name__} takes {kinds} actions, but dataset '{dataset.id}' has the "
             f"action space {dataset.action_space}. Train an algorithm for {'Discrete' if discrete else 'Box'} actions "
             f"on it: those of sb3_bcql.registry.ALGORITHMS whose `discrete` is {discrete} (each algorithm's docs "
             "page says which actions it takes)."

@@ -1,4 +1,4 @@
-"""``python -m sb3_bcql.datasets build|record|from-replay-buffer|combine|import-d4rl|list``."""
+"""``python -m sb3_bcql.datasets build|minigrid|record|from-replay-buffer|combine|import-d4rl|list``."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from sb3_bcql.common.cli import refuse
 from sb3_bcql.datasets.builder import LEVELS, build_datasets
 from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.d4rl_import import import_d4rl
+from sb3_bcql.datasets.minigrid import MINIGRID_LEVELS, build_minigrid_datasets
 from sb3_bcql.datasets.record import record_dataset
 from sb3_bcql.datasets.replay_buffer import replay_buffer_to_dataset
 
@@ -73,6 +74,15 @@ def main(argv: list[str] | None = None) -> None:
         help="train the SAC behaviour learner afresh and keep nothing (default: keep it and reuse it)",
     )
     build.add_argument("--quiet", action="store_true", help="no progress bars")
+
+    grid = sub.add_parser("minigrid", help="record MiniGrid datasets from the BabyAI bot (image observations)")
+    grid.add_argument("--env", required=True, help="a MiniGrid task, e.g. BabyAI-GoToRedBallGrey-v0")
+    grid.add_argument("--levels", nargs="+", default=["noisy-expert"], choices=MINIGRID_LEVELS)
+    grid.add_argument("--steps", type=int, default=100_000, help="steps per dataset")
+    grid.add_argument("--seed", type=int, default=0)
+    grid.add_argument("--namespace", default="local")
+    grid.add_argument("--version", type=int, default=0)
+    grid.add_argument("--overwrite", action="store_true", help="replace datasets that exist")
 
     imp = sub.add_parser("import-d4rl", help="convert a D4RL-format hdf5 file into a Minari dataset")
     imp.add_argument("file")
@@ -154,6 +164,17 @@ def run(args: argparse.Namespace) -> None:
             print(
                 f"built {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps, "
                 f"ref scores {meta['ref_min_score']:.1f} / {meta['ref_max_score']:.1f}"
+            )
+    elif args.command == "minigrid":
+        built = build_minigrid_datasets(
+            args.env, levels=args.levels, n_steps=args.steps, seed=args.seed, namespace=args.namespace,
+            version=args.version, overwrite=args.overwrite,
+        )  # fmt: skip
+        for dataset in built.values():
+            meta = dataset.storage.metadata
+            print(
+                f"built {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps, "
+                f"ref scores {meta['ref_min_score']:.3f} / {meta['ref_max_score']:.3f}"
             )
     elif args.command == "record":
         from stable_baselines3.common.env_util import make_vec_env

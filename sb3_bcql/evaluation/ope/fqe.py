@@ -17,7 +17,9 @@ from typing import Annotated, Any, ClassVar, TypeVar
 import numpy as np
 import torch as th
 import torch.nn.functional as F
-from stable_baselines3 import A2C, DDPG, PPO, SAC, TD3
+from gymnasium import spaces
+from sb3_contrib import QRDQN
+from stable_baselines3 import A2C, DDPG, DQN, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
@@ -41,7 +43,7 @@ from sb3_bcql.evaluation.ope.policies import FQEPolicy
 SelfFQE = TypeVar("SelfFQE", bound="FQE")
 
 #: SB3's algorithms whose saved models FQE (and ``select_policy``) load from a path, beside this package's
-SB3_ALGORITHMS: tuple[type[BaseAlgorithm], ...] = (SAC, TD3, DDPG, PPO, A2C)
+SB3_ALGORITHMS: tuple[type[BaseAlgorithm], ...] = (SAC, TD3, DDPG, PPO, A2C, DQN, QRDQN)
 #: rows per forward pass when the estimate runs the networks over the whole dataset
 ESTIMATE_BATCH_ROWS = 65536
 
@@ -172,6 +174,7 @@ class FQE(OfflineAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"FQEPolicy": FQEPolicy}
+    action_space_kinds: ClassVar[tuple[type[spaces.Space], ...]] = (spaces.Box, spaces.Discrete)
     _file_marker: ClassVar[str | tuple[str, ...] | None] = "held_out_fraction"
     _saved_state_dicts: ClassVar[tuple[str, ...]] = ("policy", "policy.q_net.optimizer")
     _unsaved: ClassVar[tuple[str, ...]] = (*OfflineAlgorithm._unsaved, "_estimation_data", "_evaluated_source")
@@ -295,13 +298,21 @@ class FQE(OfflineAlgorithm):
         return _EstimationData(
             initial_observations=transitions.observations[transitions.obs_index[transitions.episode_starts[starts]]],
             observations=transitions.observations[transitions.obs_index],
-            actions=scale_actions(transitions.actions.copy(), self.action_space),
+            actions=self._stored_actions(transitions.actions),
             step_episode_returns=np.repeat(returns, lengths),
             episode_returns=returns,
             discounted_returns=discounted,
             held_out=held,
-            held_out_actions=None if held is None else scale_actions(held.actions.copy(), self.action_space),
+            held_out_actions=None if held is None else self._stored_actions(held.actions),
         )
+
+    def _stored_actions(self, actions: np.ndarray, rows: int | None = None) -> np.ndarray:
+        """``rows`` actions (default: ``len(actions)``) in the env's units as the Q-networks take them: scaled to
+        ``[-1, 1]`` (Box), indices ``(rows, 1)`` (Discrete)."""
+        rows = len(actions) if rows is None else rows
+        if isinstance(self.action_space, spaces.Discrete):
+            return np.asarray(actions).astype(np.int64).reshape(rows, 1)
+        return scale_actions(np.asarray(actions, dtype=np.float32).reshape(rows, -1).copy(), self.action_space)
 
     # ------------------------------------------------------------------ the fit
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
@@ -337,12 +348,7 @@ class FQE(OfflineAlgorithm):
         """``Q^pi(s, a)`` for raw observations and actions in the env's units (``None``: the evaluated
         policy's actions, so ``Q^pi(s, pi(s))``: the state values), ``(n,)``."""
         obs = np.asarray(observations, dtype=np.float32).reshape(-1, *self.observation_space.shape)
-        scaled = None
-        if actions is not None:
-            scaled = scale_actions(
-                np.asarray(actions, dtype=np.float32).reshape(len(obs), -1).copy(), self.action_space
-            )
-        return self._q_values(obs, scaled)
+        return self._q_values(obs, None if actions is None else self._stored_actions(actions, len(obs)))
 
     def _q_values(self, observations: np.ndarray, scaled_actions: np.ndarray | None) -> np.ndarray:
         """``Q^pi`` of raw observations and scaled actions (``None``: the policy's), in batches."""

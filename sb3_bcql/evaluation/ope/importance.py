@@ -30,7 +30,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 
 from sb3_bcql.common.behaviour_cloning import train_bc
 from sb3_bcql.common.buffers import scale_actions
-from sb3_bcql.common.data import DatasetLike, load_transitions, refuse_mismatched_space, resolve_dataset
+from sb3_bcql.common.data import DatasetError, DatasetLike, load_transitions, refuse_mismatched_space, resolve_dataset
 from sb3_bcql.common.policies import NormalizedObservationMixin
 from sb3_bcql.common.rng import preserved_rng
 from sb3_bcql.common.validation import check_integer, check_number
@@ -279,6 +279,11 @@ def importance_estimate(
     if method == "dr":
         _check_fqe(fqe, gamma, reward_scale, reward_bias)
     resolved = resolve_dataset(dataset, download=download)
+    if not isinstance(resolved.action_space, spaces.Box):
+        raise DatasetError(
+            f"Dataset '{resolved.id}' has the action space {resolved.action_space}; importance sampling here weighs "
+            "Box actions by Gaussian densities. Value Discrete-action policies with FQE (method='fqe')."
+        )
     evaluated = evaluated_policy(policy)
     given = None if behaviour is None else evaluated_policy(behaviour)
     for name, candidate in (("evaluated", evaluated), ("behaviour", given)):

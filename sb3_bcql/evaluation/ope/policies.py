@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -19,7 +21,9 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
     beside it), and the evaluated policy ``pi``, rebuilt from its class and constructor arguments and frozen.
 
     ``predict()`` gives the evaluated policy's actions; the Q-networks take observations as the FQE's buffer
-    stores them (normalised when it normalises) and actions scaled to ``[-1, 1]``.
+    stores them (normalised when it normalises) and actions scaled to ``[-1, 1]``. For a Discrete action space the
+    actions are indices, ``(batch, 1)``, and the critic reads them one-hot (SB3's critic over a Box of ``n``
+    dimensions), so one network serves both kinds.
 
     :param observation_space: the dataset's observation space
     :param action_space: the dataset's action space
@@ -39,12 +43,12 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
         the values; ``0``: no prior
     """
 
-    action_space: spaces.Box
+    action_space: spaces.Box | spaces.Discrete
 
     def __init__(
         self,
         observation_space: spaces.Box,
-        action_space: spaces.Box,
+        action_space: spaces.Box | spaces.Discrete,
         lr_schedule: Schedule,
         evaluated_class: type[BasePolicy],
         evaluated_kwargs: dict[str, Any],
@@ -85,15 +89,30 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
         self.evaluated.requires_grad_(False)
         self._build_normalizer(observation_space)
         self._bounds = (
-            th.as_tensor(action_space.low, dtype=th.float32),
-            th.as_tensor(action_space.high, dtype=th.float32),
+            (th.zeros(1), th.ones(1))
+            if isinstance(action_space, spaces.Discrete)
+            else (th.as_tensor(action_space.low, dtype=th.float32), th.as_tensor(action_space.high, dtype=th.float32))
         )
+
+    @property
+    def discrete(self) -> bool:
+        """Whether the actions are the indices of a Discrete space (read one-hot by the critic)."""
+        return isinstance(self.action_space, spaces.Discrete)
+
+    def _critic_inputs(self, actions: th.Tensor) -> th.Tensor:
+        """The critic's action input: ``actions`` as they are (Box), or one-hot of the indices (Discrete)."""
+        if not isinstance(self.action_space, spaces.Discrete):
+            return actions
+        return F.one_hot(actions.long().reshape(-1), int(self.action_space.n)).float()
 
     def _make_q_net(self) -> ContinuousCritic:
         features_extractor = self.make_features_extractor()
+        critic_actions = self.action_space
+        if isinstance(critic_actions, spaces.Discrete):  # one-hot actions
+            critic_actions = spaces.Box(0.0, 1.0, (int(critic_actions.n),), dtype=np.float32)
         return ContinuousCritic(
             self.observation_space,
-            self.action_space,
+            critic_actions,
             net_arch=self.net_arch,
             features_extractor=features_extractor,
             features_dim=features_extractor.features_dim,
@@ -129,6 +148,8 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
         policy = self.evaluated
         inputs = policy.obs_normalizer(raw) if isinstance(policy, NormalizedObservationMixin) else raw
         actions = policy._predict(inputs, deterministic=deterministic).float()
+        if self.discrete:  # action indices
+            return actions.reshape(obs.shape[0], 1)
         if not policy.squash_output:
             low, high = (bound.to(actions.device) for bound in self._bounds)
             actions = 2.0 * (th.clamp(actions, low, high) - low) / (high - low) - 1.0
@@ -137,6 +158,7 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
     def q_estimates(self, obs: th.Tensor, actions: th.Tensor, target: bool = False) -> list[th.Tensor]:
         """Each Q-network's ``Q(s, a)`` (its prior added), ``(batch, 1)`` each."""
         q_net = self.q_net_target if target else self.q_net
+        actions = self._critic_inputs(actions)
         values = list(q_net(obs, actions))
         if self.prior is not None:
             with th.no_grad():
@@ -153,4 +175,5 @@ class FQEPolicy(NormalizedObservationMixin, BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         assert isinstance(observation, th.Tensor), "FQE takes Box observations"
-        return self.evaluated_actions(observation, deterministic)
+        actions = self.evaluated_actions(observation, deterministic)
+        return actions.long().reshape(-1) if self.discrete else actions
