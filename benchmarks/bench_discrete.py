@@ -10,6 +10,10 @@ encoder between the Q and imitation heads, ours has two networks). Scores are no
 t-interval, the differences paired by seed. Speed: gradient steps per second over each run's training (batch
 sampling included), ours over d3rlpy's for the same algorithm in the same run.
 
+A MiniGrid task (``--tasks BabyAI-GoToRedBallGrey-v0:random --tag minigrid``) takes its data from the BabyAI bot
+(:mod:`sb3_bcql.datasets.minigrid`) and is evaluated on its registered image task; its image observations are
+scaled by 1/255 in both libraries instead of standardised, and flattened for d3rlpy's vector encoder.
+
 Run: ``python benchmarks/bench_discrete.py [--tasks CartPole-v1:noisy-expert ...] [--steps N] [--seeds 0 1 2]``.
 """
 
@@ -29,14 +33,56 @@ PEERS = ("DiscreteCQL", "DiscreteBCQ")
 DEFAULT_TASKS = ["CartPole-v1:noisy-expert", "Acrobot-v1:noisy-expert", "LunarLander-v3:noisy-expert"]
 
 
+def is_image(dataset_id: str) -> bool:
+    """Whether the dataset's observations are images (MiniGrid's): scaled by 1/255 in both libraries, not
+    standardised (a pixel constant in the data would be divided by the scalers' 1e-3 wherever it changes)."""
+    from stable_baselines3.common.preprocessing import is_image_space
+
+    from sb3_bcql.common.data import resolve_dataset
+
+    return is_image_space(resolve_dataset(dataset_id).observation_space)
+
+
+def task_data(env_id: str, level: str) -> str:
+    """The benchmark's dataset of ``env_id`` at ``level``: MiniGrid's from the BabyAI bot, others' from the builder."""
+    from sb3_bcql.envs import MINIGRID_TASKS
+
+    if env_id not in MINIGRID_TASKS:
+        return task_dataset(env_id, level)
+    import minari
+
+    from sb3_bcql.datasets.builder import default_dataset_id
+    from sb3_bcql.datasets.minigrid import build_minigrid_datasets
+
+    os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
+    dataset = default_dataset_id(env_id, level)
+    if dataset not in minari.list_local_datasets():
+        build_minigrid_datasets(env_id, [level], n_steps=TASK_DATA.get(env_id, (20_000, 0))[0])
+    return dataset
+
+
+class FlatObservationPolicy(D3rlpyPolicy):
+    """d3rlpy's algorithm on flattened observations (its vector encoder takes 1-D ones)."""
+
+    def __init__(self, algo: Any, observation_shape: tuple[int, ...]):
+        super().__init__(algo)
+        self.observation_shape = observation_shape
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):  # type: ignore[no-untyped-def]
+        array = np.asarray(obs, dtype=np.float32)
+        single = array.shape == self.observation_shape
+        actions = self.algo.predict(array.reshape(1 if single else len(array), -1))
+        return (actions[0] if single else actions), state
+
+
 def ours(name: str, dataset_id: str, seed: int, args: Any) -> Any:
     """Our algorithm ``name`` on ``dataset_id``, with the benchmark's shared settings."""
     import sb3_bcql
 
     cls = getattr(sb3_bcql, name)
     settings: dict[str, Any] = dict(
-        dataset=dataset_id, seed=seed, batch_size=args.batch, learning_rate=args.lr, normalize_observations=True,
-        policy_kwargs=dict(net_arch=list(args.hidden)),
+        dataset=dataset_id, seed=seed, batch_size=args.batch, learning_rate=args.lr,
+        normalize_observations=not is_image(dataset_id), policy_kwargs=dict(net_arch=list(args.hidden)),
     )  # fmt: skip
     if name != "DiscreteBC":
         settings.update(gamma=0.99, target_update_interval=args.target_interval)
@@ -51,14 +97,19 @@ def peer(name: str, dataset_id: str, seed: int, args: Any) -> tuple[Any, Any]:
     from sb3_bcql.common.data import load_transitions, resolve_dataset
 
     data = load_transitions(resolve_dataset(dataset_id))
+    observations = np.asarray(data.step_observations).reshape(data.n_steps, -1)
     mdp = d3rlpy.dataset.MDPDataset(
-        data.step_observations, data.actions.astype(np.int64), data.rewards, data.terminations,
+        observations, data.actions.astype(np.int64), data.rewards, data.terminations,
         timeouts=data.truncations, action_space=d3rlpy.constants.ActionSpace.DISCRETE,
         action_size=int(data.actions.max()) + 1,
     )  # fmt: skip
     d3rlpy.seed(seed)
-    observations = np.asarray(data.step_observations)
-    scaler = d3rlpy.preprocessing.StandardObservationScaler(mean=observations.mean(0), std=observations.std(0))
+    if is_image(dataset_id):  # a 1/255 scaling, as SB3's networks scale image observations
+        scaler: Any = d3rlpy.preprocessing.MinMaxObservationScaler(
+            minimum=np.zeros(observations.shape[1]), maximum=np.full(observations.shape[1], 255.0)
+        )
+    else:
+        scaler = d3rlpy.preprocessing.StandardObservationScaler(mean=observations.mean(0), std=observations.std(0))
     common = dict(
         learning_rate=args.lr, batch_size=args.batch, gamma=0.99, target_update_interval=args.target_interval,
         encoder_factory=VectorEncoderFactory(list(args.hidden)), observation_scaler=scaler,
@@ -88,7 +139,7 @@ def main() -> None:
     import torch as th
 
     from sb3_bcql import evaluate_dataset, evaluate_normalized
-    from sb3_bcql.common.data import resolve_dataset
+    from sb3_bcql.common.data import dataset_env_id, resolve_dataset
     from sb3_bcql.common.reference_scores import reference_scores
 
     th.set_num_threads(args.threads)
@@ -97,8 +148,9 @@ def main() -> None:
     sections, data = [], {}
     for task in args.tasks:
         env_id, level = task.split(":")
-        dataset_id = task_dataset(env_id, level)
+        dataset_id = task_data(env_id, level)
         dataset = resolve_dataset(dataset_id)
+        eval_env = dataset_env_id(dataset) or env_id  # MiniGrid's: its registered image task
         ref = reference_scores(dataset)
         data_score = float(evaluate_dataset(dataset).mean_normalized)
         scores: dict[str, list[float]] = {f"{lib} {name}": [] for lib, name in runs}
@@ -115,10 +167,10 @@ def main() -> None:
                     start = time.perf_counter()
                     for _ in range(args.steps):
                         model.update(mdp.sample_transition_batch(args.batch))
-                    policy = D3rlpyPolicy(model)
+                    policy = FlatObservationPolicy(model, dataset.observation_space.shape)
                 elapsed = time.perf_counter() - start
                 result = evaluate_normalized(
-                    policy, env_id, n_eval_episodes=args.eval_episodes, ref_scores=ref, seed=seed
+                    policy, eval_env, n_eval_episodes=args.eval_episodes, ref_scores=ref, seed=seed
                 )
                 key = f"{library} {name}"
                 scores[key].append(float(result.mean_normalized))
@@ -152,9 +204,8 @@ def main() -> None:
         sections += [
             f"## {task}",
             "",
-            f"Dataset `{dataset_id}` ({dataset.total_steps} steps, {TASK_DATA.get(env_id, ('?', '?'))[1]} DQN steps "
-            f"behind it): {description} References {ref[0]:.1f} / {ref[1]:.1f}; the data's own episodes score "
-            f"{data_score:.1f}.",
+            f"Dataset `{dataset_id}` ({dataset.total_steps} steps): {description} References {ref[0]:.3g} / "
+            f"{ref[1]:.3g}; the data's own episodes score {data_score:.1f}.",
             "",
             "| run | normalised score [95 % CI] | minus the data's | per seed | gradient steps/s (median) |",
             "|---|---|---|---|---|",

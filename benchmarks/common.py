@@ -187,6 +187,7 @@ TASK_DATA = {
     "InvertedPendulum-v5": (10_000, 10_000), "Hopper-v5": (20_000, 20_000), "Pendulum-v1": (20_000, 10_000),
     # Discrete actions: the DQN behaviour learner's steps are rl-zoo's for each env
     "CartPole-v1": (20_000, 50_000), "Acrobot-v1": (20_000, 100_000), "LunarLander-v3": (50_000, 100_000),
+    "BabyAI-GoToRedBallGrey-v0": (20_000, 0),  # recorded from the BabyAI bot: no behaviour learner
 }  # fmt: skip
 DEFAULT_TASKS = ["InvertedPendulum-v5:medium", "Hopper-v5:medium"]
 
