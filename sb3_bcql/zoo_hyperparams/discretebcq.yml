@@ -3,8 +3,9 @@
 # The keys and --dataset work as in cql.yml (its header says how). The datasets are built locally on the
 # Discrete-action envs, their behaviour learner SB3's DQN with rl-zoo's settings:
 # python -m sb3_bcql.datasets build --env CartPole-v1 --levels random medium noisy-expert --sac-steps 50000
-# Classic-control settings: threshold 0.3 (the paper's), lr 1e-3, batch 64, the target copied every 100 steps,
-# 2x256 nets. d3rlpy's Atari settings (lr 6.25e-5, batch 32, a copy every 8000 steps) are the class's defaults.
+# Classic-control settings (those of benchmarks/bench_discrete.py): threshold 0.3 (the paper's), lr 1e-3, batch 64,
+# the target copied every 100 steps, 2x256 nets, observations standardised. d3rlpy's Atari settings (lr 6.25e-5,
+# batch 32, a copy every 8000 steps) are the class's defaults.
 # One timestep is one gradient step.
 
 # Shared settings (keys starting with "_" are templates, never selected).
@@ -17,6 +18,7 @@ _classic: &discretebcq_classic
   tau: 1.0
   target_update_interval: 100
   bcq_threshold: 0.3
+  normalize_observations: true
   policy_kwargs: "dict(net_arch=[256, 256])"
 
 CartPole-v1:

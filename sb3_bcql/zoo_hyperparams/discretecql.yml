@@ -3,9 +3,9 @@
 # The keys and --dataset work as in cql.yml (its header says how). The datasets are built locally on the
 # Discrete-action envs, their behaviour learner SB3's DQN with rl-zoo's settings:
 # python -m sb3_bcql.datasets build --env CartPole-v1 --levels random medium noisy-expert --sac-steps 50000
-# Classic-control settings: double DQN with CQL's penalty (alpha 1, d3rlpy's default), lr 1e-3, batch 64, the
-# target copied every 100 steps, 2x256 nets. d3rlpy's Atari settings (lr 6.25e-5, batch 32, a copy every 8000
-# steps) are the class's defaults. `policy: QRMlpPolicy` trains the QR-DQN variant (policy_kwargs n_quantiles).
+# Classic-control settings (those of benchmarks/bench_discrete.py): double DQN with CQL's penalty (alpha 1,
+# d3rlpy's default), lr 1e-3, batch 64, the target copied every 100 steps, 2x256 nets, observations standardised.
+# d3rlpy's Atari settings (lr 6.25e-5, batch 32, a copy every 8000 steps) are the class's defaults. `policy: QRMlpPolicy` trains the QR-DQN variant (policy_kwargs n_quantiles).
 # One timestep is one gradient step.
 
 # Shared settings (keys starting with "_" are templates, never selected).
@@ -19,6 +19,7 @@ _classic: &discretecql_classic
   target_update_interval: 100
   alpha: 1.0
   double_q: true
+  normalize_observations: true
   policy_kwargs: "dict(net_arch=[256, 256])"
 
 CartPole-v1:
