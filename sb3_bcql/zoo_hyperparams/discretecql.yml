@@ -5,7 +5,8 @@
 # python -m sb3_bcql.datasets build --env CartPole-v1 --levels random medium noisy-expert --sac-steps 50000
 # Classic-control settings (those of benchmarks/bench_discrete.py): double DQN with CQL's penalty (alpha 1,
 # d3rlpy's default), lr 1e-3, batch 64, the target copied every 100 steps, 2x256 nets, observations standardised.
-# d3rlpy's Atari settings (lr 6.25e-5, batch 32, a copy every 8000 steps) are the class's defaults. `policy: QRMlpPolicy` trains the QR-DQN variant (policy_kwargs n_quantiles).
+# d3rlpy's Atari settings (lr 6.25e-5, batch 32, a copy every 8000 steps) are the class's defaults.
+# `policy: QRMlpPolicy` trains the QR-DQN variant (policy_kwargs n_quantiles).
 # One timestep is one gradient step.
 
 # Shared settings (keys starting with "_" are templates, never selected).
