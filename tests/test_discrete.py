@@ -387,3 +387,13 @@ def test_discrete_cql_learns_from_the_bots_data(babyai_expert):
     )  # fmt: skip
     model.learn(3000)
     assert evaluate_normalized(model, n_eval_episodes=20, seed=0).mean_normalized > 30
+
+
+def test_the_bot_records_babyai_tasks_only(minari_root):
+    pytest.importorskip("minigrid", reason="MiniGrid datasets need minigrid (in the tests extra)")
+    from sb3_bcql.datasets.minigrid import build_minigrid_datasets
+
+    with pytest.raises(ValueError, match="BabyAI bot records BabyAI missions.*record_dataset"):
+        build_minigrid_datasets("MiniGrid-DoorKey-5x5-v0", ["expert"], n_steps=10)
+    env = gym.make("sb3_bcql/MiniGrid-DoorKey-5x5-Image-v0")  # registered all the same, for agents' recordings
+    assert env.observation_space.shape == (7, 7, 3) and env.action_space == gym.spaces.Discrete(7)

@@ -115,13 +115,19 @@ def build_minigrid_datasets(
     version: int = 0,
     overwrite: bool = False,
 ) -> dict[str, MinariDataset]:
-    """Build ``levels`` (of :data:`MINIGRID_LEVELS`) of the MiniGrid task ``env_id`` (one of
-    :data:`~sb3_bcql.envs.MINIGRID_TASKS`), each ``n_steps`` steps, as ``{namespace}/{task}/{level}-v{version}``.
+    """Build ``levels`` (of :data:`MINIGRID_LEVELS`) of the BabyAI task ``env_id`` (one of
+    :data:`~sb3_bcql.envs.MINIGRID_TASKS` whose id starts with ``BabyAI-``: the bot solves BabyAI missions), each
+    ``n_steps`` steps, as ``{namespace}/{task}/{level}-v{version}``.
 
     :return: the datasets by level
     """
-    if env_id not in MINIGRID_TASKS:
-        raise ValueError(f"{env_id!r} is not one of the MiniGrid tasks registered here: {', '.join(MINIGRID_TASKS)}.")
+    if env_id not in MINIGRID_TASKS or not env_id.startswith("BabyAI-"):
+        bot_tasks = ", ".join(task for task in MINIGRID_TASKS if task.startswith("BabyAI-"))
+        raise ValueError(
+            f"The BabyAI bot records BabyAI missions; {env_id!r} is not one of the registered BabyAI tasks "
+            f"({bot_tasks}). Record another task's data from an agent of yours with record_dataset on its image "
+            "task (sb3_bcql.envs.image_env_id)."
+        )
     unknown = [level for level in levels if level not in MINIGRID_LEVELS]
     if unknown:
         raise ValueError(f"Unknown MiniGrid level(s) {unknown}; choose from {list(MINIGRID_LEVELS)}.")
