@@ -164,18 +164,13 @@ def _exported_discrete(model: OffPolicyAlgorithm) -> OffPolicyAlgorithm:
     exported._setup_model()
     exported.buffer_size = EXPORTED_BUFFER_SIZE
     exported.replay_buffer = None
-    policy: Any = model.policy
-    mean = policy.obs_normalizer.mean.detach().cpu().flatten().double()
-    std = policy.obs_normalizer.std.detach().cpu().flatten().double()
-    state = {k: v.detach().cpu().clone() for k, v in policy.state_dict().items() if not k.startswith("obs_normalizer.")}
+    mean, std, state = _statistics_and_weights(model.policy)
     nets = ("quantile_net", "quantile_net_target") if quantile else ("q_net", "q_net_target")
     inner = "quantile_net" if quantile else "q_net"
     for net in nets:
         name = f"{net}.{inner}.0"
         assert isinstance(exported.policy.get_submodule(name), nn.Linear), name
-        weight, bias = state[f"{name}.weight"].double(), state[f"{name}.bias"].double()
-        state[f"{name}.weight"] = (weight / std).float()
-        state[f"{name}.bias"] = (bias - weight @ (mean / std)).float()
+        _fold_normalisation(state, name, mean, std)
     exported.policy.load_state_dict(state)
     return exported
 
@@ -227,13 +222,7 @@ def _copy_weights(model: OffPolicyAlgorithm, exported: OffPolicyAlgorithm, actor
     policy: Any = model.policy
     assert isinstance(policy, NormalizedObservationMixin)
     exported_policy: Any = exported.policy
-    mean = policy.obs_normalizer.mean.detach().cpu().flatten().double()
-    std = policy.obs_normalizer.std.detach().cpu().flatten().double()
-    state = {
-        k: v.detach().cpu().clone()
-        for k, v in policy.state_dict().items()  # type: ignore[attr-defined]
-        if not k.startswith("obs_normalizer.")
-    }
+    mean, std, state = _statistics_and_weights(policy)
     state = {k: v for k, v in state.items() if not k.startswith("value.")}  # IQL's V(s): SAC has none
     if actor == "gaussian" and "actor.log_std" in state:  # one learned log std: a log-std layer of zero weights
         log_std = state.pop("actor.log_std")
@@ -250,22 +239,36 @@ def _copy_weights(model: OffPolicyAlgorithm, exported: OffPolicyAlgorithm, actor
         critics = ("critic.", "critic_target.")
         state = {k: v for k, v in state.items() if not k.startswith(critics)}
         state.update({k: v for k, v in exported.policy.state_dict().items() if k.startswith(critics)})
-    obs_dim = mean.numel()
     for name in _first_layers(exported, actor):
         if layer_norm and name.startswith(("critic.", "critic_target.")):
             continue
-        weight, bias = state[f"{name}.weight"].double(), state[f"{name}.bias"].double()
-        reads = weight[:, :obs_dim]  # a critic's first layer reads [observation, action]
-        bias = bias - reads @ (mean / std)
-        weight = weight.clone()
-        weight[:, :obs_dim] = reads / std
-        state[f"{name}.weight"], state[f"{name}.bias"] = weight.float(), bias.float()
+        _fold_normalisation(state, name, mean, std)
     exported.policy.load_state_dict(state)
     if isinstance(exported, SAC):
         log_ent_coef = getattr(model, "log_ent_coef", None)
         if log_ent_coef is not None and exported.log_ent_coef is not None:
             with th.no_grad():
                 exported.log_ent_coef.copy_(log_ent_coef.detach().cpu())
+
+
+def _statistics_and_weights(policy: Any) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+    """The policy's observation mean and std (flat, float64) and a CPU copy of its weights less the normaliser's."""
+    mean = policy.obs_normalizer.mean.detach().cpu().flatten().double()
+    std = policy.obs_normalizer.std.detach().cpu().flatten().double()
+    state = {k: v.detach().cpu().clone() for k, v in policy.state_dict().items() if not k.startswith("obs_normalizer.")}
+    return mean, std, state
+
+
+def _fold_normalisation(state: dict[str, th.Tensor], name: str, mean: th.Tensor, std: th.Tensor) -> None:
+    """Fold ``(obs - mean) / std`` into the linear layer ``name`` of ``state``, whose first inputs are the
+    observation (a critic's first layer reads ``[observation, action]``): exact up to float rounding."""
+    obs_dim = mean.numel()
+    weight, bias = state[f"{name}.weight"].double(), state[f"{name}.bias"].double()
+    reads = weight[:, :obs_dim]
+    bias = bias - reads @ (mean / std)
+    weight = weight.clone()
+    weight[:, :obs_dim] = reads / std
+    state[f"{name}.weight"], state[f"{name}.bias"] = weight.float(), bias.float()
 
 
 def _first_layers(exported: OffPolicyAlgorithm, actor: str) -> list[str]:

@@ -213,7 +213,7 @@ def test_bcq_acts_only_among_actions_the_data_makes_likely(cartpole_random):
         actions = policy._predict(obs)
     ratio = probabilities / probabilities.max(1, keepdim=True).values
     chosen_ratio = ratio.gather(1, actions[:, None]).squeeze(1)
-    assert (chosen_ratio > 0.5).all() or th.allclose(chosen_ratio[chosen_ratio <= 0.5], th.ones(1))
+    assert (chosen_ratio > 0.5).all()
     free = (ratio > 0.5).all(1)  # both allowed: the greedy action
     np.testing.assert_array_equal(actions[free].numpy(), q[free].argmax(1).numpy())
     assert th.equal(actions[~free], probabilities[~free].argmax(1))  # one allowed: the most likely

@@ -7,7 +7,7 @@ from typing import ClassVar
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from torch import nn
 
 from sb3_bcql.common.buffers import OfflineSamples
@@ -68,6 +68,12 @@ def clip_and_step(
     norm = th.nn.utils.clip_grad_norm_(list(parameters), max_grad_norm)
     optimizer.step()
     return norm
+
+
+def batch_norm_pairs(online: nn.Module, target: nn.Module) -> tuple[list[th.Tensor], list[th.Tensor]]:
+    """The running statistics of ``online``'s and ``target``'s batch norms (none without them), which
+    :func:`update_target` copies: found once, at set-up, not at each update."""
+    return get_parameters_by_name(online, ["running_"]), get_parameters_by_name(target, ["running_"])
 
 
 def update_target(

@@ -7,13 +7,13 @@ from typing import Annotated, Any, ClassVar
 import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.utils import get_parameters_by_name
 from torch.nn import functional as F
 
 from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.discrete import (
     DiscreteOfflineAlgorithm,
+    batch_norm_pairs,
     bellman_target,
     clip_and_step,
     greedy_next_action,
@@ -114,11 +114,7 @@ class DiscreteBCQ(DiscreteOfflineAlgorithm):
     def _setup_model(self) -> None:
         super()._setup_model()
         self.policy.threshold = self.bcq_threshold  # how the policy acts, saved with the model as this setting
-        q_net, target = self.policy.q_net, self.policy.q_net_target
-        self.batch_norm_stats = (
-            get_parameters_by_name(q_net, ["running_"]),
-            get_parameters_by_name(target, ["running_"]),
-        )
+        self.batch_norm_stats = batch_norm_pairs(self.policy.q_net, self.policy.q_net_target)
 
     def _update(self, batch: OfflineSamples) -> dict[str, th.Tensor]:
         """One gradient step of discrete BCQ on ``batch``; the target every ``target_update_interval`` steps.

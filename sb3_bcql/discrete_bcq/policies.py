@@ -46,7 +46,8 @@ class DiscreteBCQPolicy(DiscreteQPolicy):
         """``G(a|s) / max_b G(b|s) > threshold``, ``(B, n_actions)`` booleans (the most likely action is always
         allowed)."""
         logits = self.imitation_logits(obs) if logits is None else logits
-        log_ratio = logits.log_softmax(dim=1) - logits.log_softmax(dim=1).max(dim=1, keepdim=True).values
+        # log(G(a|s) / max_b G(b|s)): the softmax's normaliser cancels, leaving the logits' gap to their largest
+        log_ratio = logits - logits.max(dim=1, keepdim=True).values
         allowed = log_ratio.exp() > self.threshold
         return allowed | (log_ratio == 0)
 

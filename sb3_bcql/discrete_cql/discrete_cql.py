@@ -8,13 +8,13 @@ import torch as th
 from sb3_contrib.common.utils import quantile_huber_loss
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.utils import get_parameters_by_name
 from torch.nn import functional as F
 
 from sb3_bcql.common.buffers import OfflineSamples
 from sb3_bcql.common.data import DatasetLike
 from sb3_bcql.common.discrete import (
     DiscreteOfflineAlgorithm,
+    batch_norm_pairs,
     bellman_target,
     clip_and_step,
     greedy_next_action,
@@ -129,10 +129,7 @@ class DiscreteCQL(DiscreteOfflineAlgorithm):
             self.policy.quantile_net_target if isinstance(self.policy, QuantileQPolicy) else self.policy.q_net_target
         )
         self.online_net, self.target_net = online, target
-        self.batch_norm_stats = (
-            get_parameters_by_name(online, ["running_"]),
-            get_parameters_by_name(target, ["running_"]),
-        )
+        self.batch_norm_stats = batch_norm_pairs(online, target)
 
     @th.no_grad()
     def _next_action(self, next_obs: th.Tensor) -> th.Tensor:
