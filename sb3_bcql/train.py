@@ -14,6 +14,10 @@ Every rl_zoo3 flag works as in rl_zoo3 (``--algo``, ``--env``, ``-conf``, ``-n``
                          evaluation episodes in the env; ``ope``, the value fitted Q evaluation estimates
                          from the dataset alone (no env is stepped: for tasks without a simulator)
   --ope-steps N          FQE gradient steps per evaluation with ``--objective ope`` (default 5000)
+  --ray-workers N        with -optimize: run the trials on N Ray tasks sharing the study (see
+                         :mod:`sb3_bcql.zoo.ray_search`); ``--ray-address HOST:PORT`` (default: a local
+                         instance bound to the loopback address), ``--ray-cpus-per-worker C`` (default 1),
+                         ``--ray-gpus-per-worker G`` (default 0)
 
 Without ``-conf``, the hyperparameters are read from ``zoo_hyperparams/<algo>.yml``.
 
@@ -31,7 +35,9 @@ from typing import Any
 from sb3_bcql.common.cli import refuse
 from sb3_bcql.common.data import DatasetError
 from sb3_bcql.common.finite_checks import NonFiniteLossError
+from sb3_bcql.common.ray_cluster import RayClusterError
 from sb3_bcql.zoo import OBJECTIVES, ZooConfigError, register
+from sb3_bcql.zoo.ray_search import run_search_on_ray, split_ray_flags
 from sb3_bcql.zoo.safe_config import UnsafeConfigError, harden_rl_zoo3
 
 
@@ -53,7 +59,14 @@ def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if "-h" in argv or "--help" in argv:
         print(__doc__)
+    ray_flags, argv = split_ray_flags(argv)
     options, rest = _split_argv(argv)
+    if ray_flags is not None:
+        try:
+            run_search_on_ray(argv, ray_flags)
+        except RayClusterError as error:
+            refuse(f"{error}")
+        return
     register()
     harden_rl_zoo3(options["trust_config"])  # -params parsed, and YAML read, without running code
     import rl_zoo3.train

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import pathlib
 import re
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -14,7 +18,7 @@ import pytest
 from sb3_bcql.common.data import dataset_fingerprint
 from sb3_bcql.reproduce import SCALES, jobs, run_jobs
 from sb3_bcql.reproduce.__main__ import main
-from sb3_bcql.reproduce.jobs import Job, ResultsFolderError, check_results_folder, prepare
+from sb3_bcql.reproduce.jobs import Job, ResultsFolderError, check_results_folder, prepare, read_record
 from sb3_bcql.reproduce.report import datasets_paragraph
 from sb3_bcql.reproduce.scales import dataset_id
 from sb3_bcql.reproduce.sections import interval_estimates, iqm, paired_verdict
@@ -462,3 +466,60 @@ def test_the_coverage_claim_needs_an_edge_the_hole_explains(tmp_path):
     assert ": not resolved" in claim(2.0, 2.0)  # the same edge from every start
     assert ": holds" in claim(0.0, 2.0)
     assert ": does not hold" in claim(0.0, -2.0)
+
+
+FAKE_SBATCH = r'''#!/usr/bin/env python3
+"""sbatch for the SLURM recipe's test: runs each array's tasks here, in the order submitted, one at a time; a job
+whose afterok dependency failed never starts (as SLURM leaves it pending); every call is logged to $FAKE_SLURM."""
+import json, os, pathlib, subprocess, sys
+state = pathlib.Path(os.environ["FAKE_SLURM"])
+data = json.loads(state.read_text()) if state.exists() else {"next": 100, "failed": [], "calls": []}
+args, call = sys.argv[1:], {}
+for i, arg in enumerate(args):
+    if arg.startswith(("--array=", "--dependency=")):
+        key, _, value = arg[2:].partition("=")
+        call[key] = value
+    elif arg == "--wrap":
+        call["wrap"] = args[i + 1]
+job_id = data["next"]
+data["next"] += 1
+data["calls"].append({"id": job_id, **call})
+first, _, last = call.get("array", "-").partition("-")
+if call.get("array") and not int(first) <= int(last):
+    sys.exit(f"sbatch: error: Invalid job array specification {call['array']}")
+kind, _, after = call.get("dependency", "").partition(":")
+if not (kind == "afterok" and any(int(i) in data["failed"] for i in after.split(":"))):
+    for task in range(int(first), int(last) + 1) if call.get("array") else [None]:
+        env = {**os.environ, **({} if task is None else {"SLURM_ARRAY_TASK_ID": str(task)})}
+        with open(state.parent / f"slurm-{job_id}_{task}.out", "w") as out:  # as SLURM, not to sbatch's stdout
+            if subprocess.run(["bash", "-c", call["wrap"]], env=env, stdout=out, stderr=out).returncode != 0:
+                data["failed"].append(job_id)
+state.write_text(json.dumps(data))
+print(job_id if "--parsable" in args else f"Submitted batch job {job_id}")
+'''
+
+
+def test_the_slurm_recipe_runs_the_main_array_then_the_rest_then_the_report(tmp_path):
+    """The manual's SLURM script (docs/guide/reproduce_slurm.sh), with an sbatch that runs the arrays here."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "sbatch").write_text(FAKE_SBATCH)
+    (bin_dir / "sbatch").chmod(0o755)
+    script = pathlib.Path(__file__).resolve().parents[1] / "docs" / "guide" / "reproduce_slurm.sh"
+    path = f"{bin_dir}:{pathlib.Path(sys.executable).parent}:{os.environ['PATH']}"  # this python first
+    env = {**os.environ, "PATH": path, "FAKE_SLURM": str(tmp_path / "slurm.json"),
+           "SCALE": "tiny", "OUT": str(tmp_path / "out"), "EXPERIMENTS": "main beta", "SBATCH_FLAGS": "--time=1",
+           "OMP_NUM_THREADS": "1"}  # fmt: skip
+    result = subprocess.run(["bash", str(script)], env=env, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    calls = json.loads((tmp_path / "slurm.json").read_text())["calls"]
+    scale = dataclasses.replace(TINY, experiments=("main", "beta"))
+    every = jobs(scale)
+    mains = sum(job.experiment == "main" for job in every)
+    assert [(c.get("array"), c.get("dependency")) for c in calls] == [
+        (f"0-{mains - 1}", None),
+        (f"{mains}-{len(every) - 1}", "afterok:100"),
+        (None, "afterany:101"),
+    ]
+    assert all(read_record(job, tmp_path / "out") is not None for job in every)
+    assert "## Table 2" in (tmp_path / "out" / "report.md").read_text()

@@ -7,6 +7,8 @@
     python -m sb3_bcql.reproduce --scale paper --prepare      # build the datasets once, before spreading jobs
     python -m sb3_bcql.reproduce --scale paper --job 17       # one job (e.g. $SLURM_ARRAY_TASK_ID)
     python -m sb3_bcql.reproduce --scale paper --report       # merge whatever has finished into the report
+    python -m sb3_bcql.reproduce --scale paper --executor ray --address HEAD:6379 --resources main=4,1
+                                                              # every job as a task of a Ray cluster
 
 Every job writes ``<out>/<experiment>/<task>/<variant>/seed<k>.json``; a job whose file exists is skipped. The
 models the jobs share are saved under ``<out>/models/``.
@@ -57,11 +59,37 @@ def main(argv: list[str] | None = None) -> None:
     what.add_argument("--job", type=int, default=None, help="run only the job of this number (see --list)")
     what.add_argument("--prepare", action="store_true", help="build the scale's missing datasets, then stop")
     what.add_argument("--report", action="store_true", help="write the report from the finished jobs only")
+    parser.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="local: the jobs one after another in this process; ray: as tasks of a Ray cluster",
+    )
+    parser.add_argument("--address", default=None, help="with --executor ray: the cluster's HOST:PORT (default: a "
+                        "local instance bound to the loopback address)")  # fmt: skip
+    parser.add_argument("--resources", nargs="+", default=[], metavar="KIND=CPUS[,GPUS]",
+                        help="with --executor ray: what one job of a kind (build or an experiment) asks (default 1 "
+                        "CPU, no GPU), e.g. main=4,1 robustness=2,0.25")  # fmt: skip
+    parser.add_argument("--retries", type=int, default=2, help="with --executor ray: how many times a failed job is "
+                        "started again before it is listed as failed (default 2)")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.executor == "local" and (args.address or args.resources):
+        parser.error("--address and --resources are options of --executor ray")
     scale = SCALES[args.scale]
     if args.experiments:
         scale = dataclasses.replace(scale, experiments=tuple(e for e in EXPERIMENTS if e in args.experiments))
     results = pathlib.Path(args.out or f"reproduce-{scale.name}")
+    if args.executor == "ray":
+        from sb3_bcql.common.ray_cluster import RayClusterError, check_address
+        from sb3_bcql.reproduce.ray_executor import Resources, check_settings
+
+        try:
+            resources = dict(Resources.parse(text) for text in args.resources)
+            check_settings(resources, args.retries)
+            if args.address is not None:
+                check_address(args.address)  # before any job, also for --list and --report
+        except RayClusterError as error:
+            refuse(f"{error}")
     try:
         check_results_folder(scale, results, record=False)  # before any work
         if not (args.list or args.report):
@@ -80,11 +108,31 @@ def main(argv: list[str] | None = None) -> None:
     if args.job is not None:
         if not 0 <= args.job < len(every):
             refuse(f"--job must be in 0..{len(every) - 1} at the {scale.name} scale (see --list)")
-        run_jobs(scale, results, [every[args.job]])
+        selected = [every[args.job]]
+    elif args.report:
+        print(f"report: {write_report(scale, results)}")
         return
-    if not args.report:
-        run_jobs(scale, results)
-    print(f"report: {write_report(scale, results)}")
+    else:
+        selected = every
+    failed: list[tuple[str, str]] = []
+    if args.executor == "local":
+        run_jobs(scale, results, selected)
+    else:
+        from sb3_bcql.common.ray_cluster import RayClusterError
+        from sb3_bcql.reproduce.ray_executor import run_jobs_on_ray
+
+        try:
+            failed = run_jobs_on_ray(scale, results, selected, args.address, resources, args.retries)
+        except RayClusterError as error:
+            refuse(f"{error}")
+        if failed:
+            print(f"{len(failed)} jobs failed after {args.retries} retries (a rerun tries them again):")
+            for name, reason in failed:
+                print(f"  {name}: {reason}")
+    if args.job is None:
+        print(f"report: {write_report(scale, results)}")
+    if failed:
+        raise SystemExit(1)
 
 
 if __name__ == "__main__":

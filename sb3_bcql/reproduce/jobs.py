@@ -126,8 +126,9 @@ def recorded_fingerprint(record: dict[str, Any]) -> str | None:
     return (record.get("dataset") or {}).get("fingerprint")
 
 
-def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
-    """Run ``job`` and write its result file (written whole, under a temporary name first)."""
+def run_job(scale: Scale, job: Job, results: pathlib.Path, write: bool = True) -> dict[str, Any]:
+    """Run ``job`` and write its result file (written whole, under a temporary name first); ``write=False``: only
+    return the record (a scheduler that gathers records writes them where it keeps them)."""
     import torch as th
 
     prepare(scale, [(job.env_id, job.level)])
@@ -138,7 +139,8 @@ def run_job(scale: Scale, job: Job, results: pathlib.Path) -> dict[str, Any]:
     record["seconds"] = time.perf_counter() - start
     record["finished"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     record["torch_threads"] = th.get_num_threads()
-    write_json(job.path(results), record)
+    if write:
+        write_json(job.path(results), record)
     return record
 
 
@@ -154,30 +156,33 @@ def read_record(job: Job, results: pathlib.Path) -> dict[str, Any] | None:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         warnings.warn(f"The record {path} cannot be read ({error}): job {job.name} counts as not done.", stacklevel=2)
         return None
-    if not isinstance(record, dict) or record.get("job") != job.name:
-        found = record.get("job") if isinstance(record, dict) else type(record).__name__
-        warnings.warn(
-            f"The record {path} is not job {job.name}'s (it says {found!r}): the job counts as not done.",
-            stacklevel=2,
-        )
-        return None
-    for field, value in dataclasses.asdict(job).items():
-        if record.get(field) != value or type(record.get(field)) is not type(value):
-            warnings.warn(
-                f"The record {path} says {field} {record.get(field)!r}, but its path is job {job.name}'s ({field} "
-                f"{value!r}): the record is malformed, and the job counts as not done.",
-                stacklevel=2,
-            )
-            return None
-    bad = _unusable_number(record)
-    if bad is not None:
-        warnings.warn(
-            f"The record {path} holds {bad[1]!r} at {bad[0]}: a result must be a finite number of magnitude below "
-            f"{MAX_RECORD_MAGNITUDE:g}. The record is malformed, and job {job.name} counts as not done.",
-            stacklevel=2,
-        )
+    problem = record_problem(job, record, f"The record {path}")
+    if problem is not None:
+        warnings.warn(problem, stacklevel=2)
         return None
     return record
+
+
+def record_problem(job: Job, record: Any, what: str) -> str | None:
+    """Why ``record`` (a record's JSON, described as ``what`` in the message) is not a usable record of ``job``,
+    ``None`` where it is: the checks of :func:`read_record`, applied as well to a record that a job run elsewhere
+    sends back before it is written."""
+    if not isinstance(record, dict) or record.get("job") != job.name:
+        found = record.get("job") if isinstance(record, dict) else type(record).__name__
+        return f"{what} is not job {job.name}'s (it says {found!r}): the job counts as not done."
+    for field, value in dataclasses.asdict(job).items():
+        if record.get(field) != value or type(record.get(field)) is not type(value):
+            return (
+                f"{what} says {field} {record.get(field)!r}, but it should be job {job.name}'s ({field} {value!r}): "
+                "the record is malformed, and the job counts as not done."
+            )
+    bad = _unusable_number(record)
+    if bad is not None:
+        return (
+            f"{what} holds {bad[1]!r} at {bad[0]}: a result must be a finite number of magnitude below "
+            f"{MAX_RECORD_MAGNITUDE:g}. The record is malformed, and job {job.name} counts as not done."
+        )
+    return None
 
 
 #: the largest magnitude of a number in a record (returns, scores, seconds): a larger one is a broken run or an

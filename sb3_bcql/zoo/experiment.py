@@ -40,6 +40,7 @@ from sb3_bcql.evaluation.ope.selection import OPECallback
 from sb3_bcql.evaluation.scores import NormalizedEvalCallback
 from sb3_bcql.zoo import OBJECTIVES
 from sb3_bcql.zoo.entries import ZooConfigError, load_table, select_entry
+from sb3_bcql.zoo.ray_search import WORKER_ENV
 from sb3_bcql.zoo.safe_config import EVALUATED_KEYS, check_named_classes, check_unpickled_files, evaluate_strings
 
 #: where the hyperparameter files shipped with the package are (used when -conf is not given): the package's
@@ -317,7 +318,10 @@ class OfflineExperimentManager(ExperimentManager):
     # ------------------------------------------------------------------ optimisation
     def objective(self, trial: optuna.Trial) -> float:
         """rl_zoo3's objective, with the normalised score as the value (the order of trials is unchanged); with
-        ``objective="ope"``, :meth:`ope_objective`."""
+        ``objective="ope"``, :meth:`ope_objective`. A trial run by a search worker on Ray keeps the worker's
+        ``host:pid`` as its ``worker`` user attribute."""
+        if os.environ.get(WORKER_ENV):
+            trial.set_user_attr("worker", os.environ[WORKER_ENV])
         if self.objective_kind == "ope":
             return self.ope_objective(trial)
         proxy = _NormalizedTrial(trial, self.ref_scores, self._hyperparams, set(self.custom_hyperparams or {}))
