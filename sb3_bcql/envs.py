@@ -6,7 +6,8 @@ algorithms take Box observations. For a task whose mission never changes the ima
 ``sb3_bcql/<task>-Image-v<k>`` is MiniGrid's ``<task>-v<k>`` with its image alone (:class:`ImageObservation`, as
 minigrid's ``ImgObsWrapper``: ``Box(0, 255, (7, 7, 3), uint8)``, which SB3's networks scale by 1/255). Datasets
 record this id, so their env is made again from the registry (minigrid itself is imported only then: ``pip install
-minigrid``).
+minigrid``). The tasks of :data:`MINIGRID_TASKS` are registered at import; any other MiniGrid or BabyAI task's image
+env is registered when a dataset that records it is opened (:func:`register_image_env`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,10 @@ MINIGRID_TASKS = (
     "MiniGrid-Empty-8x8-v0",
     "MiniGrid-DoorKey-5x5-v0",
 )
+
+
+#: the prefixes of MiniGrid's and BabyAI's env ids, the only ones whose image envs are registered on demand
+MINIGRID_PREFIXES = ("MiniGrid-", "BabyAI-")
 
 
 def image_env_id(env_id: str) -> str:
@@ -66,15 +71,34 @@ class ImageObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 IMAGE_WRAPPER = WrapperSpec("ImageObservation", "sb3_bcql.envs:ImageObservation", {})
 
 
+def register_image_env(task: str) -> str:
+    """Register ``sb3_bcql/<task>-Image-v<k>`` for the MiniGrid or BabyAI env ``task`` (once); its id.
+
+    :raises ValueError: ``task`` is no MiniGrid or BabyAI id
+    """
+    if not task.startswith(MINIGRID_PREFIXES):
+        raise ValueError(f"{task!r} is no MiniGrid or BabyAI env id (MiniGrid-* or BabyAI-*).")
+    env_id = image_env_id(task)
+    if env_id not in gym.registry:
+        gym.register(
+            env_id, entry_point="sb3_bcql.envs:make_minigrid", kwargs={"env_id": task},
+            additional_wrappers=(IMAGE_WRAPPER,),
+        )  # fmt: skip
+    return env_id
+
+
+def task_of_image_env(env_id: str) -> str | None:
+    """The MiniGrid or BabyAI task of an image env id (``"sb3_bcql/BabyAI-GoToRedBall-Image-v0"`` →
+    ``"BabyAI-GoToRedBall-v0"``), ``None`` for any other id."""
+    match = re.fullmatch(r"sb3_bcql/(.+)-Image-v(\d+)", env_id)
+    task = None if match is None else f"{match[1]}-v{match[2]}"
+    return task if task is not None and task.startswith(MINIGRID_PREFIXES) else None
+
+
 def register_envs() -> None:
     """Register ``sb3_bcql/<task>-Image-v<k>`` for each of :data:`MINIGRID_TASKS` (once)."""
     for task in MINIGRID_TASKS:
-        env_id = image_env_id(task)
-        if env_id not in gym.registry:
-            gym.register(
-                env_id, entry_point="sb3_bcql.envs:make_minigrid", kwargs={"env_id": task},
-                additional_wrappers=(IMAGE_WRAPPER,),
-            )  # fmt: skip
+        register_image_env(task)
 
 
 register_envs()

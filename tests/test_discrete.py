@@ -397,3 +397,95 @@ def test_the_bot_records_babyai_tasks_only(minari_root):
         build_minigrid_datasets("MiniGrid-DoorKey-5x5-v0", ["expert"], n_steps=10)
     env = gym.make("sb3_bcql/MiniGrid-DoorKey-5x5-Image-v0")  # registered all the same, for agents' recordings
     assert env.observation_space.shape == (7, 7, 3) and env.action_space == gym.spaces.Discrete(7)
+
+
+def minari_style_minigrid_dataset(dataset_id: str, task: str, episodes: int, image_shape=(7, 7, 3)) -> None:
+    """A dataset as Minari's public ``minigrid/*/optimal-v0`` are made: the BabyAI bot's episodes with MiniGrid's
+    Dict observations, the mission as a Text space (written with Minari's own writer, without this package)."""
+    import minari
+    from gymnasium.spaces.text import alphanumeric
+    from minari.data_collector import EpisodeBuffer
+    from minigrid.utils.baby_ai_bot import BabyAIBot
+
+    env = gym.make(task)
+    rows, cols, _ = image_shape
+    space = gym.spaces.Dict({
+        "direction": env.observation_space["direction"],
+        "image": gym.spaces.Box(0, 255, image_shape, np.uint8),
+        "mission": gym.spaces.Text(max_length=256, charset=str(alphanumeric) + " "),
+    })  # fmt: skip
+    buffers = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=episode)
+        bot, seen, actions, rewards, ends = BabyAIBot(env.unwrapped), [obs], [], [], []
+        done = False
+        while not done:
+            action = bot.replan()
+            obs, reward, terminated, truncated, _ = env.step(action)
+            seen.append(obs)
+            actions.append(action)
+            rewards.append(reward)
+            ends.append((terminated, truncated))
+            done = terminated or truncated
+        buffers.append(EpisodeBuffer(
+            id=episode,
+            observations={"direction": np.array([o["direction"] for o in seen]),
+                          "image": np.stack([o["image"][:rows, :cols] for o in seen]),
+                          "mission": [o["mission"] for o in seen]},
+            actions=np.array(actions), rewards=np.array(rewards),
+            terminations=np.array([t for t, _ in ends]), truncations=np.array([u for _, u in ends]),
+        ))  # fmt: skip
+    minari.create_dataset_from_buffers(
+        dataset_id, buffers, env=env.spec, algorithm_name="BabyAI bot", author="test", author_email="test@test",
+        code_permalink="test", observation_space=space, action_space=env.action_space,
+    )  # fmt: skip
+
+
+def test_a_minari_minigrid_dataset_of_dict_observations_becomes_one_of_its_images(minari_root, tmp_path):
+    pytest.importorskip("minigrid", reason="MiniGrid datasets need minigrid (in the tests extra)")
+    import minari
+
+    from sb3_bcql.datasets import image_only_dataset
+
+    task = "BabyAI-GoToRedBallNoDists-v0"  # not among the image envs registered at import
+    source_id = "minigrid/BabyAI-GoToRedBallNoDists/optimal-v0"
+    minari_style_minigrid_dataset(source_id, task, episodes=8)
+    source = minari.load_dataset(source_id)
+    with pytest.raises(DatasetError, match=f"python -m sb3_bcql.datasets image-only {source_id}"):
+        DiscreteBC("MlpPolicy", None, dataset=source_id)
+    converted = image_only_dataset(source_id, "test/babyai-nodists/optimal-image-v0")
+    assert converted.observation_space == gym.spaces.Box(0, 255, (7, 7, 3), np.uint8)
+    assert converted.env_spec.id == "sb3_bcql/BabyAI-GoToRedBallNoDists-Image-v0"
+    assert converted.total_steps == source.total_steps and converted.total_episodes == 8
+    for before, after in zip(source.iterate_episodes(), converted.iterate_episodes()):
+        np.testing.assert_array_equal(after.observations, before.observations["image"])
+        np.testing.assert_array_equal(after.actions, before.actions)
+        np.testing.assert_array_equal(after.rewards, before.rewards)
+    # in a process that never registered that image env, the dataset's env is made again from its id
+    script = (
+        "import minari, gymnasium as gym; from sb3_bcql import DiscreteBC; "
+        "m = DiscreteBC('MlpPolicy', None, dataset='test/babyai-nodists/optimal-image-v0'); m.learn(20); "
+        "from sb3_bcql.common.data import dataset_env_spec; "
+        "env = gym.make(dataset_env_spec(minari.load_dataset('test/babyai-nodists/optimal-image-v0')).id); "
+        "obs, _ = env.reset(seed=0); print(obs.shape, m.predict(obs)[0] in range(7))"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=tmp_path)
+    assert result.returncode == 0 and "(7, 7, 3) True" in result.stdout, result.stderr[-2000:]
+
+
+def test_image_only_refuses_other_observations_and_warns_of_changing_missions(minari_root):
+    pytest.importorskip("minigrid", reason="MiniGrid datasets need minigrid (in the tests extra)")
+    from sb3_bcql.datasets import image_only_dataset
+
+    minari_style_minigrid_dataset("minigrid/BabyAI-GoToRedBall/fullobs-like-v0", "BabyAI-GoToRedBall-v0", 2,
+                                  image_shape=(5, 5, 3))  # fmt: skip
+    with pytest.raises(DatasetError, match=r"an 'image' of its \(7, 7, 3\) egocentric view"):
+        image_only_dataset("minigrid/BabyAI-GoToRedBall/fullobs-like-v0", "test/babyai/x-v0")
+    result = subprocess.run(
+        [sys.executable, "-m", "sb3_bcql.datasets", "image-only", "minigrid/BabyAI-GoToRedBall/fullobs-like-v0",
+         "--id", "test/babyai/x-v0"], capture_output=True, text=True,
+    )  # fmt: skip
+    assert result.returncode == 2 and "egocentric view" in result.stderr and "Traceback" not in result.stderr
+    minari_style_minigrid_dataset("minigrid/BabyAI-GoToLocal/optimal-v0", "BabyAI-GoToLocal-v0", 6)
+    with pytest.warns(UserWarning, match="different missions"):  # "go to the red ball", "go to a green key", ...
+        image_only_dataset("minigrid/BabyAI-GoToLocal/optimal-v0", "test/babyai-gotolocal/optimal-image-v0")

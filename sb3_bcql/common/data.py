@@ -380,6 +380,11 @@ def dataset_env_spec(dataset: MinariDataset) -> gym.envs.registration.EnvSpec | 
     spec = dataset._eval_env_spec or dataset.env_spec
     if spec is None:
         return None
+    from sb3_bcql.envs import register_image_env, task_of_image_env
+
+    task = task_of_image_env(spec.id)
+    if task is not None:  # the image env of a MiniGrid task, registered when a dataset first names it
+        register_image_env(task)
     try:
         registered = gym.spec(spec.id)
     except gym.error.Error:
@@ -420,6 +425,8 @@ def _check_recorded_spaces(dataset: MinariDataset, spec: gym.envs.registration.E
     """Refuse a dataset whose spaces differ from those of the env it records (made once from the registered id;
     remembered on the dataset): a policy trained on its spaces would act in other units, or fail, in that env."""
     if getattr(dataset, "_sb3_bcql_checked_spec", None) == spec.id:
+        return
+    if not isinstance(dataset.observation_space, spaces.Box):  # refused by check_spaces, with what to do about it
         return
     try:
         env = gym.make(spec.id)
@@ -520,7 +527,8 @@ def check_spaces(dataset: MinariDataset, observation_space: gym.Space, action_sp
         raise DatasetError(
             f"Dataset '{dataset.id}' has a {type(dataset.observation_space).__name__} observation space; only Box "
             "observation spaces are supported (flatten Dict observations, e.g. with gymnasium's FlattenObservation, "
-            "when the data is recorded)."
+            "when the data is recorded; a MiniGrid dataset's images: python -m sb3_bcql.datasets image-only "
+            f"{dataset.id} --id NEW_ID)."
         )
     if not isinstance(dataset.action_space, spaces.Box | spaces.Discrete):
         raise DatasetError(

@@ -13,6 +13,7 @@ from sb3_bcql.datasets.builder import (
 from sb3_bcql.datasets.combine import combine_datasets
 from sb3_bcql.datasets.coverage import coverage_threshold, cut_coverage_hole
 from sb3_bcql.datasets.d4rl_import import d4rl_episodes, import_d4rl
+from sb3_bcql.datasets.image_only import image_only_dataset
 from sb3_bcql.datasets.record import record_dataset
 from sb3_bcql.datasets.replay_buffer import replay_buffer_to_dataset
 from sb3_bcql.datasets.replay_episodes import replay_buffer_episodes
@@ -29,6 +30,7 @@ __all__ = [
     "d4rl_episodes",
     "default_dataset_id",
     "env_short_name",
+    "image_only_dataset",
     "import_d4rl",
     "record_dataset",
     "replay_buffer_episodes",

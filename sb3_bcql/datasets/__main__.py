@@ -103,6 +103,16 @@ def main(argv: list[str] | None = None) -> None:
     combine.add_argument("--download", action="store_true", help="fetch missing sources from the Minari hub")
     combine.add_argument("--overwrite", action="store_true", help="replace a dataset with the new id")
 
+    images = sub.add_parser(
+        "image-only", help="a MiniGrid dataset of Dict observations (Minari's minigrid/*) as one of its images"
+    )
+    images.add_argument("source", help="the dataset, e.g. minigrid/BabyAI-GoToRedBall/optimal-v0")
+    images.add_argument("--id", required=True, help="new dataset id, e.g. local/babyai-gotoredball/optimal-image-v0")
+    images.add_argument("--ref-min", type=float, default=None, help="random return (default: the source's)")
+    images.add_argument("--ref-max", type=float, default=None, help="expert return (default: the source's)")
+    images.add_argument("--download", action="store_true", help="fetch the source from the Minari hub")
+    images.add_argument("--overwrite", action="store_true", help="replace a dataset with the new id")
+
     record = sub.add_parser("record", help="record a saved SB3 agent (any algorithm) as a dataset")
     record.add_argument("agent", help="the saved agent's zip (SB3's or this package's; loading it runs its code)")
     record.add_argument("--env", required=True, help="Gymnasium env id")
@@ -176,6 +186,16 @@ def run(args: argparse.Namespace) -> None:
                 f"built {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps, "
                 f"ref scores {meta['ref_min_score']:.3f} / {meta['ref_max_score']:.3f}"
             )
+    elif args.command == "image-only":
+        from sb3_bcql.datasets.image_only import image_only_dataset
+
+        dataset = image_only_dataset(
+            args.source, args.id, ref_scores=_ref(args), download=args.download, overwrite=args.overwrite
+        )
+        print(
+            f"wrote {dataset.id}: {dataset.total_episodes} episodes, {dataset.total_steps} steps, env "
+            f"{dataset.env_spec.id if dataset.env_spec else None}"
+        )
     elif args.command == "record":
         from stable_baselines3.common.env_util import make_vec_env
 
