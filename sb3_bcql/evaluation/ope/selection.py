@@ -1,5 +1,5 @@
 """Choosing a policy without a simulator: candidates ranked by FQE (or by an FQE ensemble's lower confidence
-bound, or by importance sampling), and an FQE curve along training."""
+bound, by importance sampling, or by rollouts through learned dynamics), and an FQE curve along training."""
 
 from __future__ import annotations
 
@@ -22,12 +22,13 @@ from sb3_bcql.common.validation import check_integer, check_number
 from sb3_bcql.evaluation.ope.ensemble import EnsembleEstimate, FQEEnsemble
 from sb3_bcql.evaluation.ope.fqe import FQE, FQEEstimate, evaluated_policy
 from sb3_bcql.evaluation.ope.importance import ImportanceEstimate, check_density, fitted_behaviour, importance_estimate
+from sb3_bcql.evaluation.ope.model_based import DynamicsEnsemble, ModelBasedEstimate, model_based_estimate
 
 Candidate = BaseAlgorithm | BasePolicy | str | os.PathLike
 #: what :func:`select_policy` ranks by: the estimated value, or an ensemble's lower confidence bound of it
 OBJECTIVES = ("value", "lower_bound")
 #: how :func:`select_policy` estimates each candidate's value (see its ``method``)
-SELECTION_METHODS = ("fqe", "wis", "dr")
+SELECTION_METHODS = ("fqe", "wis", "dr", "model")
 
 
 @dataclasses.dataclass
@@ -36,25 +37,31 @@ class RankedPolicy:
     trusted (``reliable``: in the data's value range, and a held-out Bellman error within ``max_bellman_ratio``
     of the candidates' median). With an ensemble, ``estimate`` is the members' mean (their spread as its std)
     and ``ensemble`` holds the members and the lower bound. With ``method="wis"`` or ``"dr"``, ``importance``
-    holds the estimate ranked by (and ``estimate`` the FQE of doubly robust, ``None`` for ``"wis"``)."""
+    holds the estimate ranked by (and ``estimate`` the FQE of doubly robust, ``None`` for ``"wis"``); with
+    ``method="model"``, ``model`` does (and ``estimate`` is ``None``)."""
 
     name: str
     estimate: FQEEstimate | None
     reliable: bool = True
     ensemble: EnsembleEstimate | None = None
     importance: ImportanceEstimate | None = None
+    model: ModelBasedEstimate | None = None
 
     @property
     def value(self) -> float:
         """The estimated value the candidate is ranked by (under ``objective="value"``)."""
         if self.importance is not None:
             return self.importance.initial_value
+        if self.model is not None:
+            return self.model.initial_value
         assert self.estimate is not None
         return self.estimate.initial_value
 
     @property
     def lower_bound(self) -> float | None:
         """The ensemble's lower confidence bound of the value (``None`` without an ensemble)."""
+        if self.model is not None:
+            return self.model.lower_bound
         return None if self.ensemble is None else self.ensemble.lower_bound
 
 
@@ -76,6 +83,8 @@ class PolicyRanking(list):
         importance sampling, the value, the effective sample size and the clipped weights."""
         if any(entry.importance is not None for entry in self):
             return self._importance_markdown()
+        if any(entry.model is not None for entry in self):
+            return self._model_markdown()
         ensembles = [entry.ensemble for entry in self if entry.ensemble is not None]
         spread = "ensemble spread" if ensembles else "bootstrap std"
         bound = [f"{ensembles[0].confidence:.0%} lower bound"] if ensembles else []
@@ -93,21 +102,38 @@ class PolicyRanking(list):
         return "\n".join(lines)
 
     def _importance_markdown(self) -> str:
-        lines = [
-            "| rank | policy | method | initial value | effective sample size | clipped weights |",
-            "|---|---|---|---|---|---|",
-        ]
+        header = ["rank", "policy", "method", "initial value", "effective sample size", "clipped weights"]
+        rows = []
         for rank, entry in enumerate(self, 1):
             est = entry.importance
             assert est is not None
-            lines.append(
-                f"| {rank} | {entry.name} | {est.method} | {est.initial_value:.4g} | "
-                f"{est.effective_sample_size:.1f} of {est.n_episodes} | {est.clipped_fraction:.1%} |"
+            ess = f"{est.effective_sample_size:.1f} of {est.n_episodes}"
+            rows.append(
+                [str(rank), entry.name, est.method, f"{est.initial_value:.4g}", ess, f"{est.clipped_fraction:.1%}"]
             )
-        return "\n".join(lines)
+        return _table(header, rows)
+
+    def _model_markdown(self) -> str:
+        first = self[0].model
+        assert first is not None
+        header = ["rank", "policy", "initial value", f"spread of {len(first.members)} models",
+                  f"{first.confidence:.0%} lower bound", "held-out model error"]  # fmt: skip
+        rows = []
+        for rank, entry in enumerate(self, 1):
+            est = entry.model
+            assert est is not None
+            rows.append([str(rank), entry.name, f"{est.initial_value:.4g}", f"{est.initial_value_std:.2g}",
+                         f"{est.lower_bound:.4g}", f"{est.model_error:.3g}"])  # fmt: skip
+        return _table(header, rows)
 
     def __str__(self) -> str:
         return self.to_markdown()
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    """A markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
 def select_policy(
@@ -126,6 +152,7 @@ def select_policy(
     behaviour: Candidate | None = None,
     behaviour_steps: int = 5000,
     max_weight: float | None = 100.0,
+    model_kwargs: dict[str, Any] | None = None,
     progress_bar: bool = False,
     **fqe_kwargs: Any,
 ) -> PolicyRanking:
@@ -158,11 +185,16 @@ def select_policy(
     :param method: ``"fqe"``: fitted Q evaluation of the deterministic policies; ``"wis"``: per-decision
         weighted importance sampling, ``"dr"``: doubly robust with an FQE of the stochastic policy as its
         ``Q`` (:mod:`~sb3_bcql.evaluation.ope.importance`; both value the candidates' stochastic policies and
-        need their densities: SAC, CQL, BCQL, PPO, not TD3)
+        need their densities: SAC, CQL, BCQL, PPO, not TD3); ``"model"``: rollouts of the deterministic policies
+        through one :class:`~sb3_bcql.evaluation.ope.model_based.DynamicsEnsemble` fitted for all candidates
+        (``n_steps`` gradient steps), ranked by the members' mean (or, with ``objective="lower_bound"``, by its
+        lower bound from their spread)
     :param behaviour: for ``"wis"`` and ``"dr"``: the policy that recorded the data; ``None``: fitted to it by
         maximum likelihood, once for all candidates
     :param behaviour_steps: gradient steps of that fit
     :param max_weight: for ``"wis"`` and ``"dr"``: the clip of the cumulative importance weights
+    :param model_kwargs: for ``"model"``: settings of the :class:`~sb3_bcql.evaluation.ope.model_based.
+        DynamicsEnsemble` (``n_models``, ``net_arch``, ...) and ``horizon``
     :param progress_bar: show each FQE's progress bar
     :param fqe_kwargs: further settings of every :class:`~sb3_bcql.evaluation.ope.fqe.FQE`
     :return: the candidates, best first
@@ -171,18 +203,26 @@ def select_policy(
     check_integer("ensemble_size", ensemble_size)
     check_integer("behaviour_steps", behaviour_steps)
     if method not in SELECTION_METHODS:
-        raise ValueError(f"`method` must be one of 'fqe', 'wis', 'dr', not {method!r}.")
-    if method != "fqe" and (ensemble_size != 1 or objective != "value"):
+        raise ValueError(f"`method` must be one of 'fqe', 'wis', 'dr', 'model', not {method!r}.")
+    if method in ("wis", "dr") and (ensemble_size != 1 or objective != "value"):
         raise ValueError(
             f"method={method!r} gives one estimate a candidate: the ensemble and its lower bound are FQE's "
-            "(method='fqe')."
+            "(method='fqe') and the learned dynamics' (method='model')."
         )
+    if method == "model" and ensemble_size != 1:
+        raise ValueError(
+            "method='model' fits one ensemble of dynamics models for all candidates: give its size as "
+            "model_kwargs={'n_models': n}, not ensemble_size (FQE's)."
+        )
+    model_kwargs = dict(model_kwargs or {})
+    if model_kwargs and method != "model":
+        raise ValueError("`model_kwargs` are the learned dynamics' settings: they need method='model'.")
     if max_weight is not None:
         check_number("max_weight", max_weight, low=1.0)
     check_number("confidence", confidence, low=0.5, high=1.0, low_open=True, high_open=True)
     if objective not in OBJECTIVES:
         raise ValueError(f"`objective` must be one of 'value', 'lower_bound', not {objective!r}.")
-    if objective == "lower_bound" and ensemble_size < 2:
+    if objective == "lower_bound" and ensemble_size < 2 and method != "model":
         raise ValueError(
             "objective='lower_bound' ranks by the spread of an ensemble of FQEs: give `ensemble_size` >= 2 (5 is a "
             "fair start)."
@@ -195,14 +235,23 @@ def select_policy(
     named = _named(candidates)
     resolved = resolve_dataset(dataset, download=bool(fqe_kwargs.get("download", False)))
     for name, candidate in list(named.items()):  # each loaded once, and checked, before any fit
-        named[name] = _checked_candidate(name, candidate, resolved, needs_density=method != "fqe")
+        named[name] = _checked_candidate(name, candidate, resolved, needs_density=method in ("wis", "dr"))
     ranked = PolicyRanking()
-    if method != "fqe":
+    if method == "model":
+        horizon = model_kwargs.pop("horizon", None)
+        with preserved_rng():
+            models = DynamicsEnsemble(resolved, seed=seed, **model_kwargs).learn(n_steps)
+        for name, candidate in named.items():
+            valued = model_based_estimate(
+                candidate, models, gamma=fqe_kwargs.get("gamma", 0.99), horizon=horizon, confidence=confidence
+            )
+            ranked.append(RankedPolicy(name, None, model=valued))
+    elif method != "fqe":
         mu = _checked_candidate("behaviour", behaviour, resolved, True) if behaviour is not None else None
         if mu is None:
             mu = fitted_behaviour(resolved, behaviour_steps, seed, download=bool(fqe_kwargs.get("download", False)))
         settings = {key: fqe_kwargs[key] for key in ("gamma", "reward_scale", "reward_bias") if key in fqe_kwargs}
-    for name, candidate in named.items():
+    for name, candidate in {} if method == "model" else named.items():  # "model": valued above
         if method != "fqe":
             fqe = None
             if method == "dr":
