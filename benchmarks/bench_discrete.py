@@ -10,7 +10,7 @@ encoder between the Q and imitation heads, ours has two networks). Scores are no
 t-interval, the differences paired by seed. Speed: gradient steps per second over each run's training (batch
 sampling included), ours over d3rlpy's for the same algorithm in the same run.
 
-A MiniGrid task (``--tasks BabyAI-GoToRedBallGrey-v0:random --tag minigrid``) takes its data from the BabyAI bot
+A MiniGrid task (``--tasks BabyAI-GoToRedBallGrey-v0:medium --tag minigrid``) takes its data from the BabyAI bot
 (:mod:`sb3_bcql.datasets.minigrid`) and is evaluated on its registered image task; its image observations are
 scaled by 1/255 in both libraries instead of standardised, and flattened for d3rlpy's vector encoder.
 

@@ -355,7 +355,9 @@ def babyai_expert(minari_root):
     pytest.importorskip("minigrid", reason="MiniGrid datasets need minigrid (in the tests extra)")
     from sb3_bcql.datasets.minigrid import build_minigrid_datasets
 
-    return build_minigrid_datasets("BabyAI-GoToRedBallGrey-v0", ["expert", "random"], n_steps=2000, namespace="grid")
+    return build_minigrid_datasets(
+        "BabyAI-GoToRedBallGrey-v0", ["expert", "medium", "random"], n_steps=2000, namespace="grid"
+    )
 
 
 def test_a_minigrid_dataset_is_the_bots_with_image_observations(babyai_expert):
@@ -369,7 +371,12 @@ def test_a_minigrid_dataset_is_the_bots_with_image_observations(babyai_expert):
     assert sum(bool(e.terminations[-1]) for e in episodes[:-1]) == len(episodes) - 1  # the bot reaches the ball
     env = gym.make(expert.env_spec.id)  # the registered image task, made again from the dataset's id
     assert env.observation_space == expert.observation_space
-    assert evaluate_dataset_score(random) < evaluate_dataset_score(expert)
+    # the medium level's bot takes a random action 80 % of the time: about 46 over 200 episodes
+    assert (
+        evaluate_dataset_score(random)
+        < evaluate_dataset_score(babyai_expert["medium"])
+        < evaluate_dataset_score(expert)
+    )
 
 
 def evaluate_dataset_score(dataset) -> float:

@@ -7,6 +7,9 @@ grid and solves a BabyAI mission in near the fewest steps. The levels, on the im
 - ``expert``: the bot's actions;
 - ``noisy-expert``: the bot's action or, with probability 0.3, a uniform random one (the bot replans from where
   the random action took the agent), as the builder's noisy-expert level of the other envs;
+- ``medium``: the same with probability :data:`MEDIUM_NOISE` (0.8) of a random action: on GoToRedBallGrey its
+  episodes score about 46 (0.3 gives about 95, 0.5 about 88: the bot recovers from a few random steps), a level a
+  policy can improve on;
 - ``random``: uniform random actions.
 
 The normalised score's references: 0 the mean return of uniform random actions, 100 the bot's mean return, each
@@ -27,7 +30,9 @@ from sb3_bcql.datasets.builder import NOISY_EXPERT_NOISE, default_dataset_id
 from sb3_bcql.datasets.writing import check_target, write_episodes
 from sb3_bcql.envs import MINIGRID_TASKS, image_env_id
 
-MINIGRID_LEVELS = ("expert", "noisy-expert", "random")
+MINIGRID_LEVELS = ("expert", "noisy-expert", "medium", "random")
+#: the probability of a uniform random action in place of the bot's at the ``medium`` level
+MEDIUM_NOISE = 0.8
 #: episodes of each reference return
 REFERENCE_EPISODES = 100
 
@@ -149,11 +154,13 @@ def build_minigrid_datasets(
     choosers = {
         "expert": _bot_chooser(0.0),
         "noisy-expert": _bot_chooser(NOISY_EXPERT_NOISE[1]),
+        "medium": _bot_chooser(MEDIUM_NOISE),
         "random": _random_chooser,
     }
     how = {
         "expert": "the BabyAI bot's actions",
         "noisy-expert": f"the BabyAI bot's action or, with probability {NOISY_EXPERT_NOISE[1]}, a uniform random one",
+        "medium": f"the BabyAI bot's action or, with probability {MEDIUM_NOISE}, a uniform random one",
         "random": "uniform random actions",
     }
     built = {}
