@@ -4,11 +4,14 @@ On each task (a locally built D4RL-style ``medium`` dataset), a set of policies 
 CQL, CQL checkpoints along one run, BC policies of two lengths, a BCQL, and SAC checkpoints trained online. Each
 is rolled out in the env (its true discounted return with FQE's ``gamma``, rolled out long enough that the tail
 weighs less than 1e-3, and its undiscounted normalised score over the env's own episode length), and valued from
-the dataset alone three ways:
+the dataset alone four ways:
 
 - **FQE** (:class:`sb3_bcql.FQE`, one per policy, the same seed), for each setting given (learning rate and
   target update interval: with a target copied every ``k`` steps, ``n`` steps back up the reward ``n / k`` times,
   and a value of horizon ``1 / (1 - gamma)`` needs a few times that many);
+- **the model-based estimate** (:func:`sb3_bcql.evaluation.ope.model_based_estimate`): one
+  :class:`~sb3_bcql.evaluation.ope.DynamicsEnsemble` fitted on the data per task (``--model-steps``), every policy
+  rolled out through it from the data's initial states;
 - **the policy's own critic**: ``min_i Q_i(s_0, pi(s_0))`` of the model's critics at the data's initial states
   (the untrained critics of BC and of the untrained CQL included: that is what a user without FQE would have);
 - **the dataset's average discounted return** (one value for every policy: a guess of the value, no ranking).
@@ -31,13 +34,16 @@ import pathlib
 import sys
 import time
 import warnings
+from statistics import NormalDist
 
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from common import SMALL_TASK_MODEL, WORK, run_tasks, task_dataset, write_results  # noqa: E402
 
-ESTIMATORS = ("own critic", "data's average")
+ESTIMATORS = ("model-based", "model-based, 90% lower bound", "own critic", "data's average")
+#: the standard normal quantile of the model-based lower bound's confidence (select_policy's default, 0.9)
+LOWER_BOUND_Z = NormalDist().inv_cdf(0.9)
 
 
 def main() -> None:
@@ -52,6 +58,7 @@ def main() -> None:
         "--fqe-variants", nargs="+", default=["1e-3:10", "1e-4:10"],
         help="FQE settings to compare, each LEARNING_RATE:TARGET_UPDATE_INTERVAL[:noclip] (noclip: clip_target=False)",
     )  # fmt: skip
+    parser.add_argument("--model-steps", type=int, default=10_000, help="gradient steps of the dynamics ensemble")
     parser.add_argument("--gamma", type=float, default=0.99)
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--tag", default="", help="suffix of the results files")
@@ -161,6 +168,7 @@ def run_task(env_id: str, level: str, args: argparse.Namespace) -> dict:
     import minari
 
     from sb3_bcql import FQE
+    from sb3_bcql.evaluation.ope import DynamicsEnsemble, model_based_estimate
 
     dataset_id = task_dataset(env_id, level)
     dataset = minari.load_dataset(dataset_id)
@@ -168,10 +176,15 @@ def run_task(env_id: str, level: str, args: argparse.Namespace) -> dict:
     models = candidates(env_id, dataset_id, args)
     train_seconds = time.perf_counter() - start
     ref_scores = models["CQL, untrained"].ref_scores
+    tic = time.perf_counter()
+    dynamics = DynamicsEnsemble(dataset_id, seed=0).learn(args.model_steps)
+    model_seconds = time.perf_counter() - tic
     rows = {}
     for name, model in models.items():
         discounted, score = rollout_truth(model, env_id, args.gamma, args.episodes, ref_scores)
         row = {"true_discounted": discounted, "true_score": score, "own critic": own_critic_value(model, dataset)}
+        valued = model_based_estimate(model, dynamics, gamma=args.gamma)
+        row["model-based"], row["model-based std"] = valued.initial_value, valued.initial_value_std
         for variant in args.fqe_variants:
             lr, interval, *clip = variant.split(":")
             tic = time.perf_counter()
@@ -188,7 +201,8 @@ def run_task(env_id: str, level: str, args: argparse.Namespace) -> dict:
             row["data's average"] = estimate.data_value
         rows[name] = row
         print(env_id, name, {k: round(v, 3) for k, v in row.items() if isinstance(v, float)}, flush=True)
-    return {"dataset": dataset_id, "rows": rows, "train_seconds": train_seconds, "ref_scores": list(ref_scores)}
+    return {"dataset": dataset_id, "rows": rows, "train_seconds": train_seconds, "ref_scores": list(ref_scores),
+            "model_seconds": model_seconds, "model_error": dynamics.model_error()}  # fmt: skip
 
 
 def fqe_name(variant: str) -> str:
@@ -273,14 +287,18 @@ def report(results: dict, args: argparse.Namespace, run: dict | None = None) -> 
         f"FQE: {args.fqe_steps} gradient steps per policy (nets 256x256, batch 256, the target network copied every "
         f"given number of steps, 10% of the episodes held out), gamma {args.gamma}; truth: {args.episodes} "
         "deterministic rollouts per "
-        "policy. Candidate models: nets 64x64, batch 256, seed 0.",
+        f"policy. Candidate models: nets 64x64, batch 256, seed 0. Model-based: {getattr(args, 'model_steps', 0)} "
+        "gradient steps of the dynamics ensemble (seed 0), rollouts until gamma^t < 1e-3.",
         "",
     ]
     summary = {}
     for task, result in results.items():
         rows = result["rows"]
+        for row in rows.values():  # the lower bound select_policy(method="model", objective="lower_bound") ranks by
+            if "model-based std" in row:
+                row["model-based, 90% lower bound"] = row["model-based"] - LOWER_BOUND_Z * row["model-based std"]
         fqe_names = [fqe_name(variant) for variant in args.fqe_variants]
-        columns = [*fqe_names, *ESTIMATORS]
+        columns = [*fqe_names, *(e for e in ESTIMATORS if e in next(iter(rows.values())))]  # older runs: fewer
         lines += [f"## {task} (`{result['dataset']}`)", ""]
         lines += ["| policy | true score | true discounted return | " + " | ".join(columns) + " |"]
         lines += ["|---|---|---|" + "---|" * len(columns)]
@@ -312,7 +330,11 @@ def report(results: dict, args: argparse.Namespace, run: dict | None = None) -> 
             lines.append(f"| {label} | {rho} | {m['spearman_score']:.2f} | {regret} | {chosen} | {mae} |")
         lines.append(f"| uniformly random choice | | | {random_regret:.1f} (expected) | | |")
         seconds = np.mean([row[f"{fqe_names[0]} seconds"] for row in rows.values()])
-        lines += ["", f"One FQE fit: {seconds:.0f} s; training the candidates: {result['train_seconds']:.0f} s.", ""]
+        lines += ["", f"One FQE fit: {seconds:.0f} s; training the candidates: {result['train_seconds']:.0f} s."]
+        if "model_seconds" in result:
+            lines += [f"The dynamics ensemble (5 members of 200x200x200): fitted in {result['model_seconds']:.0f} s, "
+                      f"held-out error {result['model_error']:.3g} (standardised; 1 is the mean's)."]  # fmt: skip
+        lines += [""]
     write_results(
         "ope" + (f"_{args.tag}" if args.tag else ""),
         "\n".join(lines),
