@@ -100,7 +100,9 @@ def peer(name: str, dataset_id: str, seed: int, args: Any) -> tuple[Any, Any]:
     observations = np.asarray(data.step_observations).reshape(data.n_steps, -1)
     mdp = d3rlpy.dataset.MDPDataset(
         observations, data.actions.astype(np.int64), data.rewards, data.terminations,
-        timeouts=data.truncations, action_space=d3rlpy.constants.ActionSpace.DISCRETE,
+        # a step both terminal and at the time limit (MiniGrid's goal reached on the last step) is terminal, as the
+        # package reads it: d3rlpy refuses the two at once
+        timeouts=data.truncations * (1 - data.terminations), action_space=d3rlpy.constants.ActionSpace.DISCRETE,
         action_size=int(data.actions.max()) + 1,
     )  # fmt: skip
     d3rlpy.seed(seed)
