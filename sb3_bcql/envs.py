@@ -18,6 +18,8 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.envs.registration import WrapperSpec
 
+from sb3_bcql.common.data import ENV_REGISTRARS
+
 #: MiniGrid tasks with a fixed mission, registered with image observations
 MINIGRID_TASKS = (
     "BabyAI-GoToRedBallGrey-v0",
@@ -95,6 +97,14 @@ def task_of_image_env(env_id: str) -> str | None:
     return task if task is not None and task.startswith(MINIGRID_PREFIXES) else None
 
 
+def register_named_image_env(env_id: str) -> None:
+    """Register ``env_id`` where it is the image env of a MiniGrid or BabyAI task (:func:`task_of_image_env`): the
+    data layer calls it with the env id a dataset records (``ENV_REGISTRARS``)."""
+    task = task_of_image_env(env_id)
+    if task is not None:
+        register_image_env(task)
+
+
 def register_envs() -> None:
     """Register ``sb3_bcql/<task>-Image-v<k>`` for each of :data:`MINIGRID_TASKS` (once)."""
     for task in MINIGRID_TASKS:
@@ -102,3 +112,4 @@ def register_envs() -> None:
 
 
 register_envs()
+ENV_REGISTRARS.append(register_named_image_env)

@@ -18,7 +18,7 @@ import re
 import shutil
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Union
 
@@ -370,6 +370,12 @@ def check_metadata_counts(metadata: dict, data_path: pathlib.Path) -> None:
 MAX_EPISODE_STEPS = 10**6
 
 
+#: functions that register an env id on demand, each given the id a dataset records (and registering it only where
+#: it is one of theirs), before the id is looked up: the package's MiniGrid image envs add theirs
+#: (:func:`sb3_bcql.envs.register_named_image_env`), for tasks beyond those registered at import
+ENV_REGISTRARS: list[Callable[[str], None]] = []
+
+
 def dataset_env_spec(dataset: MinariDataset) -> gym.envs.registration.EnvSpec | None:
     """The dataset's evaluation env spec (or collection env spec), if it recorded one, checked against the
     registry: a dataset is data, so its env is made from the registered id, never from what it stores.
@@ -380,11 +386,8 @@ def dataset_env_spec(dataset: MinariDataset) -> gym.envs.registration.EnvSpec | 
     spec = dataset._eval_env_spec or dataset.env_spec
     if spec is None:
         return None
-    from sb3_bcql.envs import register_image_env, task_of_image_env
-
-    task = task_of_image_env(spec.id)
-    if task is not None:  # the image env of a MiniGrid task, registered when a dataset first names it
-        register_image_env(task)
+    for register in ENV_REGISTRARS:  # an env registered when a dataset first names it
+        register(spec.id)
     try:
         registered = gym.spec(spec.id)
     except gym.error.Error:
