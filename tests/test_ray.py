@@ -58,12 +58,15 @@ def head(tmp_path_factory):
             time.sleep(0.2)  # waiting for the head to come up, not timing anything
         yield f"127.0.0.1:{port}"
     finally:
-        os.killpg(process.pid, signal.SIGTERM)
-        try:
-            process.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            pass
-        os.killpg(process.pid, signal.SIGKILL)  # what SIGTERM left of the head's processes
+        for sig in (signal.SIGTERM, signal.SIGKILL):  # SIGKILL: what SIGTERM left of the head's processes
+            try:
+                os.killpg(process.pid, sig)
+            except ProcessLookupError:  # the whole group has exited
+                break
+            try:
+                process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                pass
         process.wait()
 
 

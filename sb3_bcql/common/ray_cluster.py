@@ -100,12 +100,13 @@ def _host(address: str) -> str:
 
 def _offer_token() -> None:
     """Join with the authentication token Ray keeps, where it keeps one (``RAY_AUTH_TOKEN``, ``RAY_AUTH_TOKEN_PATH``
-    or ``~/.ray/auth_token``) and ``RAY_AUTH_MODE`` is not set: what ``ray start --address`` does (by Ray's own
-    function, absent from the Rays before token authentication)."""
+    or ``~/.ray/auth_token``) and ``RAY_AUTH_MODE`` is not set: what ``ray start --address`` does, by Ray's own
+    function where this Ray has it (Ray 2.60; the Rays before token authentication have none, and later ones find
+    the token themselves)."""
     try:
-        from ray._private.authentication.authentication_token_setup import (
-            maybe_enable_token_auth_if_token_available,
-        )
+        from ray._private.authentication import authentication_token_setup
     except ImportError:
         return
-    maybe_enable_token_auth_if_token_available(warn_if_disabled=False)
+    enable = getattr(authentication_token_setup, "maybe_enable_token_auth_if_token_available", None)
+    if enable is not None:
+        enable(warn_if_disabled=False)
