@@ -4,7 +4,7 @@ On each task (a locally built D4RL-style ``medium`` dataset), a set of policies 
 CQL, CQL checkpoints along one run, BC policies of two lengths, a BCQL, and SAC checkpoints trained online. Each
 is rolled out in the env (its true discounted return with FQE's ``gamma``, rolled out long enough that the tail
 weighs less than 1e-3, and its undiscounted normalised score over the env's own episode length), and valued from
-the dataset alone four ways:
+the dataset alone in these ways:
 
 - **FQE** (:class:`sb3_bcql.FQE`, one per policy, the same seed), for each setting given (learning rate and
   target update interval: with a target copied every ``k`` steps, ``n`` steps back up the reward ``n / k`` times,
@@ -12,6 +12,10 @@ the dataset alone four ways:
 - **the model-based estimate** (:func:`sb3_bcql.evaluation.ope.model_based_estimate`): one
   :class:`~sb3_bcql.evaluation.ope.DynamicsEnsemble` fitted on the data per task (``--model-steps``), every policy
   rolled out through it from the data's initial states;
+- **importance sampling** (``--importance``): per-decision weighted importance sampling (WIS) and weighted doubly
+  robust (DR, its ``Q`` an FQE of the stochastic policy at the first FQE setting), with the behaviour policy fitted
+  to the data once per task; they value the *stochastic* policies, so they are judged against those policies'
+  rolled-out truth (10 rollouts sampling their actions), the others against the deterministic policies';
 - **the policy's own critic**: ``min_i Q_i(s_0, pi(s_0))`` of the model's critics at the data's initial states
   (the untrained critics of BC and of the untrained CQL included: that is what a user without FQE would have);
 - **the dataset's average discounted return** (one value for every policy: a guess of the value, no ranking).
@@ -41,7 +45,9 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from common import SMALL_TASK_MODEL, WORK, run_tasks, task_dataset, write_results  # noqa: E402
 
-ESTIMATORS = ("model-based", "model-based, 90% lower bound", "own critic", "data's average")
+ESTIMATORS = ("model-based", "model-based, 90% lower bound", "WIS", "DR", "own critic", "data's average")
+#: the estimators of the stochastic policies' values, judged against their rolled-out truth
+STOCHASTIC = ("WIS", "DR")
 #: the standard normal quantile of the model-based lower bound's confidence (select_policy's default, 0.9)
 LOWER_BOUND_Z = NormalDist().inv_cdf(0.9)
 
@@ -59,6 +65,8 @@ def main() -> None:
         help="FQE settings to compare, each LEARNING_RATE:TARGET_UPDATE_INTERVAL[:noclip] (noclip: clip_target=False)",
     )  # fmt: skip
     parser.add_argument("--model-steps", type=int, default=10_000, help="gradient steps of the dynamics ensemble")
+    parser.add_argument("--importance", action="store_true", help="add WIS and DR (an FQE more per policy)")
+    parser.add_argument("--behaviour-steps", type=int, default=5000, help="steps of the fitted behaviour policy")
     parser.add_argument("--gamma", type=float, default=0.99)
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--tag", default="", help="suffix of the results files")
@@ -107,8 +115,9 @@ def candidates(env_id: str, dataset: str, args: argparse.Namespace) -> dict:
     return models
 
 
-def rollout_truth(model, env_id: str, gamma: float, episodes: int, ref_scores) -> tuple[float, float]:
-    """``(mean discounted return, mean normalised score)`` of ``episodes`` deterministic episodes."""
+def rollout_truth(model, env_id: str, gamma: float, episodes: int, ref_scores, deterministic: bool = True):
+    """``(mean discounted return, mean normalised score)`` of ``episodes`` episodes (``deterministic=False``: the
+    policy's actions sampled, with the model's own seeded random streams)."""
     import gymnasium as gym
 
     from sb3_bcql.common.data import normalized_score
@@ -121,7 +130,7 @@ def rollout_truth(model, env_id: str, gamma: float, episodes: int, ref_scores) -
         obs, _ = env.reset(seed=10_000 + episode)
         value = total = 0.0
         for t in range(horizon):
-            action, _ = model.predict(obs, deterministic=True)
+            action, _ = model.predict(obs, deterministic=deterministic)
             obs, reward, terminated, truncated, _ = env.step(action)
             value += gamma**t * float(reward)
             total += float(reward) if t < limit else 0.0
@@ -168,7 +177,8 @@ def run_task(env_id: str, level: str, args: argparse.Namespace) -> dict:
     import minari
 
     from sb3_bcql import FQE
-    from sb3_bcql.evaluation.ope import DynamicsEnsemble, model_based_estimate
+    from sb3_bcql.evaluation.ope import DynamicsEnsemble, importance_estimate, model_based_estimate
+    from sb3_bcql.evaluation.ope.importance import fitted_behaviour
 
     dataset_id = task_dataset(env_id, level)
     dataset = minari.load_dataset(dataset_id)
@@ -179,12 +189,28 @@ def run_task(env_id: str, level: str, args: argparse.Namespace) -> dict:
     tic = time.perf_counter()
     dynamics = DynamicsEnsemble(dataset_id, seed=0).learn(args.model_steps)
     model_seconds = time.perf_counter() - tic
+    behaviour = fitted_behaviour(dataset_id, args.behaviour_steps, 0) if args.importance else None
     rows = {}
     for name, model in models.items():
         discounted, score = rollout_truth(model, env_id, args.gamma, args.episodes, ref_scores)
         row = {"true_discounted": discounted, "true_score": score, "own critic": own_critic_value(model, dataset)}
         valued = model_based_estimate(model, dynamics, gamma=args.gamma)
         row["model-based"], row["model-based std"] = valued.initial_value, valued.initial_value_std
+        if args.importance:
+            import torch as th
+
+            th.manual_seed(0)  # the sampled rollouts' draws
+            row["true_discounted_stochastic"], row["true_score_stochastic"] = rollout_truth(
+                model, env_id, args.gamma, args.episodes, ref_scores, deterministic=False
+            )
+            lr, interval, *_ = args.fqe_variants[0].split(":")
+            settings = {"learning_rate": float(lr), "target_update_interval": int(interval)}
+            stochastic = FQE(model, dataset_id, seed=0, gamma=args.gamma, deterministic=False, **settings)
+            stochastic.learn(args.fqe_steps)
+            for method, key in (("wis", "WIS"), ("dr", "DR")):
+                found = importance_estimate(model, dataset_id, method, behaviour=behaviour, gamma=args.gamma,
+                                            fqe=stochastic if method == "dr" else None, seed=0)  # fmt: skip
+                row[key], row[f"{key} ess"] = found.initial_value, found.effective_sample_size
         for variant in args.fqe_variants:
             lr, interval, *clip = variant.split(":")
             tic = time.perf_counter()
@@ -234,12 +260,13 @@ def metrics(rows: dict, estimator: str, guarded: bool = False) -> dict:
     """How ``estimator``'s values rank the candidates against the truth; ``guarded``: as ``select_policy`` does,
     the diverged fits left out (the correlations over the trusted candidates, the choice among them)."""
     names = trusted(rows, estimator) if guarded else list(rows)
-    truth = np.array([rows[n]["true_discounted"] for n in names])
-    scores = np.array([rows[n]["true_score"] for n in names])
+    suffix = "_stochastic" if estimator in STOCHASTIC else ""  # what the estimator values: see the docstring
+    truth = np.array([rows[n][f"true_discounted{suffix}"] for n in names])
+    scores = np.array([rows[n][f"true_score{suffix}"] for n in names])
     values = np.array([rows[n][estimator] for n in names])
     constant = np.ptp(values) == 0
     chosen = int(np.argmax(values))
-    best_score = max(row["true_score"] for row in rows.values())  # over every candidate, trusted or not
+    best_score = max(row[f"true_score{suffix}"] for row in rows.values())  # over every candidate, trusted or not
     return {
         "spearman_discounted": float("nan") if constant else spearman(values, truth),
         "spearman_score": float("nan") if constant else spearman(values, scores),
@@ -300,15 +327,30 @@ def report(results: dict, args: argparse.Namespace, run: dict | None = None) -> 
         fqe_names = [fqe_name(variant) for variant in args.fqe_variants]
         columns = [*fqe_names, *(e for e in ESTIMATORS if e in next(iter(rows.values())))]  # older runs: fewer
         lines += [f"## {task} (`{result['dataset']}`)", ""]
-        lines += ["| policy | true score | true discounted return | " + " | ".join(columns) + " |"]
-        lines += ["|---|---|---|" + "---|" * len(columns)]
+        shown = [c for c in columns if c not in STOCHASTIC]  # WIS and DR: in the stochastic policies' table
+        lines += ["| policy | true score | true discounted return | " + " | ".join(shown) + " |"]
+        lines += ["|---|---|---|" + "---|" * len(shown)]
         for name, row in sorted(rows.items(), key=lambda item: -item[1]["true_discounted"]):
-            cells = [f"{row[c]:.2f}" for c in columns]
+            cells = [f"{row[c]:.2f}" for c in shown]
             lines.append(
                 f"| {name} | {row['true_score']:.1f} | {row['true_discounted']:.2f} | " + " | ".join(cells) + " |"
             )
         scores = np.array([row["true_score"] for row in rows.values()])
         random_regret = float(np.mean(scores.max() - scores))
+        if "true_score_stochastic" in next(iter(rows.values())):
+            sampled = np.array([row["true_score_stochastic"] for row in rows.values()])
+            lines += [
+                "",
+                "The stochastic policies (what WIS and DR value), their rolled-out truth and the effective sample "
+                "sizes of their weights (of the data's episodes):",
+                "",
+                "| policy | true score | true discounted return | WIS | ESS | DR |",
+                "|---|---|---|---|---|---|",
+            ]
+            for name, row in sorted(rows.items(), key=lambda item: -item[1]["true_discounted_stochastic"]):
+                lines.append(f"| {name} | {row['true_score_stochastic']:.1f} | {row['true_discounted_stochastic']:.2f} "
+                             f"| {row['WIS']:.2f} | {row['WIS ess']:.1f} | {row['DR']:.2f} |")  # fmt: skip
+            random_stochastic = float(np.mean(sampled.max() - sampled))
         lines += [
             "",
             "Each figure with its 95% bootstrap interval over the policies:",
@@ -329,6 +371,10 @@ def report(results: dict, args: argparse.Namespace, run: dict | None = None) -> 
             )
             lines.append(f"| {label} | {rho} | {m['spearman_score']:.2f} | {regret} | {chosen} | {mae} |")
         lines.append(f"| uniformly random choice | | | {random_regret:.1f} (expected) | | |")
+        if "true_score_stochastic" in next(iter(rows.values())):
+            lines.append(
+                f"| uniformly random choice, stochastic policies | | | {random_stochastic:.1f} (expected) | | |"
+            )
         seconds = np.mean([row[f"{fqe_names[0]} seconds"] for row in rows.values()])
         lines += ["", f"One FQE fit: {seconds:.0f} s; training the candidates: {result['train_seconds']:.0f} s."]
         if "model_seconds" in result:
