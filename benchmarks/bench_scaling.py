@@ -259,7 +259,7 @@ def main() -> None:
         "",
         f"The {gradient_steps / 1e6:.0f} M CQL and BCQL gradient steps take {gradient_steps / 3600:,.0f} / s GPU-hours "
         f"at s steps per second (e.g. {gradient_steps / 3600 / 500:,.0f} at 500, {gradient_steps / 3600 / 1000:,.0f} "
-        "at 1000); no GPU was measured here: `benchmarks/gpu_check.sh` measures s on one.",
+        "at 1000): `benchmarks/gpu_check.sh` measures s on a GPU.",
     ]
     path = write_results(
         "scaling", "\n".join(lines),

@@ -78,6 +78,11 @@ class TransitionArrays:
         """The undiscounted return of each episode, ``(n_episodes,)``, float64."""
         return np.add.reduceat(self.rewards.astype(np.float64), self.episode_starts)
 
+    def discounted_episode_returns(self, gamma: float) -> np.ndarray:
+        """The discounted return of each episode from its first step, ``(n_episodes,)``, float64."""
+        steps = np.arange(self.n_steps) - np.repeat(self.episode_starts, self.episode_lengths)
+        return np.add.reduceat(self.rewards.astype(np.float64) * gamma**steps, self.episode_starts)
+
     @property
     def episode_lengths(self) -> np.ndarray:
         """The number of steps of each episode, ``(n_episodes,)``."""

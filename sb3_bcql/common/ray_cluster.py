@@ -32,8 +32,7 @@ def check_address(address: str, flag: str = "--address", timeout: float = 5.0) -
     """
     if address == "auto":
         return
-    host, _, port = address.removeprefix("ray://").rpartition(":")
-    host = host.strip("[]")
+    host, port = _split(address)
     if not host or not port.isdigit():
         raise RayClusterError(
             f"{flag} {address!r} is not HOST:PORT (a head's GCS address, printed by `ray start --head`, e.g. "
@@ -56,7 +55,7 @@ def connect(address: str | None, flag: str = "--address") -> bool:
     :return: whether this call started Ray (the caller shuts it down when done)
     :raises RayClusterError: where Ray is missing or the address answers no cluster
     """
-    loopback = address is None or _host(address) in LOOPBACK
+    loopback = address is None or _split(address)[0] in LOOPBACK
     if loopback:  # Ray's own switch (read when ray is imported) for a node address on the loopback interface
         os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"
     ray = import_ray()
@@ -94,8 +93,10 @@ def import_ray() -> Any:
     return ray
 
 
-def _host(address: str) -> str:
-    return address.removeprefix("ray://").rpartition(":")[0].strip("[]")
+def _split(address: str) -> tuple[str, str]:
+    """``(host, port)`` of ``HOST:PORT`` or ``ray://HOST:PORT`` (an IPv6 host's brackets taken off)."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    return host.strip("[]"), port
 
 
 def _offer_token() -> None:

@@ -107,11 +107,8 @@ def main(argv: list[str] | None = None) -> None:
         "image-only", help="a MiniGrid dataset of Dict observations (Minari's minigrid/*) as one of its images"
     )
     images.add_argument("source", help="the dataset, e.g. minigrid/BabyAI-GoToRedBall/optimal-v0")
-    images.add_argument("--id", required=True, help="new dataset id, e.g. local/babyai-gotoredball/optimal-image-v0")
-    images.add_argument("--ref-min", type=float, default=None, help="random return (default: the source's)")
-    images.add_argument("--ref-max", type=float, default=None, help="expert return (default: the source's)")
+    _add_new_dataset_arguments(images, "local/babyai-gotoredball/optimal-image-v0")  # refs default: the source's
     images.add_argument("--download", action="store_true", help="fetch the source from the Minari hub")
-    images.add_argument("--overwrite", action="store_true", help="replace a dataset with the new id")
 
     record = sub.add_parser("record", help="record a saved SB3 agent (any algorithm) as a dataset")
     record.add_argument("agent", help="the saved agent's zip (SB3's or this package's; loading it runs its code)")

@@ -20,7 +20,7 @@ from minari.data_collector import EpisodeBuffer
 from sb3_bcql.common.data import DatasetError, DatasetLike, resolve_dataset
 from sb3_bcql.common.reference_scores import check_reference_returns, reference_scores_and_source
 from sb3_bcql.datasets.writing import check_target, write_episodes
-from sb3_bcql.envs import register_image_env
+from sb3_bcql.envs import MINIGRID_PREFIXES, register_image_env
 
 #: the shape of MiniGrid's egocentric view, the observation of the image envs
 VIEW_SHAPE = (7, 7, 3)
@@ -58,7 +58,7 @@ def image_only_dataset(
             "'optimal-fullobs' datasets, is another observation than the image envs')."
         )
     spec = dataset.env_spec
-    if spec is None or not spec.id.startswith(("MiniGrid-", "BabyAI-")):
+    if spec is None or not spec.id.startswith(MINIGRID_PREFIXES):
         raise DatasetError(
             f"Dataset '{dataset.id}' records the env {spec.id if spec else None!r}; image-only converts datasets of "
             "MiniGrid's MiniGrid-* and BabyAI-* envs, whose image envs it registers."

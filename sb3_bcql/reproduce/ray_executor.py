@@ -177,6 +177,7 @@ def run_jobs_on_ray(
     tasks = list(dict.fromkeys((job.env_id, job.level) for job in todo))
     main = {task: [j for j in todo if (j.env_id, j.level) == task and j.experiment == "main"] for task in tasks}
     rest = {task: [j for j in todo if (j.env_id, j.level) == task and j.experiment != "main"] for task in tasks}
+    mains_left = {task: len(main[task]) for task in tasks}  # a task's other jobs start when it reaches 0
     pending: dict[Any, tuple[tuple[str, str], Job | None]] = {}
     failed: list[tuple[str, str]] = []
     bar = tqdm(total=len(todo), desc="jobs", unit="job", disable=not progress)
@@ -212,7 +213,7 @@ def run_jobs_on_ray(
                     if value:
                         log(f"built {', '.join(value)}")
                     submit(task, main[task])
-                    if not main[task]:
+                    if not mains_left[task]:
                         submit(task, rest[task])
                     continue
                 problem = accept_record(job, value, results)
@@ -221,8 +222,9 @@ def run_jobs_on_ray(
                 else:
                     bar.update(1)
                     log(f"done {job.name} in {value['seconds']:.0f} s on {value['executor']['host']}")
-            if job is not None and job.experiment == "main":  # a task's main jobs all over: its others may start
-                if not any(p[0] == task and p[1] is not None and p[1].experiment == "main" for p in pending.values()):
+            if job is not None and job.experiment == "main":  # done or failed: once all are, the others start
+                mains_left[task] -= 1
+                if not mains_left[task]:
                     submit(task, rest[task])
     finally:
         bar.close()

@@ -166,6 +166,7 @@ class DynamicsEnsemble:
         self.net = nn.Sequential(*layers).to(self.device)
         self.optimizer = th.optim.Adam(self.net.parameters(), lr=learning_rate)
         self.n_updates = 0
+        self._error: tuple[int, float] | None = None  # (n_updates, model_error) of the last measurement
 
     def _action_features(self, actions: np.ndarray) -> np.ndarray:
         """Actions as the networks read them: a Box's scaled to ``[-1, 1]``, a Discrete's one-hot."""
@@ -198,11 +199,14 @@ class DynamicsEnsemble:
 
     def model_error(self) -> float:
         """The members' mean squared error of the standardised state change and reward on the held-out episodes
-        (on the training transitions where none are held out)."""
-        rows = self._held if len(self._held) else self._train
-        with th.no_grad():
-            out = self.net(self._inputs[rows].expand(self.n_models, -1, -1))
-            return float(F.mse_loss(out[..., :-1], self._targets[rows].expand(self.n_models, -1, -1)))
+        (on the training transitions where none are held out); measured once per fit, however many policies ask."""
+        if self._error is None or self._error[0] != self.n_updates:
+            rows = self._held if len(self._held) else self._train
+            with th.no_grad():
+                out = self.net(self._inputs[rows].expand(self.n_models, -1, -1))
+                error = float(F.mse_loss(out[..., :-1], self._targets[rows].expand(self.n_models, -1, -1)))
+            self._error = (self.n_updates, error)
+        return self._error[1]
 
     def step(self, observations: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each member's prediction for its own batch: ``observations`` ``(n_models, batch, *obs_shape)`` and
@@ -257,7 +261,7 @@ def model_based_estimate(
     data = models.data
     starts = data.observations[data.obs_index[data.episode_starts]].astype(np.float32)
     obs = np.broadcast_to(starts, (models.n_models, *starts.shape)).copy()
-    alive = np.ones(obs.shape[:2])
+    alive = np.ones(obs.shape[:2], dtype=bool)
     values = np.zeros(obs.shape[:2])
     for t in range(horizon):
         flat = obs.reshape(-1, *obs.shape[2:])
@@ -265,14 +269,13 @@ def model_based_estimate(
         actions = np.asarray(actions).reshape(*obs.shape[:2], *np.shape(actions)[1:])
         obs, rewards, ends = models.step(obs, actions)
         values += gamma**t * alive * rewards
-        alive = alive * (ends < 0.5)  # a classifier's decision: small chances summed over a long horizon would
-        # end rollouts of data with no terminal state at all
-        if alive.max() < 1e-6:
+        alive &= ends < 0.5  # a classifier's decision: small chances summed over a long horizon would end rollouts
+        # of data with no terminal state at all
+        if not alive.any():
             break
     members = values.mean(axis=1)
     mean, spread = float(members.mean()), float(members.std(ddof=1)) if len(members) > 1 else 0.0
-    discounts = gamma ** (np.arange(len(data.rewards)) - np.repeat(data.episode_starts, data.episode_lengths))
-    data_value = float(np.mean(np.add.reduceat(data.rewards * discounts, data.episode_starts)))
+    data_value = float(data.discounted_episode_returns(gamma).mean())
     z = NormalDist().inv_cdf(confidence)
     return ModelBasedEstimate(
         initial_value=mean,

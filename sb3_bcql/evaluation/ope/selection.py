@@ -237,22 +237,22 @@ def select_policy(
     for name, candidate in list(named.items()):  # each loaded once, and checked, before any fit
         named[name] = _checked_candidate(name, candidate, resolved, needs_density=method in ("wis", "dr"))
     ranked = PolicyRanking()
-    if method == "model":
+    if method == "model":  # one fit of the dynamics for every candidate
         horizon = model_kwargs.pop("horizon", None)
         with preserved_rng():
             models = DynamicsEnsemble(resolved, seed=seed, **model_kwargs).learn(n_steps)
-        for name, candidate in named.items():
-            valued = model_based_estimate(
-                candidate, models, gamma=fqe_kwargs.get("gamma", 0.99), horizon=horizon, confidence=confidence
-            )
-            ranked.append(RankedPolicy(name, None, model=valued))
     elif method != "fqe":
         mu = _checked_candidate("behaviour", behaviour, resolved, True) if behaviour is not None else None
         if mu is None:
             mu = fitted_behaviour(resolved, behaviour_steps, seed, download=bool(fqe_kwargs.get("download", False)))
         settings = {key: fqe_kwargs[key] for key in ("gamma", "reward_scale", "reward_bias") if key in fqe_kwargs}
-    for name, candidate in {} if method == "model" else named.items():  # "model": valued above
-        if method != "fqe":
+    for name, candidate in named.items():
+        if method == "model":
+            valued = model_based_estimate(
+                candidate, models, gamma=fqe_kwargs.get("gamma", 0.99), horizon=horizon, confidence=confidence
+            )
+            ranked.append(RankedPolicy(name, None, model=valued))
+        elif method != "fqe":
             fqe = None
             if method == "dr":
                 fqe = FQE(candidate, resolved, seed=seed, **{**fqe_kwargs, "deterministic": False})
