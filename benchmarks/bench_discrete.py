@@ -43,11 +43,14 @@ def is_image(dataset_id: str) -> bool:
     return is_image_space(resolve_dataset(dataset_id).observation_space)
 
 
-def task_data(env_id: str, level: str) -> str:
-    """The benchmark's dataset of ``env_id`` at ``level``: MiniGrid's from the BabyAI bot, others' from the builder."""
+def task_data(env_id: str, level: str, data_steps: int | None = None) -> str:
+    """The benchmark's dataset of ``env_id`` at ``level``: MiniGrid's from the BabyAI bot (``data_steps`` steps, by
+    default 20,000, in the namespace ``steps-<n>`` for another size), others' from the builder."""
     from sb3_bcql.envs import MINIGRID_TASKS
 
     if env_id not in MINIGRID_TASKS:
+        if data_steps is not None:
+            raise SystemExit(f"--data-steps sets the size of MiniGrid's data only; {env_id}'s is TASK_DATA's.")
         return task_dataset(env_id, level)
     import minari
 
@@ -55,9 +58,12 @@ def task_data(env_id: str, level: str) -> str:
     from sb3_bcql.datasets.minigrid import build_minigrid_datasets
 
     os.environ["MINARI_DATASETS_PATH"] = str(WORK / "minari")
-    dataset = default_dataset_id(env_id, level)
+    default_steps = TASK_DATA.get(env_id, (20_000, 0))[0]
+    n_steps = default_steps if data_steps is None else data_steps
+    namespace = "local" if n_steps == default_steps else f"steps-{n_steps}"
+    dataset = default_dataset_id(env_id, level, namespace)
     if dataset not in minari.list_local_datasets():
-        build_minigrid_datasets(env_id, [level], n_steps=TASK_DATA.get(env_id, (20_000, 0))[0])
+        build_minigrid_datasets(env_id, [level], n_steps=n_steps, namespace=namespace)
     return dataset
 
 
@@ -85,7 +91,9 @@ def ours(name: str, dataset_id: str, seed: int, args: Any) -> Any:
         normalize_observations=not is_image(dataset_id), policy_kwargs=dict(net_arch=list(args.hidden)),
     )  # fmt: skip
     if name != "DiscreteBC":
-        settings.update(gamma=0.99, target_update_interval=args.target_interval)
+        settings.update(gamma=args.gamma, target_update_interval=args.target_interval)
+    if name == "DiscreteCQL":
+        settings.update(alpha=args.alpha)
     return cls("MlpPolicy", None, **settings)
 
 
@@ -113,11 +121,13 @@ def peer(name: str, dataset_id: str, seed: int, args: Any) -> tuple[Any, Any]:
     else:
         scaler = d3rlpy.preprocessing.StandardObservationScaler(mean=observations.mean(0), std=observations.std(0))
     common = dict(
-        learning_rate=args.lr, batch_size=args.batch, gamma=0.99, target_update_interval=args.target_interval,
+        learning_rate=args.lr, batch_size=args.batch, gamma=args.gamma, target_update_interval=args.target_interval,
         encoder_factory=VectorEncoderFactory(list(args.hidden)), observation_scaler=scaler,
     )  # fmt: skip
     config = (
-        d3rlpy.algos.DiscreteCQLConfig(**common) if name == "DiscreteCQL" else d3rlpy.algos.DiscreteBCQConfig(**common)
+        d3rlpy.algos.DiscreteCQLConfig(alpha=args.alpha, **common)
+        if name == "DiscreteCQL"
+        else d3rlpy.algos.DiscreteBCQConfig(**common)
     )
     model = config.create(device="cpu:0")
     model.build_with_dataset(mdp)
@@ -133,6 +143,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--target-interval", type=int, default=100)
+    parser.add_argument("--gamma", type=float, default=0.99, help="the discount of every Q-learner")
+    parser.add_argument("--alpha", type=float, default=1.0, help="both libraries' DiscreteCQL penalty weight")
+    parser.add_argument("--data-steps", type=int, default=None, help="steps of MiniGrid's data (default 20,000)")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--tag", default="", help="suffix of the results file")
@@ -150,7 +163,7 @@ def main() -> None:
     sections, data = [], {}
     for task in args.tasks:
         env_id, level = task.split(":")
-        dataset_id = task_data(env_id, level)
+        dataset_id = task_data(env_id, level, args.data_steps)
         dataset = resolve_dataset(dataset_id)
         eval_env = dataset_env_id(dataset) or env_id  # MiniGrid's: its registered image task
         ref = reference_scores(dataset)
@@ -217,9 +230,10 @@ def main() -> None:
         data[task] = {"scores": scores, "rates": rates, "data_score": data_score, "references": list(ref)}
         intro = (
             f"{args.steps} gradient steps per run, hidden {args.hidden}, batch {args.batch}, learning rate {args.lr}, "
-            f"target copied every {args.target_interval} steps, seeds {args.seeds}, {args.eval_episodes} evaluation "
-            "episodes at the end (the first reset seeded with the seed). Speed rows: ours over d3rlpy's steps per "
-            "second, the median over seeds of the per-seed ratio, measured in the same run."
+            f"gamma {args.gamma}, DiscreteCQL's alpha {args.alpha}, target copied every {args.target_interval} steps, "
+            f"seeds {args.seeds}, {args.eval_episodes} evaluation episodes at the end (the first reset seeded with "
+            "the seed). Speed rows: ours over d3rlpy's steps per second, the median over seeds of the per-seed "
+            "ratio, measured in the same run."
         )
         name = "discrete" + (f"_{args.tag}" if args.tag else "")
         path = write_results(name, "\n".join([intro, "", *sections]), {"tasks": data, "args": vars(args)})

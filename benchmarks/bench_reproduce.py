@@ -7,7 +7,8 @@ Datasets and trained models live under ``benchmarks/_work/``; each finished job'
 also copied to ``results/reproduce_<scale>_jobs/``, which is kept in the repository: a later run, on this machine
 or another, starts from those records and runs only the jobs that have none (the models the remaining jobs need
 are trained again, with the same seeds). ``--hours`` stops starting jobs after that long, so that a run can be
-spread over several sittings; ``--tasks`` runs some tasks' jobs only, and reports on those tasks alone.
+spread over several sittings; ``--tasks`` runs some tasks' jobs only, and reports on those tasks alone;
+``--experiments`` runs some experiments' jobs only (their records kept, no report).
 
 When every job it was asked for has a record, it writes the report as ``results/reproduce_<scale>.md`` (with the
 machine, the command and when the jobs finished), its plots as ``results/reproduce_<scale>_<plot>.png`` and every
@@ -17,7 +18,8 @@ job's record in ``results/reproduce_<scale>.json``.
 retrains each task's first CQL and compares it with its record (minutes per task; a dataset's fingerprint alone
 says the data agree, not that training takes the same floating-point paths).
 
-Run: ``python benchmarks/bench_reproduce.py [--scale cpu] [--hours H] [--tasks Hopper-v5-medium] [--verify]``.
+Run: ``python benchmarks/bench_reproduce.py [--scale cpu] [--hours H] [--tasks Hopper-v5-medium] [--experiments beta]
+[--verify]``.
 """
 
 from __future__ import annotations
@@ -101,6 +103,13 @@ def main() -> None:
     parser.add_argument("--scale", default="cpu", choices=["tiny", "cpu", "paper"])
     parser.add_argument("--hours", type=float, default=None, help="start no job after this many hours")
     parser.add_argument("--tasks", nargs="+", default=None, help="run only these tasks' jobs (<env id>-<level>)")
+    parser.add_argument(
+        "--experiments",
+        nargs="+",
+        choices=ORDER,
+        default=None,
+        help="run only these experiments' jobs (no report: that takes every experiment)",
+    )
     parser.add_argument("--report-only", action="store_true", help="write the report of the records there are")
     parser.add_argument(
         "--verify",
@@ -136,7 +145,12 @@ def main() -> None:
     shutil.copyfile(out / "scale.json", kept / "scale.json")
 
     start = time.perf_counter()
-    selected = [job for job in jobs(scale) if args.tasks is None or job.task in args.tasks]
+    selected = [
+        job
+        for job in jobs(scale)
+        if (args.tasks is None or job.task in args.tasks)
+        and (args.experiments is None or job.experiment in args.experiments)
+    ]
     ordered = sorted(selected, key=lambda job: ORDER.index(job.experiment))
     stopped = False
     for job in [] if args.report_only else ordered:
@@ -153,6 +167,9 @@ def main() -> None:
     missing = [job.name for job in selected if read_record(job, out) is None]
     if stopped or (missing and not args.report_only):
         print(f"{len(missing)} jobs still to run; no report written", flush=True)
+        return
+    if args.experiments is not None:
+        print("the selected experiments' jobs have their records; a run of every experiment writes the report")
         return
 
     # the report of the selected tasks (all of them by default): a task not run yet leaves the others' judged
