@@ -25,27 +25,14 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
+from bench_discrete import task_data  # noqa: E402
 from common import WORK, write_results  # noqa: E402
 from family import _t_interval  # noqa: E402
 
 
-def dataset_of(env_id: str, n_steps: int) -> str:
-    """The ``medium`` data of ``env_id`` with ``n_steps`` steps (seed 0), built under ``_work/minari`` if missing;
-    20,000 steps is ``bench_discrete.py``'s dataset."""
-    import minari
-
-    from sb3_bcql.datasets.builder import default_dataset_id
-    from sb3_bcql.datasets.minigrid import build_minigrid_datasets
-
-    namespace = "local" if n_steps == 20_000 else f"steps-{n_steps}"
-    dataset = default_dataset_id(env_id, "medium", namespace)
-    if dataset not in minari.list_local_datasets():
-        build_minigrid_datasets(env_id, ["medium"], n_steps=n_steps, namespace=namespace)
-    return dataset
-
-
-def tabular_values(data: Any, gamma: float, sweeps: int = 300) -> np.ndarray:
-    """Fitted Q-iteration on the data with each distinct observation a state: ``Q(s_t, a_t)`` for every step ``t``.
+def tabular_values(data: Any, gammas: list[float], sweeps: int = 300) -> dict[float, np.ndarray]:
+    """Fitted Q-iteration on the data with each distinct observation a state: for each discount, ``Q(s_t, a_t)``
+    for every step ``t`` (the states indexed once for all the discounts).
 
     The backup at a step is its reward plus, unless it ends the episode by termination, ``gamma`` times the max of
     ``Q`` over the actions the data takes at the next observation (0 at one the data never acts from)."""
@@ -59,15 +46,18 @@ def tabular_values(data: Any, gamma: float, sweeps: int = 300) -> np.ndarray:
     counts = np.zeros((len(index), n_actions))
     np.add.at(counts, (states, actions), 1)
     seen = counts > 0
-    q = np.zeros_like(counts)
     continues = 1.0 - data.terminations
-    for _ in range(sweeps):
-        value = np.where(seen, q, -np.inf).max(axis=1)
-        value[~seen.any(axis=1)] = 0.0
-        totals = np.zeros_like(q)
-        np.add.at(totals, (states, actions), data.rewards + gamma * continues * value[next_states])
-        q = np.where(seen, totals / np.maximum(counts, 1), 0.0)
-    return q[states, actions]
+    values = {}
+    for gamma in gammas:
+        q = np.zeros_like(counts)
+        for _ in range(sweeps):
+            value = np.where(seen, q, -np.inf).max(axis=1)
+            value[~seen.any(axis=1)] = 0.0
+            totals = np.zeros_like(q)
+            np.add.at(totals, (states, actions), data.rewards + gamma * continues * value[next_states])
+            q = np.where(seen, totals / np.maximum(counts, 1), 0.0)
+        values[gamma] = q[states, actions]
+    return values
 
 
 def main() -> None:
@@ -107,25 +97,27 @@ def main() -> None:
 
     rows, records = [], []
     for n_steps in args.data_steps:
-        dataset = dataset_of(args.env, n_steps)
+        dataset = task_data(args.env, "medium", n_steps)  # bench_discrete.py's at 20,000 steps
         data = load_transitions(resolve_dataset(dataset))
         goal = data.terminations.astype(bool)
+        step_observations = np.asarray(data.step_observations)
+        data_actions = th.as_tensor(data.actions, dtype=th.long).view(-1, 1)
+        exact_values = tabular_values(data, args.gammas)
         data_score = float(evaluate_dataset(dataset).mean_normalized)
         bc = [score(fit(DiscreteBC, dataset, seed), seed) for seed in args.seeds]
         print(f"{n_steps} steps: data {data_score:.1f}, DiscreteBC {bc}", flush=True)
         records.append({"data_steps": n_steps, "data_score": data_score, "bc_scores": bc, "models": []})
         rows.append(f"| {n_steps} | data / DiscreteBC | | | | {data_score:.1f} / {summary(bc)} |")
         for gamma in args.gammas:
-            exact = tabular_values(data, gamma)
+            exact = exact_values[gamma]
             exact_cell = f"{exact[goal].mean():.2f} / {exact[~goal].mean():.2f}"
             for alpha in args.alphas:
                 at_goal, elsewhere, scores = [], [], []
                 for seed in args.seeds:
                     model = fit(DiscreteCQL, dataset, seed, gamma=gamma, alpha=alpha, target_update_interval=100)
                     with th.no_grad():
-                        observations = model.policy.normalize_observations(np.asarray(data.step_observations))
-                        q = model.policy.q_values(observations)
-                        q = q.gather(1, th.as_tensor(data.actions, dtype=th.long).view(-1, 1)).ravel().numpy()
+                        q = model.policy.q_values(model.policy.normalize_observations(step_observations))
+                        q = q.gather(1, data_actions).ravel().numpy()
                     at_goal.append(float(q[goal].mean()))
                     elsewhere.append(float(q[~goal].mean()))
                     scores.append(score(model, seed))
